@@ -1,0 +1,80 @@
+"""`afmap`: the command line of the project, one subcommand per stage.
+
+Each subcommand lives in its own module under `pipeline/commands/` and exposes
+`register(subparsers)`, which adds its parser and sets `func(args) -> int`.
+Modules are imported lazily when their command runs, so `afmap --help` is fast
+and one stage's heavy imports (torch, open3d) never slow another.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from pipeline.errors import AfmapError
+
+# name -> (module, one-line help). Order is the order of the stages.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "info": ("pipeline.commands.info", "describe a KITTI-layout sequence folder"),
+    "synth": ("pipeline.commands.synth", "generate a synthetic KITTI-layout sequence"),
+    "poses": ("pipeline.commands.poses", "estimate camera poses with a pose source and score them"),
+    "train": ("pipeline.commands.train", "train AFNet from a YAML config"),
+    "run": ("pipeline.commands.run", "map a sequence: poses, AFNet depth, TSDF map, rerun recording"),
+    "table": ("pipeline.commands.table", "the paper's SLAM-pose depth table over sequences"),
+    "noise-bench": ("pipeline.commands.noise_bench", "the paper's synthetic pose-noise benchmark"),
+    "demo": ("pipeline.commands.demo", "generate a synthetic sequence and map it end to end"),
+}
+
+
+def _load(module_name: str):
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name == module_name:
+            return None
+        raise
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="afmap",
+        description="Offline SLAM-plus-depth mapping of KITTI odometry sequences with AFNet. "
+                    "Run 'afmap COMMAND --help' for the options of a command.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = _load(module_name) if only in (None, name) else None
+        if module is not None:
+            module.register(sub)
+        else:
+            p = sub.add_parser(name, help=help_text + ("" if module or only else " (not built yet)"),
+                               description=help_text)
+            p.set_defaults(func=_not_built(name))
+    return parser
+
+
+def _not_built(name: str):
+    def run(args) -> int:
+        print(f"afmap {name}: this stage is not built yet in this version of afmap",
+              file=sys.stderr)
+        return 2
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    # Import only the command asked for, unless the user asks for the overview.
+    only = argv[0] if argv and argv[0] in COMMANDS else None
+    parser = build_parser(only)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except AfmapError as exc:
+        print(f"afmap {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
