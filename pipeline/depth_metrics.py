@@ -1,0 +1,124 @@
+"""Depth error metrics under the AFNet protocol (default) or the common KITTI one.
+
+AFNet's protocol (../shared/DESIGN.md): ground truth in (1, 60) m, per-image
+metrics averaged over images, no median scaling, the bottom 352 rows x centred
+1216 columns crop at full KITTI resolution (scaled with the image below it).
+The common KITTI protocol: ground truth in (1e-3, 80) m, the Garg crop.
+
+Predictions are clipped into the protocol's range before scoring, as the
+released evaluation does. A frame with no valid ground-truth pixel has no
+metrics (None): it is counted and reported, never averaged in as NaN.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
+
+# KITTI's full-resolution image size that the AFNet crop is defined at.
+KITTI_FULL_SIZE = (1241, 376)
+
+
+@dataclass(frozen=True)
+class DepthProtocol:
+    """Which pixels count and how predictions are clipped."""
+
+    name: str
+    min_depth: float
+    max_depth: float
+    crop: str | None  # "afnet" | "garg" | None
+
+    def crop_mask(self, height: int, width: int) -> np.ndarray:
+        """(H, W) bool of the pixels inside the protocol's crop."""
+        mask = np.zeros((height, width), dtype=bool)
+        if self.crop is None:
+            mask[:] = True
+        elif self.crop == "afnet":
+            if height >= 352 and width >= 1216:
+                ch, cw = 352, 1216
+            else:  # scaled with the image
+                ch = int(round(height * 352 / KITTI_FULL_SIZE[1]))
+                cw = int(round(width * 1216 / KITTI_FULL_SIZE[0]))
+            left = (width - cw) // 2
+            mask[height - ch:, left:left + cw] = True
+        elif self.crop == "garg":
+            mask[int(0.40810811 * height):int(0.99189189 * height),
+                 int(0.03594771 * width):int(0.96405229 * width)] = True
+        else:
+            raise ValueError(f"unknown crop {self.crop!r}; expected 'afnet', 'garg' or None")
+        return mask
+
+    def valid_mask(self, gt: np.ndarray) -> np.ndarray:
+        gt = np.asarray(gt)
+        finite = np.isfinite(gt)
+        inside = finite & (np.where(finite, gt, 0) > self.min_depth) & \
+            (np.where(finite, gt, 0) < self.max_depth)
+        return inside & self.crop_mask(*gt.shape[-2:])
+
+
+AFNET_PROTOCOL = DepthProtocol("afnet", 1.0, 60.0, "afnet")
+KITTI_PROTOCOL = DepthProtocol("kitti", 1e-3, 80.0, "garg")
+PROTOCOLS = {"afnet": AFNET_PROTOCOL, "kitti": KITTI_PROTOCOL}
+
+
+def errors(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """The eight metrics over matched 1-D arrays of positive depths (metres)."""
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    ratio = np.maximum(gt / pred, pred / gt)
+    diff = pred - gt
+    return {
+        "abs_rel": float(np.mean(np.abs(diff) / gt)),
+        "sq_rel": float(np.mean(diff ** 2 / gt)),
+        "rmse": float(np.sqrt(np.mean(diff ** 2))),
+        "rmse_log": float(np.sqrt(np.mean((np.log(pred) - np.log(gt)) ** 2))),
+        "log10": float(np.mean(np.abs(np.log10(pred) - np.log10(gt)))),
+        "a1": float(np.mean(ratio < 1.25)),
+        "a2": float(np.mean(ratio < 1.25 ** 2)),
+        "a3": float(np.mean(ratio < 1.25 ** 3)),
+    }
+
+
+def depth_metrics(pred: np.ndarray, gt: np.ndarray, protocol: DepthProtocol = AFNET_PROTOCOL,
+                  mask: np.ndarray | None = None) -> dict[str, float] | None:
+    """Metrics of one (H, W) prediction against (H, W) ground truth (0 = invalid).
+
+    mask: optional (H, W) bool restricting the pixels further (e.g. dynamic regions).
+    Returns None when no pixel is valid. Non-finite or non-positive predictions
+    at valid pixels are clipped into the protocol's range like any other.
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if pred.shape != gt.shape:
+        raise ValueError(f"prediction {pred.shape} and ground truth {gt.shape} differ in shape")
+    valid = protocol.valid_mask(gt)
+    if mask is not None:
+        valid &= np.asarray(mask, dtype=bool)
+    n = int(valid.sum())
+    if n == 0:
+        return None
+    p = np.nan_to_num(pred[valid], nan=protocol.min_depth, posinf=protocol.max_depth,
+                      neginf=protocol.min_depth)
+    p = np.clip(p, protocol.min_depth, protocol.max_depth)
+    out = errors(p, gt[valid])
+    out["valid_pixels"] = n
+    return out
+
+
+def mean_metrics(per_frame: list[dict[str, float] | None]) -> dict[str, float]:
+    """Average over frames that have metrics; counts the ones that had none.
+
+    Returns the metric means plus `frames` (scored) and `frames_without_gt`.
+    With no scored frame the means are NaN and `frames` is 0, so a caller can
+    report "no valid ground truth" instead of a number.
+    """
+    scored = [m for m in per_frame if m is not None]
+    out: dict[str, float] = {}
+    for name in METRIC_NAMES:
+        out[name] = float(np.mean([m[name] for m in scored])) if scored else math.nan
+    out["frames"] = len(scored)
+    out["frames_without_gt"] = len(per_frame) - len(scored)
+    return out

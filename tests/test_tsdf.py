@@ -1,0 +1,81 @@
+"""TSDF fusion recovers a known surface from exact depth maps."""
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from configs.mapping import TsdfConfig
+from pipeline.tsdf import TsdfMap, distance_to_surface
+
+
+def _box_scene():
+    # An open box (floor + three walls) around the origin, seen from inside.
+    parts = []
+    for size, shift in [((20, 0.01, 20), (-10, 2.0, -2)),     # floor 2 m below (y down)
+                        ((20, 8, 0.01), (-10, -6, 15)),       # back wall at z = 15
+                        ((0.01, 8, 20), (-6, -6, -2)),        # left wall at x = -6
+                        ((0.01, 8, 20), (6, -6, -2))]:        # right wall at x = 6
+        b = o3d.geometry.TriangleMesh.create_box(*size)
+        b.translate(shift)
+        parts.append(b)
+    mesh = parts[0]
+    for p in parts[1:]:
+        mesh += p
+    return o3d.t.geometry.TriangleMesh.from_legacy(mesh)
+
+
+def _render(scene, K, T_w_cam, size):
+    w, h = size
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        o3d.core.Tensor(K), o3d.core.Tensor(np.linalg.inv(T_w_cam)), w, h)
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(scene)
+    hit = rs.cast_rays(rays)["t_hit"].numpy()
+    # t_hit is along unnormalised rays whose z component is 1 in the camera: it is depth.
+    return np.where(np.isfinite(hit), hit, 0).astype(np.float32)
+
+
+@pytest.mark.parametrize("voxel", [0.1])
+def test_fusing_exact_depth_recovers_the_surface(voxel):
+    scene = _box_scene()
+    K = np.array([[150.0, 0, 159.5], [0, 150.0, 59.5], [0, 0, 1]])
+    tsdf = TsdfMap(TsdfConfig(voxel_size=voxel, depth_max=30.0, weight_threshold=1.5))
+    for i in range(6):
+        T = np.eye(4)
+        T[:3, 3] = [0.3 * np.sin(i), 0.0, 0.8 * i]
+        depth = _render(scene, K, T, (320, 120))
+        assert (depth > 0).mean() > 0.9
+        tsdf.integrate(depth, np.full((120, 320), 128, np.uint8), K, T)
+    mesh = tsdf.mesh()
+    verts = mesh.vertex.positions.numpy()
+    assert len(verts) > 1000
+    dist = distance_to_surface(verts, scene)
+    # Exact depth: vertices lie on the walls to a fraction of a voxel.
+    assert np.median(dist) < 0.25 * voxel
+    pcd = tsdf.point_cloud()
+    assert pcd.point.positions.shape[0] > 1000
+
+
+def test_masked_pixels_are_not_fused(tmp_path):
+    scene = _box_scene()
+    K = np.array([[150.0, 0, 159.5], [0, 150.0, 59.5], [0, 0, 1]])
+    T = np.eye(4)
+    depth = _render(scene, K, T, (320, 120))
+    tsdf = TsdfMap(TsdfConfig(voxel_size=0.1, depth_max=30.0, weight_threshold=0.5))
+    mask = np.zeros(depth.shape, bool)
+    mask[:, :160] = True  # only the left half
+    tsdf.integrate(depth, np.zeros((120, 320, 3), np.uint8), K, T, mask=mask)
+    verts = tsdf.mesh().vertex.positions.numpy()
+    assert len(verts) > 100
+    assert np.percentile(verts[:, 0], 99) < 0.5  # nothing right of the centre line
+    n_pts, n_tri = tsdf.save(tmp_path / "map.ply", tmp_path / "mesh.ply")
+    assert n_pts > 0 and n_tri > 0
+    back = o3d.t.io.read_triangle_mesh(str(tmp_path / "mesh.ply"))
+    assert back.triangle.indices.shape[0] == n_tri
+
+
+def test_empty_map_saves_empty_files(tmp_path):
+    tsdf = TsdfMap(TsdfConfig())
+    tsdf.integrate(np.zeros((10, 10), np.float32), np.zeros((10, 10), np.uint8), np.eye(3), np.eye(4))
+    assert tsdf.save(tmp_path / "m.ply", tmp_path / "s.ply") == (0, 0)
