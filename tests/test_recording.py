@@ -1,0 +1,245 @@
+"""The run recording (pipeline/recording.py): written, read back, verified, checked."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import recording as R
+
+H, W = 32, 64
+N = 5
+K = np.array([[50.0, 0.0, 32.0], [0.0, 48.0, 16.0], [0.0, 0.0, 1.0]])
+
+
+def _pose(i: int) -> np.ndarray:
+    """A camera driving forward (+z) while yawing a little: not symmetric, so a
+    transposed rotation would show."""
+    a = 0.1 * i
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]]
+    T[:3, 3] = [0.2 * i, -0.05 * i, 1.5 * i]
+    return T
+
+
+def _frame(i: int, rng: np.random.Generator) -> dict:
+    d = rng.uniform(1.0, 60.0, (H, W)).astype(np.float32)
+    d[0, :] = 0.0                                        # invalid row
+    gt = d * rng.uniform(0.9, 1.1, (H, W)).astype(np.float32)
+    err = np.abs(d - gt).astype(np.float32)
+    return dict(
+        image=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+        K=K, T_w_cam=_pose(i),
+        d_fuse=d, d_single=d * 1.05, d_multi=d * 0.95,
+        m_single=rng.uniform(0, 1, (H, W)).astype(np.float32),
+        m_multi=rng.uniform(0, 1, (H, W)).astype(np.float32),
+        m_warp=rng.uniform(0, 1, (H, W)).astype(np.float32),
+        depth_error=err,
+        lidar_points=rng.normal(size=(100, 3)) + _pose(i)[:3, 3],
+        abs_rel=float(np.mean(err[1:] / gt[1:])),
+        status="lost" if i == 3 else "tracked",
+    )
+
+
+def _write(path: Path, skip: dict | None = None, n: int = N, **kwargs) -> list[dict]:
+    """Write an n-frame recording; `skip` maps frame -> what to leave out there."""
+    skip = skip or {}
+    rng = np.random.default_rng(0)
+    frames = []
+    with R.RunRecording(path, recording_id="test-run", **kwargs) as rec:
+        for i in range(n):
+            f = _frame(i, rng)
+            frames.append(f)
+            args = dict(f)
+            for key in skip.get(i, ()):
+                if key in args:
+                    args[key] = None
+            rec.log_frame(i, 0.1 * i, **args)
+            if "trajectory" not in skip.get(i, ()):
+                est = np.stack([_pose(j) for j in range(i + 1)])
+                gt = np.stack([_pose(j) for j in range(n)])
+                rec.log_trajectories(est, gt, name="orb_stereo", index=i)
+            if i % 2 == 0:
+                pts = rng.normal(size=(50 * (i + 1), 3))
+                rec.log_map(i, pts, rng.integers(0, 256, pts.shape, dtype=np.uint8))
+        rec.log_summary("# Run\n\n| AbsRel | 0.05 |\n|---|---|\n")
+    return frames
+
+
+REQUIRED = R.entities_per_frame("orb_stereo", depth_error=True, lidar=True, abs_rel=True)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> tuple[Path, list[dict]]:
+    path = tmp_path_factory.mktemp("rec") / "out" / "run.rrd"
+    frames = _write(path)
+    return path, frames
+
+
+def test_every_entity_at_every_frame(run):
+    path, _ = run
+    got = R.read_recording(path)
+    for entity in REQUIRED:
+        assert got.get(entity) == set(range(N)), entity
+    assert got[R.MAP] == {0, 2, 4}
+    assert R.check_recording(path, range(N), REQUIRED) == []
+    # The default list is a subset of what is logged at every frame.
+    assert set(R.ENTITIES_PER_FRAME) - {R.trajectory_entity("estimated")} <= set(REQUIRED)
+    idx = R.read_recording_index(path)
+    assert {R.SUMMARY, R.GROUND_TRUTH_TRAJECTORY, R.WORLD} <= idx.static
+
+
+def test_camera_poses_read_back_equal(run):
+    path, _ = run
+    poses = R.read_camera_poses(path)
+    assert sorted(poses) == list(range(N))
+    for i in range(N):
+        np.testing.assert_allclose(poses[i], _pose(i), atol=1e-6)   # float32 storage
+
+
+def test_values_and_time_timeline_read_back(run):
+    from rerun.chunk import RrdReader
+
+    path, frames = run
+    abs_rel, times, pinhole, depth = {}, {}, {}, {}
+    for chunk in RrdReader(path).stream():
+        ent = chunk.entity_path.strip("/")
+        if chunk.is_static or "frame" not in chunk.timeline_names:
+            continue
+        b = chunk.to_record_batch()
+        fr = b.column("frame").to_pylist()
+        names = b.schema.names
+        if ent == R.ABS_REL:
+            for f, v, t in zip(fr, b.column("Scalars:scalars").to_pylist(), b.column("time").to_pylist()):
+                abs_rel[f] = v[0][0] if isinstance(v[0], list) else v[0]
+                times[f] = t
+        if ent == R.CAMERA and "Pinhole:image_from_camera" in names:
+            for f, k, res in zip(fr, b.column("Pinhole:image_from_camera").to_pylist(),
+                                 b.column("Pinhole:resolution").to_pylist()):
+                pinhole[f] = (np.asarray(k[0]).reshape(3, 3).T, list(res[0]))
+        if ent == R.DEPTH_FUSE:
+            for f, buf in zip(fr, b.column("DepthImage:buffer").to_pylist()):
+                depth[f] = np.frombuffer(bytes(buf[0]), dtype=np.float32).reshape(H, W)
+    assert sorted(abs_rel) == list(range(N))
+    for i in range(N):
+        assert abs_rel[i] == pytest.approx(frames[i]["abs_rel"])
+        t = times[i]
+        seconds = t.total_seconds() if hasattr(t, "total_seconds") else t / 1e9
+        assert seconds == pytest.approx(0.1 * i, abs=1e-6)
+        np.testing.assert_allclose(pinhole[i][0], K, rtol=1e-6)
+        assert pinhole[i][1] == [W, H]
+        np.testing.assert_array_equal(depth[i], frames[i]["d_fuse"])
+
+
+def test_cli_verify_accepts_file(run):
+    path, _ = run
+    ok, out = R.verify_with_cli(path)
+    assert ok, out
+
+
+def test_blueprint_is_in_file(run, tmp_path):
+    path, _ = run
+    assert R.has_blueprint(path)
+    bare = tmp_path / "bare.rrd"
+    _write(bare, n=2, blueprint=False)
+    assert not R.has_blueprint(bare)
+    problems = R.check_recording(bare, range(2), REQUIRED)
+    assert len(problems) == 1 and "blueprint" in problems[0]
+
+
+def test_incomplete_recording_is_reported(tmp_path):
+    path = tmp_path / "run.rrd"
+    _write(path, skip={2: ("depth_error", "lidar_points"), 3: ("trajectory",)})
+    problems = R.check_recording(path, range(N), REQUIRED)
+    text = "\n".join(problems)
+    assert len(problems) == 3, text
+    assert any(R.DEPTH_ERROR in p and p.endswith(": 2") for p in problems), text
+    assert any(R.LIDAR in p and p.endswith(": 2") for p in problems), text
+    assert any(R.trajectory_entity("orb_stereo") in p and p.endswith(": 3") for p in problems), text
+    # Frames the run never logged are reported too.
+    problems = R.check_recording(path, range(N + 1), R.entities_per_frame("orb_stereo"))
+    assert problems and all(p.endswith(f" {N}") for p in problems), problems
+    # Finer: a component missing at a frame where the entity has rows.
+    problems = R.check_recording(path, range(N), [R.CAMERA],
+                                 components={R.CAMERA: ("Transform3D:scale",)})
+    assert len(problems) == 1 and "Transform3D:scale" in problems[0]
+
+
+def test_static_trajectory_counts_for_every_frame(tmp_path):
+    path = tmp_path / "run.rrd"
+    rng = np.random.default_rng(1)
+    with R.RunRecording(path) as rec:
+        for i in range(3):
+            rec.log_frame(i, 0.1 * i, **_frame(i, rng))
+        rec.log_trajectories(np.stack([_pose(j) for j in range(3)]))
+        rec.log_map(7, rng.normal(size=(10, 3)))          # no time known for frame 7
+    assert R.check_recording(path, range(3)) == []
+    assert R.read_recording(path)[R.MAP] == {7}
+
+
+def test_written_atomically(tmp_path):
+    path = tmp_path / "run.rrd"
+    rng = np.random.default_rng(2)
+    rec = R.RunRecording(path)
+    rec.log_frame(0, 0.0, **_frame(0, rng))
+    rec.log_trajectories(_pose(0)[None], index=0)
+    rec.rec.flush()
+    assert not path.exists()
+    partial = [p for p in tmp_path.iterdir() if p != path]
+    assert len(partial) == 1 and partial[0].name.startswith(".run.rrd.")
+    rec.close()
+    assert sorted(tmp_path.iterdir()) == [path]
+    rec.close()                                          # idempotent
+    assert R.check_recording(path, [0]) == []
+    with pytest.raises(RuntimeError):
+        rec.log_summary("too late")
+
+
+def test_failed_run_does_not_replace_target(tmp_path):
+    path = tmp_path / "run.rrd"
+    path.write_bytes(b"previous run")
+    rng = np.random.default_rng(3)
+    with pytest.raises(KeyError):
+        with R.RunRecording(path) as rec:
+            rec.log_frame(0, 0.0, **_frame(0, rng))
+            raise KeyError("boom")
+    assert path.read_bytes() == b"previous run"
+    incomplete = tmp_path / "run.incomplete.rrd"
+    assert sorted(tmp_path.iterdir()) == sorted([path, incomplete])
+    assert R.verify_with_cli(incomplete)[0]
+    assert R.read_recording(incomplete)[R.CAMERA] == {0}
+
+
+def test_bad_input_and_bad_files(tmp_path):
+    rng = np.random.default_rng(4)
+    f = _frame(0, rng)
+    with R.RunRecording(tmp_path / "run.rrd") as rec:
+        with pytest.raises(ValueError, match="d_single"):
+            rec.log_frame(0, 0.0, **{**f, "d_single": np.zeros((H, W + 1), np.float32)})
+        with pytest.raises(ValueError, match="T_w_cam"):
+            rec.log_frame(0, 0.0, **{**f, "T_w_cam": np.eye(3)})
+        with pytest.raises(ValueError, match="image"):
+            rec.log_frame(0, 0.0, **{**f, "image": f["image"].astype(np.float32)})
+        with pytest.raises(ValueError, match="reserved"):
+            rec.log_trajectories(_pose(0)[None], name="ground_truth", index=0)
+    assert "no such file" in R.check_recording(tmp_path / "nope.rrd", [0])[0]
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not an rrd file at all")
+    assert R.check_recording(junk, [0])
+    assert not R.verify_with_cli(junk)[0]
+
+
+def test_greyscale_image_and_jpeg(tmp_path):
+    path = tmp_path / "run.rrd"
+    rng = np.random.default_rng(5)
+    with R.RunRecording(path, jpeg_quality=80) as rec:
+        for i in range(2):
+            f = _frame(i, rng)
+            f["image"] = f["image"][..., 0] if i == 0 else f["image"]
+            f.update(depth_error=None, lidar_points=None, abs_rel=None, status="interpolated")
+            rec.log_frame(i, 0.1 * i, **f)
+            rec.log_trajectories(np.stack([_pose(j) for j in range(i + 1)]), index=i)
+    assert R.check_recording(path, range(2)) == []
+    assert R.ABS_REL not in R.read_recording(path)
+    assert R.verify_with_cli(path)[0]
