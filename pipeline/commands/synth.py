@@ -1,0 +1,79 @@
+"""`afmap synth`: generate a synthetic KITTI-layout sequence."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "synth", help="generate a synthetic KITTI-layout sequence",
+        description="Render a procedural street (buildings, parked and moving cars, trees, "
+                    "poles, uneven ground) with KITTI's sensor rig: grey cams 0/1, colour cams "
+                    "2/3, a 64-beam LiDAR, at 10 Hz. Writes DIR/sequences/NAME/ "
+                    "(calib.txt, times.txt, image_0..3, velodyne, plus depth_2/3 and "
+                    "dynamic_2/3 ground truth and synth.json) and DIR/poses/NAME.txt. The same "
+                    "seed and options give byte-identical files; re-running a finished "
+                    "command does nothing; a folder holding another sequence is an error.",
+        epilog="example: afmap synth --seed 0 --frames 100 --size 640x192 --out data/synth")
+    p.add_argument("--out", metavar="DIR",
+                   help="KITTI root to write (DIR/sequences/NAME, DIR/poses/NAME.txt); "
+                        "required unless --print-config")
+    p.add_argument("--name", default="00", help="sequence name (default: 00)")
+    p.add_argument("--config", metavar="YAML",
+                   help="a synth config, e.g. configs/synth_demo.yaml; the options below "
+                        "override its keys")
+    p.add_argument("--seed", type=int, help="world seed (default: 0, or the config's)")
+    p.add_argument("--frames", type=int, help="number of frames at 10 Hz (default: 200)")
+    p.add_argument("--size", metavar="WxH",
+                   help="image size, e.g. 1241x376 (KITTI, the default) or 640x192")
+    p.add_argument("--cameras", metavar="LIST",
+                   help="comma-separated cameras to render, e.g. 2,3 (default: 0,1,2,3)")
+    p.add_argument("--no-lidar", action="store_true", help="do not render the LiDAR")
+    p.add_argument("--moving-cars", type=int, metavar="N", help="cars driving along the road")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the effective config as YAML and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def effective_config(args: argparse.Namespace):
+    """The SynthConfig the arguments ask for (ConfigError naming the bad value otherwise)."""
+    from configs.synth import load_synth_config, make_synth_config, parse_size
+    from pipeline.errors import ConfigError
+
+    overrides: dict = {"seed": args.seed, "frames": args.frames,
+                       "moving_cars": args.moving_cars}
+    if args.size is not None:
+        overrides["width"], overrides["height"] = parse_size(args.size)
+    if args.cameras is not None:
+        try:
+            overrides["cameras"] = [int(c) for c in args.cameras.split(",") if c.strip()]
+        except ValueError:
+            raise ConfigError(f"--cameras {args.cameras!r} does not parse; expected a "
+                              "comma-separated list such as 2,3") from None
+    if args.no_lidar:
+        overrides["lidar"] = False
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if args.config:
+        return load_synth_config(args.config, **overrides)
+    return make_synth_config(overrides, "command line")
+
+
+def run(args: argparse.Namespace) -> int:
+    from configs.synth import synth_config_to_yaml
+
+    cfg = effective_config(args)
+    if args.print_config:
+        sys.stdout.write(synth_config_to_yaml(cfg))
+        return 0
+    if not args.out:
+        from pipeline.errors import ConfigError
+
+        raise ConfigError("--out DIR is required: the KITTI root to write the sequence into")
+    from pipeline.synth import generate_sequence
+
+    seq = generate_sequence(cfg, args.out, args.name, progress=not args.quiet)
+    print(f"wrote {seq.path} ({len(seq)} frames, cameras {list(seq.cameras)}, "
+          f"lidar {'yes' if seq.has_lidar else 'no'}) and {seq.poses_path}")
+    return 0
