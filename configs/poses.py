@@ -1,0 +1,153 @@
+"""Typed options of the pose sources (slam_adapters), with the defaults in code.
+
+Each source has one model; unknown keys are errors (extra="forbid") so a typo in
+a YAML file or a keyword argument never passes silently. Pixel thresholds are
+for full KITTI resolution (about 1241 x 376).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Options(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class OrbFeatureConfig(_Options):
+    """ORB detection: how many features, on which pyramid, spread over which grid."""
+
+    n_features: int = Field(1500, ge=50, description="features kept per image")
+    scale_factor: float = Field(1.2, gt=1.0, le=2.0, description="pyramid scale step")
+    n_levels: int = Field(4, ge=1, le=12, description="pyramid levels")
+    fast_threshold: int = Field(12, ge=1, le=100, description="FAST corner threshold")
+    edge_threshold: int = Field(19, ge=7, le=63, description="border and patch size (px)")
+    grid_cell_px: int = Field(40, ge=8, description="cell size of the spreading grid (px)")
+
+
+class TrackingConfig(_Options):
+    """Frame-to-keyframe tracking shared by the stereo and monocular sources."""
+
+    relocalise_radius_px: float = Field(120.0, gt=0, description="ORB search window around "
+                                        "each landmark's predicted projection when following "
+                                        "it with Lucas-Kanade failed")
+    max_hamming: int = Field(64, ge=1, le=256, description="largest descriptor distance of a match")
+    ratio: float = Field(0.9, gt=0, le=1.0, description="best / second-best distance ratio test")
+    klt_window_px: int = Field(11, ge=5, description="Lucas-Kanade window (px)")
+    pnp_reprojection_px: float = Field(1.5, gt=0, description="RANSAC inlier threshold (px)")
+    pnp_iterations: int = Field(200, ge=10)
+    min_inliers: int = Field(30, ge=6, description="fewer PnP inliers than this is a tracking loss")
+    max_step_m: float = Field(5.0, gt=0, description="stereo: a frame-to-frame step longer than "
+                              "this is a tracking loss (50 m/s at 10 Hz); monocular maps have no "
+                              "metres and use 5 x the recent median step instead")
+    stationary_px: float = Field(0.35, ge=0, description="median image motion below which the "
+                                 "camera is taken as standing still and the pose is held")
+    keyframe_min_inliers: int = Field(150, ge=10, description="fewer tracked landmarks than this "
+                                      "makes the frame a keyframe")
+    keyframe_inlier_ratio: float = Field(0.5, gt=0, le=1.0, description="tracked share of the "
+                                         "keyframe's landmarks below which a new keyframe is made")
+    max_lost_predict: int = Field(5, ge=0, description="lost frames predicted with the constant "
+                                  "velocity model before the pose is held")
+
+
+class StereoOrbConfig(_Options):
+    """`orb-stereo` (the paper's ORB2): metric stereo visual odometry on cams 0 and 1."""
+
+    seed: int = Field(0, ge=0, description="seed of OpenCV's RANSAC sampling (same seed, same "
+                      "trajectory)")
+    cameras: tuple[int, int] = Field((0, 1), description="(left, right) cameras of the stereo "
+                                     "pair: (0, 1) grey, (2, 3) colour (converted to grey)")
+    features: OrbFeatureConfig = OrbFeatureConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    row_tolerance_px: float = Field(1.5, gt=0, description="stereo match: largest row difference")
+    stereo_max_hamming: int = Field(80, ge=1, le=256, description="stereo match: largest "
+                                    "descriptor distance (the SAD refinement checks it again)")
+    stereo_ratio: float = Field(0.95, gt=0, le=1.0, description="stereo match: ratio test")
+    min_depth_m: float = Field(1.0, gt=0)
+    max_depth_m: float = Field(60.0, gt=0, description="farther stereo points are not landmarks")
+    keyframe_max_translation_m: float = Field(6.0, gt=0, description="travel since the keyframe "
+                                              "that forces a new keyframe")
+    keyframe_max_rotation_deg: float = Field(10.0, gt=0)
+
+
+class MonoOrbConfig(_Options):
+    """`orb-mono` (the paper's ORB1): monocular visual odometry on cam 0.
+
+    scale_policy: 'ground-height' scales the map so that the camera stands
+    `camera_height_m` above the road, measured on the road patch ahead between
+    keyframes (no ground truth needed); 'sim3-to-gt' aligns the whole trajectory to the
+    ground truth with Sim(3) (evaluation only: it needs ground truth and the full
+    sequence before it can emit a pose); 'none' keeps the map's own unit (the
+    first baseline).
+    """
+
+    seed: int = Field(0, ge=0, description="seed of OpenCV's RANSAC sampling (same seed, same "
+                      "trajectory)")
+    camera: int = Field(0, ge=0, le=3, description="the camera: 0 (grey) or 2 (colour, converted "
+                        "to grey); poses still come out as T_w_cam0")
+    features: OrbFeatureConfig = OrbFeatureConfig(n_features=1500)
+    tracking: TrackingConfig = TrackingConfig()
+    scale_policy: Literal["ground-height", "sim3-to-gt", "none"] = "ground-height"
+    camera_height_m: float = Field(1.65, gt=0, description="KITTI's cam0 height above the road")
+    init_min_parallax_px: float = Field(12.0, gt=0, description="median image motion needed "
+                                        "before the two-view initialisation")
+    init_min_points: int = Field(100, ge=20, description="triangulated points needed to initialise")
+    essential_threshold_px: float = Field(1.0, gt=0, description="RANSAC threshold of the "
+                                          "essential matrix")
+    min_triangulation_deg: float = Field(1.0, gt=0, description="smallest ray angle of a new "
+                                         "landmark")
+    keyframe_parallax_px: float = Field(40.0, gt=0, description="median image motion since the "
+                                        "keyframe that makes a new keyframe")
+    ground_roi: tuple[float, float, float, float] = Field(
+        (0.3, 0.72, 0.4, 0.23), description="road patch ahead (left, top, width, height) as "
+        "fractions of the image, where the camera height is measured")
+    ground_min_score: float = Field(0.5, gt=0, lt=1, description="correlation the aligned road "
+                                    "patch needs for a height measurement to count")
+    ground_window: int = Field(7, ge=1, description="keyframes in the running median of the "
+                               "ground-height scale")
+    bundle_adjustment: bool = Field(True, description="windowed bundle adjustment at each "
+                                    "keyframe (holds the scale and rotation drift down)")
+    ba_window: int = Field(5, ge=3, description="keyframes in the bundle adjustment window")
+    ba_iterations: int = Field(4, ge=1)
+    ba_max_points: int = Field(600, ge=20, description="landmarks in the adjustment, the most "
+                               "often seen first")
+    ba_outlier_px: float = Field(3.0, gt=0, description="observations off by more after the "
+                                 "adjustment are dropped")
+
+
+class KissIcpSourceConfig(_Options):
+    """`kiss-icp`: LiDAR odometry on the velodyne scans (the kiss-icp library's own options)."""
+
+    max_range_m: float = Field(100.0, gt=0)
+    min_range_m: float = Field(0.0, ge=0)
+    voxel_size_m: float | None = Field(None, gt=0, description="default: max_range / 100")
+    deskew: bool = Field(False, description="motion-compensate each scan (needs scans taken "
+                         "over a sweep; the synthetic scans are instantaneous)")
+    kitti_scan_correction: bool = Field(False, description="kiss-icp's vertical-angle correction "
+                                        "of the real KITTI HDL-64 scans")
+    max_threads: int = Field(0, ge=0, description="0: all cores")
+    min_points: int = Field(100, ge=1, description="a scan with fewer points is a tracking loss")
+
+
+class FileSourceConfig(_Options):
+    """`file:PATH`: a trajectory written by another system (KITTI or TUM format)."""
+
+    path: Path
+    metric: bool | None = Field(None, description="False for monocular trajectories (scored "
+                                "with Sim(3)); default: the status file's header, else True")
+    max_time_offset_s: float | None = Field(None, gt=0, description="largest gap between a TUM "
+                                            "timestamp and its frame's time; default half the "
+                                            "median frame interval")
+
+
+def load_yaml(path: str | Path, model: type[BaseModel]) -> BaseModel:
+    """A config model from a YAML file (an empty file gives the defaults)."""
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    return model.model_validate(data)
+
+
+def dump_yaml(cfg: BaseModel) -> str:
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

@@ -1,0 +1,24 @@
+"""`gt`: the sequence's own ground-truth poses (`<root>/poses/NN.txt`)."""
+from __future__ import annotations
+
+from typing import Iterator
+
+from pipeline.errors import DataError
+from pipeline.kitti import KittiSequence
+from slam_adapters.base import PoseEstimate, PoseSource
+from slam_adapters.trajectory import PoseStatus
+
+
+class GroundTruthSource(PoseSource):
+    name = "gt"
+    metric = True
+
+    def check(self, seq: KittiSequence) -> None:
+        if seq.gt_poses is None:
+            raise DataError(f"pose source 'gt' needs ground truth but sequence {seq.name} has "
+                            f"none; expected {seq.root}/poses/{seq.name}.txt (KITTI has ground "
+                            "truth for sequences 00-10 only)", seq.root / "poses")
+
+    def _stream(self, seq: KittiSequence) -> Iterator[PoseEstimate]:
+        for i in range(len(seq)):
+            yield PoseEstimate(i, float(seq.times[i]), seq.gt_poses[i].copy(), PoseStatus.TRACKED)

@@ -1,0 +1,81 @@
+"""`kiss-icp`: LiDAR odometry on the velodyne scans with the kiss-icp library.
+
+kiss-icp estimates `T_velo0_velo_i` (the first scan's frame is its world); with
+`Tr = T_cam0_velo` the camera trajectory is
+`T_w_cam0_i = Tr @ T_velo0_velo_i @ inv(Tr)`, so cam0 of frame 0 is the world as
+everywhere else. The library's own KITTI pipeline is not used (it crashes on
+numpy >= 2.4 when writing results); only its `KissICP` object.
+"""
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from configs.poses import KissIcpSourceConfig
+from pipeline.errors import DataError
+from pipeline.kitti import KittiSequence
+from slam_adapters.base import PoseEstimate, PoseSource
+from slam_adapters.rotations import invert
+from slam_adapters.trajectory import PoseStatus
+
+
+class KissIcpSource(PoseSource):
+    name = "kiss-icp"
+    metric = True
+
+    def __init__(self, cfg: KissIcpSourceConfig):
+        self.cfg = cfg
+        self._info: dict = {}
+
+    def check(self, seq: KittiSequence) -> None:
+        if not (seq.path / "velodyne").is_dir():
+            raise DataError(f"pose source 'kiss-icp' needs LiDAR scans but sequence {seq.name} has "
+                            f"no velodyne/ folder (expected {seq.path}/velodyne/NNNNNN.bin, one "
+                            "N x 4 float32 scan per frame)", seq.path / "velodyne")
+        if not seq.calib.has_lidar:
+            raise DataError(f"pose source 'kiss-icp' needs the LiDAR-to-camera extrinsic but "
+                            f"{seq.calib.path} has no 'Tr:' line (T_cam0_velo, 12 numbers)",
+                            seq.calib.path)
+
+    def _kiss_config(self):
+        from kiss_icp.config import KISSConfig
+
+        c = self.cfg
+        cfg = KISSConfig()
+        cfg.data.max_range = c.max_range_m
+        cfg.data.min_range = c.min_range_m
+        cfg.data.deskew = c.deskew
+        cfg.mapping.voxel_size = c.voxel_size_m or c.max_range_m / 100.0
+        cfg.registration.max_num_threads = c.max_threads
+        return cfg
+
+    def _stream(self, seq: KittiSequence) -> Iterator[PoseEstimate]:
+        from kiss_icp.kiss_icp import KissICP
+        from kiss_icp.pybind import kiss_icp_pybind
+
+        odometry = KissICP(self._kiss_config())
+        Tr = seq.calib.T_cam0_velo
+        Tr_inv = invert(Tr)
+        lost = 0
+        no_stamps = np.zeros(0)
+        for i in range(len(seq)):
+            points = seq.scan(i)[:, :3].astype(np.float64)
+            status = PoseStatus.TRACKED
+            if len(points) < self.cfg.min_points:
+                # Too few returns to register: predict with kiss-icp's own constant velocity
+                # and leave its map untouched.
+                T_velo = odometry.last_pose @ odometry.last_delta
+                odometry.last_pose = T_velo
+                status = PoseStatus.LOST
+                lost += 1
+            else:
+                if self.cfg.kitti_scan_correction:
+                    points = np.asarray(kiss_icp_pybind._correct_kitti_scan(
+                        kiss_icp_pybind._Vector3dVector(points)))
+                odometry.register_frame(points, no_stamps)
+                T_velo = odometry.last_pose
+                if lost:
+                    status = PoseStatus.RECOVERED
+                    lost = 0
+            yield PoseEstimate(i, float(seq.times[i]), Tr @ T_velo @ Tr_inv, status)
