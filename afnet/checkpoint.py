@@ -1,0 +1,201 @@
+"""Checkpoints: the released AFNet KITTI weights, and our own.
+
+`load_official_checkpoint(path)` imports the authors' ``model_kitti.pth``
+(a plain state dict of their ``networks.MVS2D``) into our `AFNet`. Our module
+tree is organised differently (one `DepthBranch` class for both branches, no
+``_2`` copies), so keys are translated by `official_key`, a fixed list of
+prefix rules. Every released tensor is either mapped onto one of ours or named
+in `UNUSED_OFFICIAL_TENSORS` with the reason the forward pass does not need it;
+anything else, any tensor of ours the file lacks, and any shape disagreement
+raise `CheckpointError` naming the tensor.
+
+`save_checkpoint` / `load_checkpoint` write and read our own format: a dict
+with the config as a plain dict and the state dict in our key layout. Files are
+read with ``torch.load(weights_only=True)``: tensors and plain containers only,
+never pickled code.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import torch
+
+from configs.model import ModelConfig
+from pipeline.errors import CheckpointError
+
+from .model import AFNet
+
+FORMAT = "afmap-afnet"
+FORMAT_VERSION = 1
+
+#: Released tensors the forward pass does not use: (key prefix, why).
+UNUSED_OFFICIAL_TENSORS: tuple[tuple[str, str], ...] = (
+    ("base_model.", "the same ConvNeXt module as feature.base_model.*, saved a second time under the "
+                    "MVS2D attribute that holds it; must equal its feature.base_model.* twin"),
+    ("feature.base_model.norm.", "ConvNeXt classification LayerNorm, never called by forward_features"),
+    ("feature.base_model.head.", "ConvNeXt ImageNet classifier (1000 classes), never called"),
+    ("conv_up_2.", "second learned upsampler, defined but unused: the release upsamples both branches with conv_up"),
+    ("conv_up_3.", "third learned upsampler (99 input channels), defined but unused in the released forward"),
+)
+
+_BRANCHES = {
+    "multi_branch": {"decoder": "temp", "exchange": "feature_residual_mvs", "head": "conv_out_1",
+                     "regressor": "depth_regressor"},
+    "single_branch": {"decoder": "temp_2", "exchange": "feature_residual_mono", "head": "conv_out_2",
+                      "regressor": "depth_regressor_2"},
+}
+_PREFIXES = (
+    ("backbone.", "feature.base_model."),
+    ("matching.", "feature."),
+    ("cost_volume.reduce.", "cost_downsample."),
+    ("cost_pyramid.", "cost_multiscale."),
+    ("upsampler.layers.", "conv_up."),
+)
+
+
+def official_key(key: str) -> str | None:
+    """Released-checkpoint name of one of our state-dict keys (None: ours only, e.g. the AF module)."""
+    if key == "depth_anchors":
+        return "depth_expectation_anchor"
+    for ours, theirs in _PREFIXES:
+        if key.startswith(ours):
+            return theirs + key[len(ours):]
+    m = re.match(r"^(multi_branch|single_branch)\.(\w+)\.(.*)$", key)
+    if not m:
+        return None
+    names, part, rest = _BRANCHES[m.group(1)], m.group(2), m.group(3)
+    if part == "decoder":
+        # Our stage k is the release's decoder pair (2k: reduce, 2k+1: fuse with its 1x1 'conv_1').
+        s = re.match(r"^stages\.(\d+)\.(reduce|fuse)\.(conv|project)\.(.*)$", rest)
+        k, which, conv, leaf = int(s.group(1)), s.group(2), s.group(3), s.group(4)
+        index = 2 * k + (which == "fuse")
+        return f"{names['decoder']}.{index}.{'conv' if conv == 'conv' else 'conv_1'}.conv.{leaf}"
+    if part == "head":
+        rest = re.sub(r"^down\.(\d+)\.", r"conv_\1.", rest)
+        rest = re.sub(r"^up\.(\d+)\.", r"deconv_\1.", rest)
+        return f"{names['head']}.{rest}"
+    if part == "regressor":
+        return f"{names['regressor']}.{rest.removeprefix('layers.')}"
+    return f"{names[part]}.{rest}"
+
+
+def unused_reason(official: str) -> str | None:
+    """Why a released tensor is not used (None if it is used)."""
+    for prefix, reason in UNUSED_OFFICIAL_TENSORS:
+        if official.startswith(prefix):
+            return reason
+    return None
+
+
+def _read(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # unpickling refused or file corrupt
+        raise CheckpointError(f"{path}: cannot read as a weights-only torch checkpoint: {exc}") from exc
+
+
+def _check_and_load(model: AFNet, state: dict[str, torch.Tensor], source: str) -> None:
+    """Strict load: every model tensor present with its shape, nothing unknown left over."""
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state]
+    if missing:
+        raise CheckpointError(f"{source}: missing {len(missing)} tensor(s), first {missing[0]!r}"
+                              + (f" (also {missing[1:4]})" if len(missing) > 1 else ""))
+    extra = [k for k in state if k not in expected]
+    if extra:
+        raise CheckpointError(f"{source}: unexpected tensor(s) the model does not have, first {extra[0]!r}"
+                              + (f" (also {extra[1:4]})" if len(extra) > 1 else ""))
+    for k, v in expected.items():
+        if not isinstance(state[k], torch.Tensor):
+            raise CheckpointError(f"{source}: entry {k!r} is a {type(state[k]).__name__}, not a tensor")
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise CheckpointError(f"{source}: tensor {k!r} has shape {tuple(state[k].shape)}, "
+                                  f"the model expects {tuple(v.shape)}")
+    model.load_state_dict(state, strict=True)
+
+
+def official_state_to_ours(official: dict[str, torch.Tensor], model: AFNet, source: str = "checkpoint") -> dict:
+    """Translate a released state dict to our key layout for ``model``; raises CheckpointError."""
+    if official and all(k.startswith("module.") for k in official):  # saved from DistributedDataParallel
+        official = {k[len("module."):]: v for k, v in official.items()}
+    ours_of = {}
+    for key in model.state_dict():
+        theirs = official_key(key)
+        if theirs is not None:
+            ours_of[theirs] = key
+    state: dict[str, torch.Tensor] = {}
+    for theirs, tensor in official.items():
+        if theirs in ours_of:
+            state[ours_of[theirs]] = tensor
+        elif unused_reason(theirs) is None:
+            raise CheckpointError(f"{source}: tensor {theirs!r} is neither used by our AFNet nor listed "
+                                  f"as unused (not the released AFNet KITTI layout?)")
+    for theirs, tensor in official.items():
+        if theirs.startswith("base_model."):
+            twin = official.get("feature." + theirs)
+            if twin is None or twin.shape != tensor.shape or not torch.equal(twin, tensor):
+                raise CheckpointError(f"{source}: tensor {theirs!r} should duplicate 'feature.{theirs}' "
+                                      f"(one shared module saved twice) but differs from it")
+    missing = [theirs for theirs, ours in ours_of.items() if theirs not in official]
+    if missing:
+        raise CheckpointError(f"{source}: released tensor {missing[0]!r} missing from the checkpoint"
+                              + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+    # Our fusion module (AF) has no released counterpart: keep its initialisation.
+    for key, value in model.state_dict().items():
+        if official_key(key) is None:
+            state[key] = value
+    return state
+
+
+def load_official_checkpoint(path: str | Path, config: ModelConfig | None = None,
+                             fusion: str = "rule") -> AFNet:
+    """Import the released AFNet KITTI checkpoint -> AFNet in eval mode.
+
+    config: the architecture (default: the released one, ModelConfig() with
+    ``fusion``). The release has no AF module, so the default fusion is the
+    parameter-free "rule"; with fusion "af" the AF module keeps its fresh
+    initialisation (to be trained on top of the released branches).
+    """
+    if config is None:
+        config = ModelConfig(fusion=fusion)
+    model = AFNet(config)
+    official = _read(path)
+    if not isinstance(official, dict):
+        raise CheckpointError(f"{path}: expected a state dict, got {type(official).__name__}")
+    if "state_dict" in official and isinstance(official["state_dict"], dict):
+        official = official["state_dict"]
+    _check_and_load(model, official_state_to_ours(official, model, str(path)), str(path))
+    return model.eval()
+
+
+def save_checkpoint(model: AFNet, path: str | Path, extra: dict | None = None) -> None:
+    """Write our checkpoint: {format, version, config (plain dict), state_dict, extra}."""
+    payload = {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "config": model.config.model_dump(mode="json"),
+        "state_dict": model.state_dict(),
+        "extra": extra or {},
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(payload, path)
+
+
+def load_checkpoint(path: str | Path) -> tuple[AFNet, dict]:
+    """Read a checkpoint written by `save_checkpoint` -> (AFNet in eval mode, extra)."""
+    payload = _read(path)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an afmap AFNet checkpoint (no format {FORMAT!r}); "
+                              f"for the released weights use load_official_checkpoint")
+    if payload.get("version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format version {payload.get('version')}, "
+                              f"this code reads version {FORMAT_VERSION}")
+    config = ModelConfig.from_dict(payload["config"], source=f"{path} (stored config)")
+    model = AFNet(config)
+    _check_and_load(model, payload["state_dict"], str(path))
+    return model.eval(), payload.get("extra", {})

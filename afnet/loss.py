@@ -1,0 +1,74 @@
+"""The paper's training loss (Sec. 3.4): depth L1 on three depths plus a confidence loss.
+
+L_d = mean_valid |d_s - d*| + mean_valid |d_m - d*| + mean_valid |d_fuse - d*|
+      (each term the mean over pixels with ground truth, as the release's
+      trainer computes its two L1 terms)
+L_c = mean_{Omega_s} |M_s - (1 - |d_s - d*| / d*)| + mean_{Omega_m} |M_m - (1 - |d_m - d*| / d*)|
+      with Omega_b = {valid pixels with |d_b - d*| < d*}
+L   = L_d + L_c
+
+The confidence maps supervised are the heads' raw (unclipped) confidence
+channels, and the target 1 - relative error is detached: the confidence learns
+to predict the error, it does not pull the depth. The released trainer has the
+two depth terms only; the fused term and L_c follow the paper.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .model import DepthResult
+from .validation import InputShapeError
+
+
+@dataclass
+class LossTerms:
+    """Scalar tensors: total = depth_single + depth_multi + fused_weight * depth_fuse + conf_single + conf_multi."""
+
+    total: torch.Tensor
+    depth_single: torch.Tensor
+    depth_multi: torch.Tensor
+    depth_fuse: torch.Tensor
+    conf_single: torch.Tensor
+    conf_multi: torch.Tensor
+
+    def as_floats(self) -> dict[str, float]:
+        return {k: float(v.detach()) for k, v in self.__dict__.items()}
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    # An empty mask gives 0 (with a gradient path), not NaN.
+    return (x * mask).sum() / mask.sum().clamp(min=1)
+
+
+def confidence_target(depth: torch.Tensor, depth_gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(target 1 - |d - d*| / d*, mask Omega = |d - d*| < d* and d* > 0), detached; shapes as inputs."""
+    depth = depth.detach()
+    err = (depth - depth_gt).abs()
+    valid = depth_gt > 0
+    rel = err / torch.where(valid, depth_gt, torch.ones_like(depth_gt))
+    return 1 - rel, valid & (err < depth_gt)
+
+
+def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0) -> LossTerms:
+    """The paper's loss for one batch.
+
+    result: the model output; depth_gt (B, 1, H, W) metres, 0 (or negative /
+    non-finite) where there is no ground truth. fused_weight: weight of the d_fuse
+    L1 term (use 0 with fusion "none", where d_fuse is d_multi).
+    """
+    if depth_gt.shape != result.d_multi.shape:
+        raise InputShapeError(f"depth_gt has shape {tuple(depth_gt.shape)}, the prediction "
+                              f"{tuple(result.d_multi.shape)}: give ground truth at input resolution")
+    depth_gt = torch.nan_to_num(depth_gt, nan=0.0, posinf=0.0, neginf=0.0)
+    valid = (depth_gt > 0).float()
+    l1 = {name: _masked_mean((getattr(result, name) - depth_gt).abs(), valid)
+          for name in ("d_single", "d_multi", "d_fuse")}
+    conf = {}
+    for branch in ("single", "multi"):
+        target, omega = confidence_target(getattr(result, f"d_{branch}"), depth_gt)
+        raw = getattr(result, f"conf_{branch}_raw")
+        conf[branch] = _masked_mean((raw - target).abs(), omega.float())
+    total = l1["d_single"] + l1["d_multi"] + fused_weight * l1["d_fuse"] + conf["single"] + conf["multi"]
+    return LossTerms(total, l1["d_single"], l1["d_multi"], l1["d_fuse"], conf["single"], conf["multi"])

@@ -1,0 +1,174 @@
+"""The AFNet network: single-view and multi-view depth with adaptive fusion.
+
+Data flow of `AFNet.forward` (B samples, N views with the reference first,
+H x W input, h x w = H/4 x W/4):
+
+    images (B, N, 3, H, W) --backbone--> pyramid (B N, C_l, H/2^(l+1), W/2^(l+1)), l = 1..4
+                           --MatchingFeatures--> matching (B N, 32, h, w)         [per frame]
+    ref + source matching, T_src_ref, K/4 --CostVolume--> cost (B, D, h, w)
+    [matching_ref, cost] --CostPyramid--> 4 scales --multi decoder--> (B, 64, h, w)
+    reference pyramid --single decoder--> (B, 64, h, w)
+    both + pyramid[0] --residual exchange--> each branch += Conv(concat)
+    UNet head -> 256 depth features + 1 confidence; soft-argmax over 512 anchors
+    DepthUpsampler (shared by both branches) -> (B, 1, H, W) depths
+    fusion (AF | rule | none) -> d_fuse, M_warp
+
+Everything up to `matching` depends on one frame only (`AFNet.encode`);
+`AFNet.forward_with_features` takes those per-view features so that a
+sequence computes them once per frame (`afnet.sequence`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from configs.model import ModelConfig
+
+from .backbones import build_backbone
+from .cost_volume import CostVolume, log_depth_bins
+from .decoder import CostPyramid, DepthBranch, DepthUpsampler
+from .features import FrameFeatures, MatchingFeatures
+from .fusion import FusionInputs, build_fusion
+from .geometry import relative_poses, scale_intrinsics, warp_images
+from .validation import InputShapeError, check_extrinsics, check_images, check_intrinsics
+
+
+@dataclass
+class DepthResult:
+    """Depth of the reference view, each field (B, 1, H, W) float32 at input resolution.
+
+    d_fuse, d_single, d_multi: metres. M_single, M_multi, M_warp: confidences in
+    [0, 1] (M_single / M_multi are the heads' confidence channels clipped to
+    [0, 1], the range the paper's confidence loss trains them to).
+    conf_single_raw, conf_multi_raw: the unclipped confidence channels (what the
+    release calls log_conf_pred_2 / log_conf_pred, and what the loss supervises).
+    """
+
+    d_fuse: torch.Tensor
+    d_single: torch.Tensor
+    d_multi: torch.Tensor
+    M_single: torch.Tensor
+    M_multi: torch.Tensor
+    M_warp: torch.Tensor
+    conf_single_raw: torch.Tensor
+    conf_multi_raw: torch.Tensor
+
+    def map(self, fn) -> "DepthResult":
+        """A DepthResult with ``fn`` applied to every tensor (e.g. ``lambda t: t[0:1].cpu()``)."""
+        return DepthResult(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+
+
+def normalize_image(image, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225)) -> torch.Tensor:
+    """uint8 image -> (3, H, W) float32 normalised as the release does.
+
+    image: (H, W) or (H, W, 1) grey (replicated to 3 channels) or (H, W, 3) RGB,
+    numpy array or tensor, values 0..255. Output: (x / 255 - mean) / std per channel.
+    """
+    arr = image.numpy() if isinstance(image, torch.Tensor) else np.asarray(image)
+    if arr.dtype != np.uint8:
+        raise InputShapeError(f"normalize_image expects uint8 values 0..255, got dtype {arr.dtype}")
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim == 2:
+        arr = np.repeat(arr[:, :, None], 3, axis=2)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise InputShapeError(f"normalize_image expects (H, W) grey or (H, W, 3) RGB, got shape {arr.shape}")
+    x = torch.from_numpy(np.ascontiguousarray(arr)).permute(2, 0, 1).float().div_(255.0)
+    mean_t = torch.tensor(mean, dtype=torch.float32).view(3, 1, 1)
+    std_t = torch.tensor(std, dtype=torch.float32).view(3, 1, 1)
+    return (x - mean_t) / std_t
+
+
+class AFNet(nn.Module):
+    """AFNet (Cheng et al., CVPR 2024) built from a `ModelConfig`.
+
+    forward(images, K, extrinsics) -> DepthResult
+        images      (B, N, 3, H, W) float32, normalised (`normalize_image`), reference first;
+                    H, W multiples of 32
+        K           (B, 4, 4) intrinsics at input resolution (pixels)
+        extrinsics  (B, N, 4, 4) world-to-camera (E = inv(T_w_cam)), same view order
+    """
+
+    def __init__(self, config: ModelConfig | None = None):
+        super().__init__()
+        self.config = config = config or ModelConfig()
+        self.backbone = build_backbone(config.backbone)
+        channels = tuple(self.backbone.channels)
+        self.matching = MatchingFeatures(channels, config.matching_channels)
+        self.cost_volume = CostVolume(config.matching_channels, config.cost_reduce_channels,
+                                      config.min_depth, config.max_depth, config.num_depth_bins)
+        self.cost_pyramid = CostPyramid(config.matching_channels + config.num_depth_bins, channels)
+
+        def branch() -> DepthBranch:
+            return DepthBranch(channels, config.decoder_channels, config.exchange_channels, config.head_channels,
+                               config.depth_feature_channels, config.num_anchors)
+
+        self.multi_branch = branch()
+        self.single_branch = branch()
+        self.upsampler = DepthUpsampler(config.depth_feature_channels, config.upsample_channels)
+        self.fusion = build_fusion(config)
+        self.register_buffer("depth_anchors", log_depth_bins(config.min_depth, config.max_depth, config.num_anchors))
+
+    # ---- per-frame part ------------------------------------------------------
+    def encode(self, images: torch.Tensor) -> FrameFeatures:
+        """images (M, 3, H, W) normalised -> FrameFeatures of those M frames."""
+        pyramid = self.backbone(images)
+        return FrameFeatures(self.matching(pyramid), tuple(pyramid))
+
+    # ---- full forward --------------------------------------------------------
+    def forward(self, images: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor) -> DepthResult:
+        self.check_inputs(images, K, extrinsics)
+        B, N = images.shape[:2]
+        if self.training:
+            # The release encodes each view in its own call when training, so
+            # BatchNorm statistics are per view.
+            views = [self.encode(images[:, n]) for n in range(N)]
+        else:
+            feats = self.encode(images.flatten(0, 1))
+            views = [feats.select(torch.arange(n, B * N, N, device=images.device)) for n in range(N)]
+        return self._decode(images, K, extrinsics, views)
+
+    def forward_with_features(self, images: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor,
+                              views: list[FrameFeatures]) -> DepthResult:
+        """forward() with precomputed per-view features: views[n] = encode(images[:, n]) (batch B)."""
+        self.check_inputs(images, K, extrinsics)
+        if len(views) != images.shape[1]:
+            raise InputShapeError(f"got features of {len(views)} views for {images.shape[1]} images")
+        return self._decode(images, K, extrinsics, views)
+
+    def check_inputs(self, images: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor) -> None:
+        """Raise InputShapeError / PoseError when inputs do not fit (see afnet.validation)."""
+        num_views = self.config.num_views if self.config.fusion == "af" else None
+        check_images(images, self.config.size_multiple, num_views)
+        B, N = images.shape[:2]
+        check_intrinsics(K, B)
+        check_extrinsics(extrinsics, B, N)
+
+    def _decode(self, images, K, extrinsics, views: list[FrameFeatures]) -> DepthResult:
+        ref = views[0]
+        T_src_ref = relative_poses(extrinsics)
+        sources = torch.stack([v.matching for v in views[1:]], 1)
+        cost = self.cost_volume(ref.matching, sources, T_src_ref, scale_intrinsics(K, 4))
+        cost_feats = self.cost_pyramid(torch.cat((ref.matching, cost), 1))
+
+        f_multi = self.multi_branch.decoder(cost_feats)
+        f_single = self.single_branch.decoder(list(ref.pyramid))
+        joint = torch.cat((f_multi, f_single, ref.pyramid[0]), 1)
+        f_multi = f_multi + self.multi_branch.exchange(joint)
+        f_single = f_single + self.single_branch.exchange(joint)
+
+        d_multi_q, conf_multi_q, feat_multi = self.multi_branch.predict(f_multi, self.depth_anchors)
+        d_single_q, conf_single_q, feat_single = self.single_branch.predict(f_single, self.depth_anchors)
+        d_multi = self.upsampler(d_multi_q, feat_multi)
+        d_single = self.upsampler(d_single_q, feat_single)
+        conf_multi = F.interpolate(conf_multi_q, scale_factor=4, mode="nearest")
+        conf_single = F.interpolate(conf_single_q, scale_factor=4, mode="nearest")
+        M_multi, M_single = conf_multi.clamp(0, 1), conf_single.clamp(0, 1)
+
+        warped, valid = warp_images(images[:, 1:], d_multi.detach(), scale_intrinsics(K, 1), T_src_ref)
+        d_fuse, M_warp = self.fusion(FusionInputs(images[:, 0], warped, valid, d_single, d_multi, M_single, M_multi))
+        return DepthResult(d_fuse, d_single, d_multi, M_single, M_multi, M_warp, conf_single, conf_multi)

@@ -1,0 +1,123 @@
+"""Depth for every frame of a sequence, each frame's features computed once.
+
+Frame t is the reference of its window and a source of its neighbours'
+windows. The per-frame part of the network (backbone + matching feature,
+`AFNet.encode`) depends on one image only, so `SequenceDepthEstimator` runs
+it once per frame and keeps the last few frames' features in a small cache:
+one backbone pass per frame instead of one per frame and window (three with
+n = 3 views). Outputs equal those of `run_per_window`, which encodes every
+window from scratch.
+
+Windows (DESIGN.md): reference t with sources t-1 and t+1; at the ends of a
+sequence the nearest frames on one side (t = 0: 1, 2; t = last: last-2, last-1).
+With more sources, the nearest frames, nearer first, ties to the earlier frame.
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from typing import Iterable, Iterator
+
+import torch
+
+from pipeline.errors import AfmapError
+
+from .features import FrameFeatures
+from .model import AFNet, DepthResult
+
+
+def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]:
+    """Source frame indices (ascending) of reference ``t`` in a sequence of ``num_frames``.
+
+    num_frames may be math.inf (a stream whose end is not known yet).
+    """
+    if num_frames < num_sources + 1:
+        raise AfmapError(f"a sequence of {num_frames} frames is too short for windows of "
+                         f"{num_sources + 1} frames (reference + {num_sources} sources)")
+    if not 0 <= t < num_frames:
+        raise AfmapError(f"reference frame {t} outside the sequence 0..{num_frames - 1}")
+    chosen: list[int] = []
+    d = 1
+    while len(chosen) < num_sources:
+        for j in (t - d, t + d):
+            if 0 <= j < num_frames and len(chosen) < num_sources:
+                chosen.append(j)
+        d += 1
+    return sorted(chosen)
+
+
+class SequenceDepthEstimator:
+    """Streams depth over a sequence with per-frame feature reuse.
+
+    model: an AFNet (put in eval mode here); K (4, 4) intrinsics at input
+    resolution, the same for every frame. `run(frames)` takes an iterable of
+    (image (3, H, W) normalised, extrinsics (4, 4) world-to-camera) and yields
+    (t, DepthResult with batch 1) in frame order. Memory stays bounded: only the
+    frames a pending window can still use are cached.
+    """
+
+    def __init__(self, model: AFNet, K: torch.Tensor, num_sources: int | None = None):
+        self.model = model.eval()
+        self.num_sources = num_sources if num_sources is not None else model.config.num_views - 1
+        self.device = next(model.parameters()).device
+        self.K = torch.as_tensor(K, dtype=torch.float32, device=self.device).reshape(1, 4, 4)
+        #: Frames encoded by the last run, and the most frames it held in its cache at once.
+        self.encode_calls = 0
+        self.peak_cached = 0
+
+    def _encode(self, image: torch.Tensor) -> FrameFeatures:
+        self.encode_calls += 1
+        return self.model.encode(image[None])
+
+    def _infer(self, t: int, sources: list[int], cache: OrderedDict) -> DepthResult:
+        order = [t] + sources
+        images = torch.stack([cache[j][0] for j in order])[None]
+        extrinsics = torch.stack([cache[j][1] for j in order])[None]
+        views = [cache[j][2] for j in order]
+        return self.model.forward_with_features(images, self.K, extrinsics, views)
+
+    @torch.inference_mode()
+    def run(self, frames: Iterable) -> Iterator[tuple[int, DepthResult]]:
+        cache: OrderedDict[int, tuple] = OrderedDict()
+        self.encode_calls = self.peak_cached = 0
+        next_ref = 0
+        n = 0
+        for image, extrinsic in frames:
+            image = torch.as_tensor(image, dtype=torch.float32, device=self.device)
+            extrinsic = torch.as_tensor(extrinsic, dtype=torch.float64, device=self.device)
+            cache[n] = (image, extrinsic, self._encode(image))
+            self.peak_cached = max(self.peak_cached, len(cache))
+            n += 1
+            while n >= self.num_sources + 1:
+                sources = window_indices(next_ref, math.inf, self.num_sources)
+                if sources[-1] >= n:
+                    break
+                yield next_ref, self._infer(next_ref, sources, cache)
+                next_ref += 1
+                # A later window reaches back at most num_sources frames.
+                for j in [j for j in cache if j < next_ref - self.num_sources]:
+                    del cache[j]
+        if n == 0:
+            return
+        if n < self.num_sources + 1:
+            raise AfmapError(f"a sequence of {n} frames is too short for windows of {self.num_sources + 1} frames")
+        for t in range(next_ref, n):
+            yield t, self._infer(t, window_indices(t, n, self.num_sources), cache)
+
+
+@torch.inference_mode()
+def run_per_window(model: AFNet, frames: list, K: torch.Tensor, num_sources: int | None = None
+                   ) -> Iterator[tuple[int, DepthResult]]:
+    """Reference path without reuse: each window encoded from scratch by ``model.forward``.
+
+    frames: list of (image (3, H, W) normalised, extrinsics (4, 4)); yields (t, DepthResult).
+    """
+    model.eval()
+    num_sources = num_sources if num_sources is not None else model.config.num_views - 1
+    device = next(model.parameters()).device
+    K = torch.as_tensor(K, dtype=torch.float32, device=device).reshape(1, 4, 4)
+    for t in range(len(frames)):
+        order = [t] + window_indices(t, len(frames), num_sources)
+        images = torch.stack([torch.as_tensor(frames[j][0], dtype=torch.float32) for j in order])[None].to(device)
+        extrinsics = torch.stack([torch.as_tensor(frames[j][1], dtype=torch.float64) for j in order])[None].to(device)
+        yield t, model(images, K, extrinsics)

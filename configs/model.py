@@ -1,0 +1,183 @@
+"""Typed configuration of the AFNet depth network.
+
+`ModelConfig` holds every architectural choice of the network in `afnet/`, with
+the defaults of the released KITTI model (the authors' configs/kitti.conf:
+ConvNeXt-T, 96 log-spaced depth hypotheses over 1..60 m, 512 regression anchors,
+UNet heads with 257 output channels). Presets live beside this file:
+`afnet_official.yaml` (the released model) and `afnet_small.yaml` (a CPU-sized
+model). Load them with `ModelConfig.from_yaml(path)`; errors name the file and
+the offending key.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+
+from pipeline.errors import ConfigError
+
+PRESET_DIR = Path(__file__).resolve().parent
+
+#: Output stride of both backbones: inputs must be a multiple of it (ConvNeXt-T
+#: and MobileNetV2 downsample 32x; the UNet heads downsample the 1/4-res maps 8x).
+SIZE_MULTIPLE = 32
+
+
+class ModelConfig(BaseModel):
+    """Architecture of the AFNet network (defaults: the released KITTI model).
+
+    Channel widths are configurable so that a CPU-sized model can be chosen by
+    measurement; the released checkpoint only fits the defaults with
+    ``backbone="convnext_tiny"``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    backbone: Literal["convnext_tiny", "mobilenet_v2"] = "convnext_tiny"
+    #: Depth range in metres of the cost-volume hypotheses and of the anchors.
+    min_depth: float = 1.0
+    max_depth: float = 60.0
+    #: Log-spaced depth hypotheses of the cost volume (released: nlabel 96).
+    num_depth_bins: int = 96
+    #: Log-spaced anchors of the soft-argmax depth regression (released: 512).
+    num_anchors: int = 512
+    #: Views per sample: the reference plus (num_views - 1) sources (paper: n = 3).
+    num_views: int = 3
+    #: Channels of the 1/4-resolution matching feature that builds the cost volume.
+    matching_channels: int = 32
+    #: Hidden channels of the 3D convolution that reduces the cost volume to 1 channel.
+    cost_reduce_channels: int = 8
+    #: Decoder output channels at 1/4, 1/8, 1/16 resolution (released: 64, 128, 256).
+    decoder_channels: tuple[int, int, int] = (64, 128, 256)
+    #: Hidden channels of the residual feature exchange between the two branches.
+    exchange_channels: int = 128
+    #: Width of the UNet heads (channel mode v0: width, width/2, width/4, width/8).
+    head_channels: int = 128
+    #: Depth-feature channels the UNet heads give to the regressor (one more is the confidence).
+    depth_feature_channels: int = 256
+    #: Hidden channels of the learned upsampling to input resolution.
+    upsample_channels: int = 16
+    #: How d_fuse is made: "af" learned module (paper), "rule" parameter-free, "none" (d_fuse = d_multi).
+    fusion: Literal["af", "rule", "none"] = "af"
+    #: Hidden channels of the AF module's two-layer convolutions.
+    fusion_channels: int = 16
+    #: Photometric scale (in [0, 1] intensity units) of the warping confidence
+    #: exp(-error / scale) used by the rule fusion and by fusion "none".
+    photometric_scale: float = 0.1
+    #: Working resolution of the data stages (input H, W); each a multiple of 32.
+    height: int = 352
+    width: int = 1216
+    #: Image normalisation of the released code (ImageNet statistics on [0, 1] RGB).
+    image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+
+    @field_validator("min_depth", "max_depth", "photometric_scale")
+    @classmethod
+    def _positive_float(cls, value: float, info) -> float:
+        if not value > 0 or value != value or value == float("inf"):
+            raise ValueError(f"{info.field_name} must be a finite number > 0, got {value}")
+        return value
+
+    @field_validator("num_depth_bins", "num_anchors")
+    @classmethod
+    def _at_least_two(cls, value: int, info) -> int:
+        if value < 2:
+            raise ValueError(f"{info.field_name} must be >= 2 (log-spaced bins need two ends), got {value}")
+        return value
+
+    @field_validator("num_views")
+    @classmethod
+    def _views(cls, value: int) -> int:
+        if value < 2:
+            raise ValueError(f"num_views must be >= 2 (a reference and at least one source), got {value}")
+        return value
+
+    @field_validator("matching_channels", "cost_reduce_channels", "exchange_channels",
+                     "depth_feature_channels", "upsample_channels", "fusion_channels")
+    @classmethod
+    def _channels(cls, value: int, info) -> int:
+        if value < 1:
+            raise ValueError(f"{info.field_name} must be >= 1, got {value}")
+        return value
+
+    @field_validator("head_channels")
+    @classmethod
+    def _head(cls, value: int) -> int:
+        if value < 8 or value % 8:
+            raise ValueError(f"head_channels must be a positive multiple of 8 (the UNet halves it 3 times), got {value}")
+        return value
+
+    @field_validator("decoder_channels")
+    @classmethod
+    def _decoder(cls, value: tuple[int, int, int]) -> tuple[int, int, int]:
+        if any(c < 1 for c in value):
+            raise ValueError(f"decoder_channels must all be >= 1, got {value}")
+        return value
+
+    @field_validator("height", "width")
+    @classmethod
+    def _size(cls, value: int, info) -> int:
+        if value < SIZE_MULTIPLE or value % SIZE_MULTIPLE:
+            raise ValueError(f"{info.field_name} must be a positive multiple of {SIZE_MULTIPLE}, got {value}")
+        return value
+
+    @field_validator("image_std")
+    @classmethod
+    def _std(cls, value: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(not s > 0 for s in value):
+            raise ValueError(f"image_std must be > 0 per channel, got {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> "ModelConfig":
+        if not self.max_depth > self.min_depth:
+            raise ValueError(f"max_depth ({self.max_depth}) must be greater than min_depth ({self.min_depth})")
+        return self
+
+    @property
+    def size_multiple(self) -> int:
+        """Input height and width must be multiples of this."""
+        return SIZE_MULTIPLE
+
+    # ---- YAML -------------------------------------------------------------
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "ModelConfig":
+        """Read a config from YAML; a ConfigError names the file and each bad key."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except FileNotFoundError as exc:
+            raise ConfigError(f"{path}: model config file not found") from exc
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a mapping of model options, got {type(data).__name__}")
+        return cls.from_dict(data, source=str(path))
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "model config") -> "ModelConfig":
+        """Validate a plain dict (as stored in our checkpoints); raises ConfigError."""
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            problems = "; ".join(
+                f"{'.'.join(str(p) for p in err['loc']) or '<root>'}: {err['msg']}" for err in exc.errors()
+            )
+            raise ConfigError(f"{source}: invalid model config: {problems}") from exc
+
+    def to_yaml(self, path: str | Path) -> None:
+        """Write the effective config (every field) as YAML."""
+        Path(path).write_text(yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False))
+
+
+def load_preset(name: str) -> ModelConfig:
+    """Load a preset shipped beside this module: "official" or "small"."""
+    path = PRESET_DIR / f"afnet_{name}.yaml"
+    if not path.exists():
+        known = sorted(p.stem.removeprefix("afnet_") for p in PRESET_DIR.glob("afnet_*.yaml"))
+        raise ConfigError(f"{path}: no model preset named {name!r}; known presets: {known}")
+    return ModelConfig.from_yaml(path)

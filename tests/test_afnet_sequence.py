@@ -1,0 +1,59 @@
+"""Sequence inference with per-frame feature reuse."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from afnet.model import AFNet
+from afnet.sequence import SequenceDepthEstimator, run_per_window, window_indices
+from pipeline.errors import AfmapError
+
+from afnet.synthetic import forward_motion_extrinsics, pinhole_intrinsics, tiny_config
+
+H, W = 64, 128
+
+FIELDS = ("d_fuse", "d_single", "d_multi", "M_single", "M_multi", "M_warp", "conf_single_raw", "conf_multi_raw")
+
+
+def test_windows():
+    assert [window_indices(t, 5) for t in range(5)] == [[1, 2], [0, 2], [1, 3], [2, 4], [2, 3]]
+    assert window_indices(7, math.inf) == [6, 8]
+    assert window_indices(0, 9, num_sources=4) == [1, 2, 3, 4]
+    assert window_indices(4, 9, num_sources=4) == [2, 3, 5, 6]
+    with pytest.raises(AfmapError, match="too short"):
+        window_indices(0, 2)
+
+
+@pytest.mark.parametrize("backbone", ["mobilenet_v2", "convnext_tiny"])
+def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone):
+    torch.manual_seed(0)
+    model = AFNet(tiny_config(backbone=backbone)).eval()
+    images_seen = []
+    model.backbone.register_forward_hook(lambda m, inp, out: images_seen.append(inp[0].shape[0]))
+    E = forward_motion_extrinsics(6)
+    frames = [(torch.randn(3, H, W), E[i]) for i in range(6)]
+    K = pinhole_intrinsics(H, W)[0]
+
+    estimator = SequenceDepthEstimator(model, K)
+    reused = list(estimator.run(iter(frames)))
+    assert sum(images_seen) == 6 and estimator.encode_calls == 6
+    assert estimator.peak_cached <= 4  # bounded: the window plus the frame just read
+
+    images_seen.clear()
+    per_window = list(run_per_window(model, frames, K))
+    assert sum(images_seen) == 18
+
+    assert [t for t, _ in reused] == list(range(6)) == [t for t, _ in per_window]
+    for (t, a), (_, b) in zip(reused, per_window):
+        for name in FIELDS:
+            err = (getattr(a, name) - getattr(b, name)).abs().max().item()
+            assert err <= 1e-5, f"frame {t} {name}: reuse differs from per-window by {err:.3g}"
+
+
+def test_too_short_sequence():
+    model = AFNet(tiny_config()).eval()
+    frames = [(torch.randn(3, H, W), torch.eye(4, dtype=torch.float64)) for _ in range(2)]
+    with pytest.raises(AfmapError, match="too short"):
+        list(SequenceDepthEstimator(model, pinhole_intrinsics(H, W)[0]).run(frames))
