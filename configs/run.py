@@ -1,0 +1,89 @@
+"""Typed configuration of `afmap run` (the mapping run), loaded from YAML.
+
+Every field has a default; `configs/run_default.yaml` spells them out and
+`afmap run --print-config` prints the effective values.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from configs.mapping import TsdfConfig
+from pipeline.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED_CHECKPOINT = REPO / "checkpoints" / "afnet_cpu.pt"
+
+
+class DepthStageConfig(BaseModel):
+    """Which network makes the depth and how it is fed."""
+
+    model_config = ConfigDict(extra="forbid")
+    source: Literal["network", "ground-truth"] = Field(
+        "network", description="'ground-truth' fuses the dense synthetic depth instead "
+                               "(checks the fusion itself)")
+    checkpoint: str = Field(str(SHIPPED_CHECKPOINT),
+                            description="our checkpoint (afmap train) or the released one")
+    checkpoint_format: Literal["auto", "afmap", "official"] = Field(
+        "auto", description="'official' = the authors' model_kitti.pth (uses the rule fusion)")
+    fusion: Literal["checkpoint", "af", "rule", "none"] = Field(
+        "checkpoint", description="fusion of the branches; 'checkpoint' keeps the model's own")
+    camera: int = Field(2, ge=0, le=3, description="camera fed to the network (0/1 grey are "
+                                                   "replicated to three channels)")
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int = Field(0, ge=0, description="torch threads; 0 = torch's default")
+
+
+class EvalConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    protocol: Literal["afnet", "kitti"] = "afnet"
+    ground_truth: Literal["auto", "dense", "lidar", "none"] = Field(
+        "auto", description="auto: dense synthetic depth if present, else projected LiDAR")
+
+
+class RecordConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    enabled: bool = True
+    map_every: int = Field(10, ge=1, description="log the growing map every N frames")
+    lidar_stride: int = Field(4, ge=1, description="log every N-th LiDAR point")
+
+
+class RunConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    poses: str = Field("gt", description="gt | orb-stereo | orb-mono | kiss-icp | file:PATH")
+    depth: DepthStageConfig = Field(default_factory=DepthStageConfig)
+    tsdf: TsdfConfig = Field(default_factory=TsdfConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    record: RecordConfig = Field(default_factory=RecordConfig)
+    first_frame: int = Field(0, ge=0)
+    last_frame: int | None = Field(None, ge=0, description="inclusive; None = the last frame")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path | None, overrides: dict | None = None) -> "RunConfig":
+        data: dict = {}
+        if path is not None:
+            path = Path(path)
+            try:
+                data = yaml.safe_load(path.read_text()) or {}
+            except FileNotFoundError:
+                raise ConfigError(f"{path}: run config file not found") from None
+            except yaml.YAMLError as exc:
+                raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+        for key, value in (overrides or {}).items():
+            node = data
+            *parents, leaf = key.split(".")
+            for p in parents:
+                node = node.setdefault(p, {})
+            node[leaf] = value
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}"
+                                 for e in exc.errors())
+            raise ConfigError(f"{path or 'run config'}: invalid run config: {problems}") from None
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)

@@ -1,0 +1,100 @@
+"""Typed configuration of `afmap train` (one YAML file per training run)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from configs.model import ModelConfig, load_preset
+from pipeline.errors import ConfigError
+
+
+class SyntheticData(BaseModel):
+    """Synthetic sequences from the generator, cached on disk by seed."""
+
+    model_config = ConfigDict(extra="forbid")
+    train_seeds: list[int] = Field(default_factory=lambda: list(range(1000, 1016)))
+    val_seeds: list[int] = Field(default_factory=lambda: [9000, 9001])
+    frames: int = Field(80, ge=3)
+    cache_dir: str = "cache/synth"
+
+
+class KittiData(BaseModel):
+    """Real KITTI odometry sequences with LiDAR-projected ground truth."""
+
+    model_config = ConfigDict(extra="forbid")
+    root: str
+    train_sequences: list[str] = Field(default_factory=list)
+    val_sequences: list[str] = Field(default_factory=list)
+    poses: str = "gt"
+
+
+class DataConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    synthetic: SyntheticData | None = Field(default_factory=SyntheticData)
+    kitti: KittiData | None = None
+    camera: int = Field(2, ge=0, le=3)
+
+
+class OptimConfig(BaseModel):
+    """AdamW with the paper's one-cycle schedule."""
+
+    model_config = ConfigDict(extra="forbid")
+    max_lr: float = Field(1e-4, gt=0, lt=1)
+    weight_decay: float = Field(1e-2, ge=0)
+    batch_size: int = Field(4, ge=1)
+    steps: int = Field(2000, ge=1)
+    pct_start: float = Field(0.1, gt=0, lt=1)
+    grad_clip: float = Field(5.0, gt=0)
+
+
+class AugmentConfig(BaseModel):
+    """Pose noise (so the AF module learns when to distrust the multi-view branch)
+    and photometric changes."""
+
+    model_config = ConfigDict(extra="forbid")
+    pose_noise_prob: float = Field(0.5, ge=0, le=1)
+    pose_noise_max_delta: float = Field(0.05, ge=0, le=0.5)
+    identity_prob: float = Field(0.1, ge=0, le=1)
+    photometric: float = Field(1.0, ge=0, le=3)
+
+
+class TrainConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    model: ModelConfig | str = "small"
+    data: DataConfig = Field(default_factory=DataConfig)
+    optim: OptimConfig = Field(default_factory=OptimConfig)
+    augment: AugmentConfig = Field(default_factory=AugmentConfig)
+    seed: int = 0
+    threads: int = Field(0, ge=0, description="torch threads per process; 0 = leave as is")
+    val_every: int = Field(250, ge=1, description="steps between validations ('epochs')")
+    checkpoint_every: int = Field(100, ge=1)
+    out_dir: str = "runs/train"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+
+    @model_validator(mode="after")
+    def _data(self) -> "TrainConfig":
+        if self.data.synthetic is None and self.data.kitti is None:
+            raise ValueError("data needs 'synthetic' or 'kitti' (or both)")
+        return self
+
+    def model_config_resolved(self) -> ModelConfig:
+        return load_preset(self.model) if isinstance(self.model, str) else self.model
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: training config file not found") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}"
+                                 for e in exc.errors())
+            raise ConfigError(f"{path}: invalid training config: {problems}") from None

@@ -1,0 +1,1 @@
+"""Training AFNet: three-frame samples, augmentation, the training engine."""

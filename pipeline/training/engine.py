@@ -1,0 +1,128 @@
+"""The training engine: AdamW + one-cycle, pose-noise and photometric augmentation,
+the paper's loss, atomic resumable checkpoints, validation each epoch, DDP.
+
+One process trains alone; under `torchrun --nproc_per_node P` each process takes
+its slice of every global batch and DistributedDataParallel averages gradients
+(gloo on CPU, NCCL on GPUs), so all processes end with identical weights.
+
+A training checkpoint (`last.pt`) holds plain tensors and plain Python values
+only (loadable with `torch.load(weights_only=True)`): the model and optimiser
+state, the scheduler state, the step, the RNG state, the effective config and
+the code version. Resuming continues from the saved step with the saved
+optimiser state.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from configs.train import TrainConfig
+from pipeline.atomic import atomic_path, write_json
+from pipeline.errors import CheckpointError, ConfigError
+from pipeline.training.augment import photometric
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def code_version() -> str:
+    """`git describe` of the checkout (with -dirty), or 'unknown' outside git."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=REPO,
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+@dataclass
+class DistInfo:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: torch.device) -> DistInfo:
+    """Join the torchrun process group if launched by torchrun; else one process."""
+    if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) <= 1:
+        return DistInfo()
+    backend = "nccl" if device.type == "cuda" else "gloo"
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend)
+    return DistInfo(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", 0)))
+
+
+def save_training_checkpoint(path: Path, state: dict) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_training_checkpoint(path: Path) -> dict:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for foreign or broken files
+        raise CheckpointError(f"{path}: cannot be read as an afmap training checkpoint "
+                              f"({type(exc).__name__}: {exc})") from None
+
+
+def global_batch_indices(n: int, batch: int, step: int, seed: int) -> np.ndarray:
+    """The `batch` sample indices of global step `step`: epochs of seeded permutations."""
+    per_epoch = max(n // batch, 1)
+    epoch, k = divmod(step, per_epoch)
+    perm = np.random.default_rng([seed, epoch]).permutation(n)
+    if n < batch:
+        perm = np.resize(perm, batch)
+    return perm[k * batch:(k + 1) * batch]
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' was asked for but torch sees no CUDA device")
+    return torch.device(name)
+
+
+def prepare_batch(batch: dict, model_cfg, device: torch.device) -> dict:
+    """uint8 images -> float [0, 1]; everything on `device`."""
+    out = {k: v.to(device) for k, v in batch.items()}
+    out["images01"] = out.pop("images").float().div_(255.0)
+    return out
+
+
+def normalise(images01: torch.Tensor, model_cfg) -> torch.Tensor:
+    """(B, N, 3, H, W) in [0, 1] -> normalised with the model's mean/std."""
+    mean = torch.tensor(model_cfg.image_mean, device=images01.device).view(1, 1, 3, 1, 1)
+    std = torch.tensor(model_cfg.image_std, device=images01.device).view(1, 1, 3, 1, 1)
+    return (images01 - mean) / std
+
+
+def augment_poses(images01: torch.Tensor, extrinsics: torch.Tensor, aug, rng: np.random.Generator
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per sample: with prob. identity_prob the ID setting, else with prob. pose_noise_prob
+    relative poses scaled by 1 +- U(0, max_delta) (the benchmark's perturbation)."""
+    from afnet.pose_noise import perturb_extrinsics
+
+    images01 = images01.clone()
+    extrinsics = extrinsics.clone()
+    for b in range(images01.shape[0]):
+        r = rng.random()
+        if r < aug.identity_prob:
+            images01[b, 1:] = images01[b, :1]
+            extrinsics[b, 1:] = extrinsics[b, :1]
+        elif r < aug.identity_prob + aug.pose_noise_prob and aug.pose_noise_max_delta > 0:
+            c = 1.0 + rng.choice([-1.0, 1.0]) * rng.uniform(0, aug.pose_noise_max_delta)
+            extrinsics[b] = perturb_extrinsics(extrinsics[b], c)
+    return images01, extrinsics

@@ -1,0 +1,130 @@
+"""Three-frame training samples from KITTI-layout sequences.
+
+A sample is a reference frame with its source frames (afnet.sequence.window_indices), the
+intrinsics and world-to-camera extrinsics of the chosen camera, and ground-truth
+depth: the dense depth of synthetic sequences, or the LiDAR scan projected into
+the camera for real KITTI.
+
+Tensors (one sample; a batch adds a leading B):
+    images      (N, 3, H, W) uint8, reference first (grey cameras replicated to 3)
+    K           (4, 4) float32 intrinsics at (H, W)
+    extrinsics  (N, 4, 4) float32 world-to-camera E = inv(T_w_cam)
+    depth       (1, H, W) float32 metres, 0 invalid
+    dynamic     (1, H, W) bool, dynamic-object pixels (all False when unknown)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.errors import DataError
+from pipeline.geometry import lidar_depth, resize_depth, resize_image
+from pipeline.kitti import KittiSequence
+
+
+def camera_poses(seq: KittiSequence, cam: int, poses_w_cam0: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) `T_w_cam` of camera `cam` from (N, 4, 4) `T_w_cam0`."""
+    T_cam0_cam = np.linalg.inv(seq.calib.T_cam_cam0(cam))
+    return poses_w_cam0 @ T_cam0_cam
+
+
+@dataclass
+class LoadedSequence:
+    """One sequence held in memory at the training size (frames x ...)."""
+
+    name: str
+    images: np.ndarray      # (F, H, W, 3) uint8
+    depth: np.ndarray       # (F, H, W) float32
+    dynamic: np.ndarray     # (F, H, W) bool
+    K: np.ndarray           # (3, 3) at (H, W)
+    T_w_cam: np.ndarray     # (F, 4, 4)
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
+                  poses_w_cam0: np.ndarray | None = None, ground_truth: str = "auto",
+                  progress: bool = False) -> LoadedSequence:
+    """Read every frame of camera `cam` resized to `size` = (W, H).
+
+    ground_truth: "dense" (synthetic depth_<cam>/), "lidar" (projected scans) or
+    "auto" (dense when present, else LiDAR). poses default to the ground truth.
+    """
+    seq.require_camera(cam)
+    if poses_w_cam0 is None:
+        if seq.gt_poses is None:
+            raise DataError("training needs poses: the sequence has no ground truth and no "
+                            "pose source was given", seq.path)
+        poses_w_cam0 = seq.gt_poses
+    if ground_truth == "auto":
+        ground_truth = "dense" if seq.has_dense_depth(cam) else "lidar"
+    if ground_truth == "lidar":
+        seq.require_lidar()
+    elif ground_truth != "dense":
+        raise ValueError(f"ground_truth must be 'dense', 'lidar' or 'auto', got {ground_truth!r}")
+    w, h = size
+    n = len(seq)
+    images = np.empty((n, h, w, 3), np.uint8)
+    depth = np.zeros((n, h, w), np.float32)
+    dynamic = np.zeros((n, h, w), bool)
+    K = None
+    iterator = range(n)
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, desc=f"load {seq.path.name}", leave=False)
+    for i in iterator:
+        img = seq.image(i, cam)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        img_s, K = resize_image(img, seq.calib.K(cam), (w, h))
+        images[i] = img_s
+        if ground_truth == "dense":
+            depth[i] = resize_depth(seq.dense_depth(i, cam), (w, h))
+        else:
+            depth[i] = lidar_depth(seq.scan(i), seq.calib.T_cam_velo(cam), K, (w, h))
+        if seq.has_dynamic_masks(cam):
+            dynamic[i] = resize_depth(seq.dynamic_mask(i, cam).astype(np.uint8), (w, h)) > 0
+    if int((depth > 0).sum()) == 0:
+        raise DataError(f"no usable frames: no frame of camera {cam} has any valid "
+                        "ground-truth depth", seq.path)
+    return LoadedSequence(seq.path.name, images, depth, dynamic, K,
+                          camera_poses(seq, cam, poses_w_cam0))
+
+
+class WindowDataset(torch.utils.data.Dataset):
+    """Every (reference, sources) window of a list of loaded sequences
+    (windows as in afnet.sequence.window_indices)."""
+
+    def __init__(self, sequences: list[LoadedSequence], num_sources: int = 2):
+        if not sequences:
+            raise DataError("no usable frames: the training data list is empty")
+        self.sequences = sequences
+        self.num_sources = num_sources
+        self.index = [(s, t) for s, seq in enumerate(sequences) for t in range(len(seq))
+                      if len(seq) > num_sources and (seq.depth[t] > 0).any()]
+        if not self.index:
+            raise DataError("no usable frames: no sequence has a frame with valid depth and "
+                            f"{num_sources} source frames")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        s, t = self.index[i]
+        seq = self.sequences[s]
+        from afnet.sequence import window_indices
+
+        views = [t] + window_indices(t, len(seq), self.num_sources)
+        K4 = np.eye(4, dtype=np.float32)
+        K4[:3, :3] = seq.K
+        E = np.linalg.inv(seq.T_w_cam[views]).astype(np.float32)
+        return {
+            "images": torch.from_numpy(seq.images[views]).permute(0, 3, 1, 2).contiguous(),
+            "K": torch.from_numpy(K4),
+            "extrinsics": torch.from_numpy(E),
+            "depth": torch.from_numpy(seq.depth[t][None].copy()),
+            "dynamic": torch.from_numpy(seq.dynamic[t][None].copy()),
+        }

@@ -1,0 +1,336 @@
+"""`Trainer`: one training run of AFNet, resumable, single- or multi-process.
+
+run() reads as the steps: prepare data, build model and optimiser, resume,
+train with periodic validation and checkpoints, write the final checkpoint and
+a summary. Outputs in `out_dir`:
+
+    last.pt            training checkpoint (atomic; resumable)
+    model.pt           the model alone (afnet.checkpoint format) at the end
+    metrics.csv        one row per validation: step, losses, AbsRel per branch
+    curves.png         training and validation curves
+    config.yaml        the effective config
+    summary.json       steps, wall time, per-step time, final validation metrics
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from configs.synth import SynthConfig
+from configs.train import TrainConfig
+from pipeline.atomic import atomic_path, write_json, write_text
+from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
+from pipeline.errors import CheckpointError, DataError
+from pipeline.kitti import KittiSequence
+from pipeline.training.augment import photometric
+from pipeline.training.engine import (augment_poses, code_version, global_batch_indices,
+                                      init_distributed, load_training_checkpoint, normalise,
+                                      prepare_batch, resolve_device, save_training_checkpoint)
+from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence
+
+
+def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
+                       cameras=(2, 3), progress: bool = False) -> KittiSequence:
+    """The generator's sequence for `seed` at `size`, generated once into the cache."""
+    from pipeline.synth import generate_sequence
+
+    w, h = size
+    cfg = SynthConfig(seed=seed, frames=frames, width=w, height=h, cameras=tuple(cameras),
+                      lidar=False)
+    root = Path(cache_dir) / f"seed{seed}_{w}x{h}_f{frames}"
+    return generate_sequence(cfg, root, "00", progress=progress)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, out_dir: str | Path | None = None, resume: bool = True,
+                 progress: bool = True, stop_after: int | None = None):
+        """stop_after: end this process after that many steps (an interruption on
+        purpose, for tests and for sharing a machine); a later run resumes."""
+        self.cfg = cfg
+        self.stop_after = stop_after
+        self.model_cfg = cfg.model_config_resolved()
+        self.out_dir = Path(out_dir or cfg.out_dir)
+        self.resume = resume
+        self.progress = progress
+        self.device = resolve_device(cfg.device)
+        self.dist = init_distributed(self.device)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+
+    # ------------------------------------------------------------------ steps
+    def run(self) -> dict:
+        train_data, val_data = self._prepare_data()
+        self._build(len(train_data))
+        start = self._resume()
+        self._write_config()
+        t0 = time.time()
+        final_val = self._train(train_data, val_data, start)
+        wall = time.time() - t0
+        return self._finish(final_val, wall, start)
+
+    def _prepare_data(self) -> tuple[WindowDataset, list[LoadedSequence]]:
+        size = (self.model_cfg.width, self.model_cfg.height)
+        d = self.cfg.data
+        train, val = [], []
+        if d.synthetic is not None:
+            s = d.synthetic
+            # Rank 0 generates what is missing; the others then read the cache.
+            for rank_pass in ((0,) if self.dist.world == 1 else (0, 1)):
+                if (self.dist.rank == 0) == (rank_pass == 0):
+                    for seeds, out in ((s.train_seeds, train), (s.val_seeds, val)):
+                        for seed in seeds:
+                            seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
+                                                     progress=self.progress and self.dist.main)
+                            for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):
+                                if out is val and cam != d.camera:
+                                    continue
+                                out.append(load_sequence(seq, cam, size))
+                if self.dist.world > 1:
+                    torch.distributed.barrier()
+        if d.kitti is not None:
+            k = d.kitti
+            for names, out in ((k.train_sequences, train), (k.val_sequences, val)):
+                for name in names:
+                    seq = KittiSequence.from_root(k.root, name)
+                    poses = None
+                    if k.poses != "gt":
+                        from slam_adapters import get_pose_source
+                        poses = get_pose_source(k.poses).estimate(seq).poses
+                    out.append(load_sequence(seq, d.camera, size, poses, ground_truth="lidar"))
+        return WindowDataset(train, self.model_cfg.num_views - 1), val
+
+    def _build(self, n_train: int) -> None:
+        from afnet.model import AFNet
+
+        torch.manual_seed(self.cfg.seed)
+        self.model = AFNet(self.model_cfg).to(self.device)
+        self.ddp = None
+        if self.dist.world > 1:
+            self.ddp = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=False)
+        o = self.cfg.optim
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=o.max_lr,
+                                           weight_decay=o.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            self.optimizer, max_lr=o.max_lr, total_steps=o.steps, pct_start=o.pct_start)
+        self.n_train = n_train
+
+    def _resume(self) -> int:
+        path = self.out_dir / "last.pt"
+        if not (self.resume and path.exists()):
+            return 0
+        state = load_training_checkpoint(path)
+        if state.get("model_config") != self.model_cfg.model_dump(mode="json"):
+            raise CheckpointError(f"{path}: this training checkpoint is of another model "
+                                  "configuration than the config asks for; use another out_dir "
+                                  "or --no-resume")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.history = state.get("history", [])
+        return int(state["step"])
+
+    def _write_config(self) -> None:
+        if self.dist.main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            data = self.cfg.model_dump(mode="json")
+            data["model"] = self.model_cfg.model_dump(mode="json")
+            write_text(self.out_dir / "config.yaml", yaml.safe_dump(data, sort_keys=False))
+
+    # ------------------------------------------------------------------ loop
+    def _train(self, data: WindowDataset, val: list[LoadedSequence], start: int) -> dict:
+        from afnet.loss import afnet_loss
+        from tqdm import tqdm
+
+        cfg, o = self.cfg, self.cfg.optim
+        if not hasattr(self, "history"):
+            self.history = []
+        net = self.ddp or self.model
+        fused_weight = 0.0 if self.model_cfg.fusion == "none" else 1.0
+        bar = tqdm(range(start, o.steps), initial=start, total=o.steps, desc="train",
+                   disable=not (self.progress and self.dist.main), dynamic_ncols=True)
+        running = None
+        val_result = {}
+        self.step_times = []
+        done = saved = start
+        for step in bar:
+            if self.stop_after is not None and step - start >= self.stop_after:
+                break
+            t0 = time.time()
+            self.model.train()
+            idx = global_batch_indices(len(data), o.batch_size * self.dist.world, step, cfg.seed)
+            mine = idx[self.dist.rank::self.dist.world]
+            batch = torch.utils.data.default_collate([data[int(i)] for i in mine])
+            b = prepare_batch(batch, self.model_cfg, self.device)
+            rng = np.random.default_rng([cfg.seed, step, self.dist.rank])
+            gen = torch.Generator(device="cpu").manual_seed(int(rng.integers(2**31)))
+            images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng)
+            images01 = photometric(images01.cpu(), gen, cfg.augment.photometric).to(self.device)
+            result = net(normalise(images01, self.model_cfg), b["K"], E)
+            loss = afnet_loss(result, b["depth"], fused_weight)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.total.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)
+            self.optimizer.step()
+            self.scheduler.step()
+            value = float(loss.total.detach())
+            running = value if running is None else 0.95 * running + 0.05 * value
+            self.step_times.append(time.time() - t0)
+            bar.set_postfix(loss=f"{running:.3f}", lr=f"{self.scheduler.get_last_lr()[0]:.2e}")
+            done = step + 1
+            if done % cfg.val_every == 0 or done == o.steps:
+                val_result = self._validate(val) if self.dist.main else {}
+                if self.dist.main:
+                    self._log_validation(done, running, loss.as_floats(), val_result)
+            if done % cfg.checkpoint_every == 0 or done == o.steps:
+                self._checkpoint(done)
+                saved = done
+        if done != saved:  # stopped early: keep what was done
+            self._checkpoint(done)
+        bar.close()
+        return val_result
+
+    @torch.inference_mode()
+    def _validate(self, val: list[LoadedSequence], every: int = 4) -> dict:
+        """AbsRel per branch on every `every`-th frame of the validation sequences
+        (ground-truth poses, dense ground truth, AFNet protocol)."""
+        if not val:
+            return {}
+        self.model.eval()
+        ds = WindowDataset(val, self.model_cfg.num_views - 1)
+        per = {"fuse": [], "single": [], "multi": []}
+        for i in range(0, len(ds), every):
+            b = prepare_batch(torch.utils.data.default_collate([ds[i]]), self.model_cfg,
+                              self.device)
+            r = self.model(normalise(b["images01"], self.model_cfg), b["K"], b["extrinsics"])
+            gt = b["depth"][0, 0].cpu().numpy()
+            for name in per:
+                pred = getattr(r, f"d_{name}")[0, 0].cpu().numpy()
+                per[name].append(depth_metrics(pred, gt, AFNET_PROTOCOL))
+        return {name: mean_metrics(m) for name, m in per.items()}
+
+    def _log_validation(self, step: int, running: float, terms: dict, val: dict) -> None:
+        row = {"step": step, "loss": running, **{f"loss_{k}": v for k, v in terms.items()}}
+        for name, m in val.items():
+            row[f"abs_rel_{name}"] = m["abs_rel"]
+            row[f"a1_{name}"] = m["a1"]
+        self.history.append(row)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        keys = list(dict.fromkeys(k for r in self.history for k in r))
+        with atomic_path(self.out_dir / "metrics.csv") as tmp:
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=keys)
+                w.writeheader()
+                w.writerows(self.history)
+        self._plot()
+        if self.progress:
+            parts = ", ".join(f"{k} {row[f'abs_rel_{k}']:.4f}" for k in val)
+            print(f"[step {step}] loss {running:.4f}; val AbsRel {parts}", flush=True)
+
+    def _plot(self) -> None:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        steps = [r["step"] for r in self.history]
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+        axes[0].plot(steps, [r["loss"] for r in self.history])
+        axes[0].set(xlabel="step", ylabel="training loss (running)", yscale="log")
+        for name in ("fuse", "single", "multi"):
+            key = f"abs_rel_{name}"
+            if any(key in r for r in self.history):
+                axes[1].plot(steps, [r.get(key, math.nan) for r in self.history], label=name)
+        axes[1].set(xlabel="step", ylabel="validation AbsRel")
+        axes[1].legend()
+        fig.tight_layout()
+        with atomic_path(self.out_dir / "curves.png") as tmp:
+            fig.savefig(tmp, dpi=80)
+        plt.close(fig)
+
+    def _checkpoint(self, step: int) -> None:
+        if not self.dist.main:
+            return
+        state = {
+            "step": step,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "model_config": self.model_cfg.model_dump(mode="json"),
+            "train_config": json.loads(json.dumps(self.cfg.model_dump(mode="json"))),
+            "code_version": code_version(),
+            "history": self.history,
+        }
+        save_training_checkpoint(self.out_dir / "last.pt", state)
+
+    def _weight_checksums(self) -> list[str]:
+        """A hash of this process's weights, gathered from every process."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for v in self.model.state_dict().values():
+            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+        mine = h.hexdigest()[:16]
+        if self.dist.world == 1:
+            return [mine]
+        out = [None] * self.dist.world
+        torch.distributed.all_gather_object(out, mine)
+        return out
+
+    def _sync_buffers(self) -> None:
+        """BatchNorm statistics from rank 0 to all, as DDP does before each forward:
+        the last step's local updates would otherwise differ between processes."""
+        if self.dist.world > 1:
+            for buf in self.model.buffers():
+                torch.distributed.broadcast(buf, src=0)
+
+    def _param_checksums(self) -> list[str]:
+        import hashlib
+
+        h = hashlib.sha256()
+        for v in self.model.parameters():
+            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+        mine = h.hexdigest()[:16]
+        if self.dist.world == 1:
+            return [mine]
+        out = [None] * self.dist.world
+        torch.distributed.all_gather_object(out, mine)
+        return out
+
+    def _finish(self, val: dict, wall: float, start: int) -> dict:
+        from afnet.checkpoint import save_checkpoint
+
+        steps_run = len(self.step_times)
+        params = self._param_checksums()
+        self._sync_buffers()
+        checksums = self._weight_checksums()
+        summary = {
+            "steps": self.cfg.optim.steps,
+            "resumed_from_step": start,
+            "steps_this_run": steps_run,
+            "wall_time_s": wall,
+            "seconds_per_step": float(np.mean(self.step_times)) if self.step_times else None,
+            "processes": self.dist.world,
+            "weight_checksums": checksums,
+            "parameter_checksums": params,
+            "weights_identical_across_processes": len(set(checksums)) == 1,
+            "code_version": code_version(),
+            "validation": val,
+        }
+        finished = start + steps_run >= self.cfg.optim.steps
+        summary["finished"] = finished
+        if self.dist.main and finished:
+            with atomic_path(self.out_dir / "model.pt") as tmp:
+                save_checkpoint(self.model, tmp, extra={"train_summary": summary})
+        if self.dist.main:
+            write_json(self.out_dir / "summary.json", summary)
+        if self.dist.world > 1:
+            torch.distributed.barrier()
+        return summary

@@ -1,0 +1,115 @@
+"""Training: a short run learns, resumes exactly, and runs under torchrun with 2 processes."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from configs.train import TrainConfig
+from pipeline.errors import CheckpointError, ConfigError, DataError
+
+REPO = Path(__file__).resolve().parents[1]
+
+TINY_MODEL = {
+    "backbone": "mobilenet_v2", "num_depth_bins": 16, "num_anchors": 32,
+    "matching_channels": 8, "decoder_channels": [16, 32, 64], "exchange_channels": 16,
+    "head_channels": 16, "depth_feature_channels": 16, "upsample_channels": 8,
+    "fusion": "af", "height": 64, "width": 192,
+}
+
+
+def _cfg(tmp_path: Path, cache: Path, steps=4, **over) -> TrainConfig:
+    data = {
+        "model": TINY_MODEL,
+        "data": {"synthetic": {"train_seeds": [11], "val_seeds": [12], "frames": 5,
+                               "cache_dir": str(cache)}},
+        "optim": {"batch_size": 2, "steps": steps, "max_lr": 1e-3},
+        "val_every": 2, "checkpoint_every": 2, "out_dir": str(tmp_path / "run"), "threads": 1,
+    }
+    data.update(over)
+    return TrainConfig.model_validate(data)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("synth_cache")
+
+
+def _weights(path):
+    return torch.load(path, map_location="cpu", weights_only=True)["model"]
+
+
+def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
+    from pipeline.training.trainer import Trainer
+
+    full = Trainer(_cfg(tmp_path / "a", cache), progress=False).run()
+    assert full["finished"] and full["steps_this_run"] == 4
+    part = Trainer(_cfg(tmp_path / "b", cache), progress=False, stop_after=3).run()
+    assert not part["finished"]
+    state = torch.load(tmp_path / "b" / "run" / "last.pt", weights_only=True)
+    assert state["step"] == 3 and len(state["optimizer"]["state"]) > 0
+    rest = Trainer(_cfg(tmp_path / "b", cache), progress=False).run()
+    assert rest["resumed_from_step"] == 3 and rest["steps_this_run"] == 1
+    a, b = _weights(tmp_path / "a" / "run" / "last.pt"), _weights(tmp_path / "b" / "run" / "last.pt")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    rows = (tmp_path / "a" / "run" / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("step,loss") and len(rows) == 3  # validations at steps 2 and 4
+    assert (tmp_path / "a" / "run" / "curves.png").stat().st_size > 1000
+    # The final model loads with the model loader and the stored config.
+    from afnet.checkpoint import load_checkpoint
+    model, extra = load_checkpoint(tmp_path / "a" / "run" / "model.pt")
+    assert model.config.width == 192 and extra["train_summary"]["steps"] == 4
+
+
+def test_checkpoint_of_another_configuration_is_refused(tmp_path, cache):
+    from pipeline.training.trainer import Trainer
+
+    Trainer(_cfg(tmp_path, cache, steps=2), progress=False).run()
+    other = dict(TINY_MODEL, head_channels=24)
+    with pytest.raises(CheckpointError, match="another model configuration"):
+        Trainer(_cfg(tmp_path, cache, steps=2, model=other), progress=False).run()
+
+
+def test_bad_configs_fail_before_work(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump({"optim": {"steps": 10, "lerning_rate": 1}}))
+    with pytest.raises(ConfigError, match=r"optim.lerning_rate: Extra inputs"):
+        TrainConfig.from_yaml(p)
+    p.write_text(yaml.safe_dump({"optim": {"max_lr": -1}}))
+    with pytest.raises(ConfigError, match=r"optim.max_lr"):
+        TrainConfig.from_yaml(p)
+    p.write_text(yaml.safe_dump({"data": {"synthetic": None, "kitti": None}}))
+    with pytest.raises(ConfigError, match="synthetic' or 'kitti"):
+        TrainConfig.from_yaml(p)
+
+
+def test_data_folder_with_no_usable_frames(tmp_path):
+    from pipeline.training.samples import WindowDataset
+
+    with pytest.raises(DataError, match="no usable frames"):
+        WindowDataset([])
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_end_identical(tmp_path, cache):
+    cfg = _cfg(tmp_path, cache, steps=3)
+    path = tmp_path / "ddp.yaml"
+    path.write_text(yaml.safe_dump(cfg.model_dump(mode="json")))
+    torchrun = Path(sys.executable).parent / "torchrun"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run([str(torchrun), "--nproc_per_node", "2", "--master_port", "29531",
+                          "-m", "pipeline.cli", "train", "--config", str(path)],
+                         cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["processes"] == 2
+    assert len(summary["weight_checksums"]) == 2
+    assert len(set(summary["parameter_checksums"])) == 1, summary["parameter_checksums"]
+    assert summary["weights_identical_across_processes"], summary["weight_checksums"]
