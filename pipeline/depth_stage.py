@@ -1,0 +1,137 @@
+"""The depth stage of a mapping run: AFNet on every frame with the run's poses.
+
+`DepthStage.estimate(t)` gives the DepthResult of reference frame t with its
+sources (afnet.sequence.window_indices). Each frame's backbone and matching
+features are computed once and kept while a later window can still use them, so
+frames are encoded once even when the run starts in the middle (a resumed run).
+Any order of calls is correct; increasing t is what keeps the cache small.
+
+Images are resized to the network's size with the intrinsics scaled to match
+(grey cameras replicated to three channels, as the released code feeds them).
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from configs.run import DepthStageConfig
+from pipeline.errors import CheckpointError, DataError
+from pipeline.geometry import resize_image
+
+
+def load_depth_model(cfg: DepthStageConfig, device: torch.device):
+    """The AFNet of `cfg.checkpoint` in eval mode on `device`, with the fusion asked for."""
+    from afnet.checkpoint import FORMAT, load_checkpoint, load_official_checkpoint
+    from afnet.model import AFNet
+
+    path = Path(cfg.checkpoint)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found; train one with 'afmap train' "
+                              "or give the released model_kitti.pth with checkpoint_format official")
+    fmt = cfg.checkpoint_format
+    if fmt == "auto":
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        fmt = "afmap" if isinstance(payload, dict) and payload.get("format") == FORMAT else "official"
+    if fmt == "official":
+        fusion = "rule" if cfg.fusion in ("checkpoint", "rule") else cfg.fusion
+        model = load_official_checkpoint(path, fusion=fusion)
+    else:
+        model, _ = load_checkpoint(path)
+        if cfg.fusion not in ("checkpoint", model.config.fusion):
+            # Same branches, another fusion: keep every tensor but the fusion module's.
+            new = AFNet(model.config.model_copy(update={"fusion": cfg.fusion}))
+            state = {k: v for k, v in model.state_dict().items() if not k.startswith("fusion.")}
+            missing, unexpected = new.load_state_dict(state, strict=False)
+            if any(not k.startswith("fusion.") for k in missing) or unexpected:
+                raise CheckpointError(f"{path}: cannot switch fusion to {cfg.fusion!r}")
+            model = new
+    return model.to(device).eval()
+
+
+@dataclass
+class DepthFrame:
+    """Depth of one reference frame as numpy (H, W) float32 arrays."""
+
+    d_fuse: np.ndarray
+    d_single: np.ndarray
+    d_multi: np.ndarray
+    M_single: np.ndarray
+    M_multi: np.ndarray
+    M_warp: np.ndarray
+
+
+class DepthStage:
+    """AFNet depth per frame with per-frame feature reuse.
+
+    model: AFNet in eval mode. n_frames: the sequence length.
+    image_of(t): (H0, W0) or (H0, W0, 3) uint8 image of frame t at its own size.
+    K_image: (3, 3) intrinsics of those images. E_of(t): (4, 4) world-to-camera.
+    """
+
+    def __init__(self, model, n_frames: int, image_of: Callable[[int], np.ndarray],
+                 K_image: np.ndarray, E_of: Callable[[int], np.ndarray]):
+        from afnet.model import normalize_image
+
+        self.model = model
+        self.cfg = model.config
+        self.n = n_frames
+        self.num_sources = self.cfg.num_views - 1
+        self.image_of = image_of
+        self.E_of = E_of
+        self.K_image = np.asarray(K_image, dtype=np.float64)
+        self.size = (self.cfg.width, self.cfg.height)
+        self.device = next(model.parameters()).device
+        self._normalize = normalize_image
+        self._cache: OrderedDict[int, tuple] = OrderedDict()
+        self.encode_calls = 0
+        self.K = None  # (3, 3) at the network's size, set by the first frame
+
+    def network_image(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """(uint8 image at the network size, its (3, 3) K)."""
+        img = self.image_of(t)
+        return resize_image(img, self.K_image, self.size)
+
+    def _view(self, t: int):
+        if t not in self._cache:
+            img, K = self.network_image(t)
+            self.K = K
+            x = self._normalize(img, self.cfg.image_mean, self.cfg.image_std).to(self.device)
+            E = torch.as_tensor(np.asarray(self.E_of(t), dtype=np.float64), device=self.device)
+            self.encode_calls += 1
+            self._cache[t] = (x, E, self.model.encode(x[None]))
+        return self._cache[t]
+
+    @torch.inference_mode()
+    def estimate(self, t: int, setting: str = "0", sign: int = 1) -> DepthFrame:
+        """Depth of frame t. setting/sign: a pose-noise setting of the paper's
+        benchmark (afnet.pose_noise: "0", "0.01", "0.025", "0.05", "ID") and the
+        sample's half (+1: 1 + delta, -1: 1 - delta). Features are reused across
+        settings: noise changes poses only, and ID reuses the reference's."""
+        from afnet.pose_noise import perturb_extrinsics, setting_delta
+        from afnet.sequence import window_indices
+
+        if not 0 <= t < self.n:
+            raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
+        order = [t] + window_indices(t, self.n, self.num_sources)
+        views = [self._view(j) for j in order]
+        # Frames before t - num_sources serve no later window.
+        for j in [j for j in self._cache if j < t - self.num_sources]:
+            del self._cache[j]
+        delta = setting_delta(setting)
+        if delta is None:  # ID: every source is the reference, with its pose
+            views = [views[0]] * len(views)
+        images = torch.stack([v[0] for v in views])[None]
+        E = torch.stack([v[1] for v in views])[None]
+        if delta:
+            E = perturb_extrinsics(E, 1.0 + sign * delta)
+        K4 = torch.eye(4, device=self.device)
+        K4[:3, :3] = torch.as_tensor(self.K, dtype=torch.float32)
+        r = self.model.forward_with_features(images, K4[None], E, [v[2] for v in views])
+        a = lambda x: x[0, 0].float().cpu().numpy()
+        return DepthFrame(a(r.d_fuse), a(r.d_single), a(r.d_multi), a(r.M_single),
+                          a(r.M_multi), a(r.M_warp))

@@ -1,0 +1,356 @@
+"""`MappingRun`: a sequence into a trajectory, per-frame depth, a TSDF map and a recording.
+
+run() reads as the stages of ../shared/DESIGN.md:
+
+    _claim_output()      the folder is this run's (resume) or new; never another run's
+    _run_poses()         the pose source's trajectory -> poses.txt (+ status)
+    _run_frames()        per frame: AFNet depth (or the saved depth of a resumed run),
+                         evaluation against ground truth, TSDF integration, recording
+    _export()            map.ply, mesh.ply, metrics.json, manifest.json
+
+Streaming: one frame's images and depth are in memory at a time (plus the few
+cached features of its neighbours); the TSDF map and the recording grow on disk
+or in open3d's hash map, not in Python lists of frames.
+
+Resume: every finished frame's depth and confidences are on disk; a restarted
+run reads them back instead of running the network. Fusion, metrics and the
+recording always use the values as stored (depth quantised to 1/256 m,
+confidences float16), so a resumed run gives the same map, mesh, metrics and
+depth files as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from configs.run import RunConfig
+from pipeline.atomic import write_json
+from pipeline.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
+from pipeline.errors import AfmapError, DataError
+from pipeline.geometry import lidar_depth, resize_depth, transform_points
+from pipeline.kitti import KittiSequence
+from pipeline.run_outputs import BRANCHES, RunFolder, file_sha256, run_key
+
+STATUS_NAMES = {0: "tracked", 1: "recovered", 2: "interpolated", 3: "lost"}
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("afmap", "torch", "numpy", "open3d-cpu", "open3d", "kiss-icp",
+                 "opencv-python-headless", "rerun-sdk"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+@dataclass
+class RunSummary:
+    out_dir: Path
+    frames: int
+    resumed_frames: int
+    timings: dict[str, float]
+    metrics: dict
+    map_points: int
+    mesh_triangles: int
+    paths: dict[str, str] = field(default_factory=dict)
+
+
+class MappingRun:
+    """One mapping run of `sequence` into `out_dir` with `cfg`."""
+
+    def __init__(self, cfg: RunConfig, sequence: KittiSequence, out_dir: str | Path,
+                 progress: bool = True, stop_after: int | None = None):
+        """stop_after: end after that many newly computed frames (an interruption on
+        purpose, for tests); starting the run again resumes."""
+        self.cfg = cfg
+        self.seq = sequence
+        self.folder = RunFolder(out_dir)
+        self.progress = progress
+        self.stop_after = stop_after
+        self.timings: dict[str, float] = {}
+        self.cam = cfg.depth.camera
+        last = len(sequence) - 1 if cfg.last_frame is None else cfg.last_frame
+        if not 0 <= cfg.first_frame <= last < len(sequence):
+            raise DataError(f"frames {cfg.first_frame}..{last} are not inside the sequence "
+                            f"(0..{len(sequence) - 1})", sequence.path)
+        self.frames = list(range(cfg.first_frame, last + 1))
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> RunSummary:
+        self._check_inputs()
+        resumed = self._claim_output()
+        traj = self._timed("poses", self._run_poses)
+        stats = self._run_frames(traj)
+        if stats["complete"]:
+            self._timed("export", lambda: self._export(traj, stats))
+        self._write_manifest(complete=stats["complete"], resumed=resumed)
+        return RunSummary(self.folder.path, len(self.frames), stats["resumed_frames"],
+                          self.timings, stats.get("metrics", {}), stats.get("map_points", 0),
+                          stats.get("mesh_triangles", 0), stats.get("paths", {}))
+
+    def _timed(self, name, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+    def _check_inputs(self) -> None:
+        """Fail before any work on what the sequence or checkpoint cannot give."""
+        self.seq.require_camera(self.cam)
+        if self.cfg.depth.source == "network":
+            import torch
+
+            from pipeline.depth_stage import load_depth_model
+            from pipeline.training.engine import resolve_device
+
+            if self.cfg.depth.threads:
+                torch.set_num_threads(self.cfg.depth.threads)
+            self.device = resolve_device(self.cfg.depth.device)
+            self.model = load_depth_model(self.cfg.depth, self.device)
+            if len(self.frames) < self.model.config.num_views:
+                raise DataError(f"{len(self.frames)} frames are too few for windows of "
+                                f"{self.model.config.num_views} frames", self.seq.path)
+        elif not self.seq.has_dense_depth(self.cam):
+            raise DataError(f"depth source 'ground-truth' needs dense depth of camera {self.cam} "
+                            f"(depth_{self.cam}/, synthetic sequences only)", self.seq.path)
+        self.gt_kind = self._ground_truth_kind()
+
+    def _ground_truth_kind(self) -> str:
+        kind = self.cfg.evaluation.ground_truth
+        if kind == "auto":
+            if self.seq.has_dense_depth(self.cam):
+                return "dense"
+            return "lidar" if self.seq.has_lidar else "none"
+        if kind == "dense" and not self.seq.has_dense_depth(self.cam):
+            raise DataError(f"ground truth 'dense' needs depth_{self.cam}/", self.seq.path)
+        if kind == "lidar":
+            self.seq.require_lidar()
+        return kind
+
+    def identity(self) -> dict:
+        """What makes two runs the same run (and so resumable into one folder)."""
+        ckpt = None
+        if self.cfg.depth.source == "network":
+            ckpt = file_sha256(self.cfg.depth.checkpoint)
+        return {"sequence": str(self.seq.path.resolve()), "frames": len(self.seq),
+                "config": self.cfg.model_dump(mode="json"), "checkpoint_sha256": ckpt}
+
+    def _claim_output(self) -> bool:
+        ident = self.identity()
+        self.key = run_key(ident)
+        self.ident = ident
+        resumed = self.folder.claim(self.key, ident)
+        if not resumed:
+            self._write_manifest(complete=False, resumed=False)
+        return resumed
+
+    # ------------------------------------------------------------------ poses
+    def _run_poses(self):
+        from slam_adapters.registry import get_pose_source
+        from slam_adapters.trajectory import Trajectory, read_kitti, read_status, status_path
+
+        path = self.folder.path / "poses.txt"
+        if path.exists() and status_path(path).exists():
+            traj = read_kitti(path, self.seq.times, source=self.cfg.poses)
+            traj.status[:] = read_status(status_path(path), len(self.seq))
+            return traj
+        source = get_pose_source(self.cfg.poses)
+        traj = source.estimate(self.seq, progress=self.progress)
+        traj.write_kitti(path)
+        return traj
+
+    # ------------------------------------------------------------------ frames
+    def _camera_pose(self, traj, t: int) -> np.ndarray:
+        """T_w_cam of the depth camera at frame t."""
+        return traj.poses[t] @ np.linalg.inv(self.seq.calib.T_cam_cam0(self.cam))
+
+    def _ground_truth(self, t: int, K: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+        if self.gt_kind == "dense":
+            return resize_depth(self.seq.dense_depth(t, self.cam), size)
+        if self.gt_kind == "lidar":
+            return lidar_depth(self.seq.scan(t), self.seq.calib.T_cam_velo(self.cam), K, size)
+        return None
+
+    def _dynamic_mask(self, t: int, size) -> np.ndarray | None:
+        if not self.seq.has_dynamic_masks(self.cam):
+            return None
+        return resize_depth(self.seq.dynamic_mask(t, self.cam).astype(np.uint8), size) > 0
+
+    def _run_frames(self, traj) -> dict:
+        from tqdm import tqdm
+
+        from pipeline.depth_stage import DepthFrame, DepthStage
+        from pipeline.geometry import resize_image
+        from pipeline.tsdf import TsdfMap
+
+        cfg = self.cfg
+        protocol = PROTOCOLS[cfg.evaluation.protocol]
+        n = len(self.frames)
+        local = {t: i for i, t in enumerate(self.frames)}
+        K_img = self.seq.calib.K(self.cam)
+        stage = None
+        if cfg.depth.source == "network":
+            size = (self.model.config.width, self.model.config.height)
+            stage = DepthStage(self.model, n, lambda i: self.seq.image(self.frames[i], self.cam),
+                               K_img, lambda i: np.linalg.inv(self._camera_pose(traj, self.frames[i])))
+        else:
+            size = self.seq.image_size(self.cam)
+        tsdf = TsdfMap(cfg.tsdf)
+        rec = self._open_recording()
+        per_frame: list[dict] = []
+        resumed = computed = 0
+        stopped = False
+        bar = tqdm(self.frames, desc="depth + fusion", unit="frame", disable=not self.progress,
+                   dynamic_ncols=True)
+        for t in bar:
+            image, K = resize_image(self.seq.image(t, self.cam), K_img, size)
+            if self.folder.frame_done(t):
+                resumed += 1
+            else:
+                if self.stop_after is not None and computed >= self.stop_after:
+                    stopped = True
+                    break
+                t0 = time.perf_counter()
+                if stage is not None:
+                    depth = stage.estimate(local[t])
+                else:
+                    d = resize_depth(self.seq.dense_depth(t, self.cam), size)
+                    ones = np.ones_like(d)
+                    depth = DepthFrame(d, d, d, ones, ones, ones)
+                self.timings["depth"] = self.timings.get("depth", 0.0) + time.perf_counter() - t0
+                self.folder.write_frame(t, depth)
+                computed += 1
+            depth = self.folder.read_frame(t)  # what is stored is what is used
+            T_w_cam = self._camera_pose(traj, t)
+            status = int(traj.status[t])
+            t0 = time.perf_counter()
+            gt = self._ground_truth(t, K, size)
+            dyn = self._dynamic_mask(t, size)
+            row = {"frame": t, "status": STATUS_NAMES.get(status, str(status))}
+            for b in BRANCHES:
+                row[b] = depth_metrics(getattr(depth, f"d_{b}"), gt, protocol) if gt is not None else None
+                if dyn is not None and gt is not None:
+                    row[f"{b}_dynamic"] = depth_metrics(getattr(depth, f"d_{b}"), gt, protocol, dyn)
+            per_frame.append(row)
+            self.timings["evaluation"] = self.timings.get("evaluation", 0.0) + time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if status != 3:  # a lost frame's pose is a prediction: do not fuse it
+                mask = None
+                if cfg.tsdf.min_confidence > 0:
+                    mask = np.maximum(depth.M_single, depth.M_multi) >= cfg.tsdf.min_confidence
+                if dyn is not None and cfg.tsdf.exclude_dynamic:
+                    mask = ~dyn if mask is None else mask & ~dyn
+                tsdf.integrate(depth.d_fuse, image, K, T_w_cam, mask)
+            self.timings["fusion"] = self.timings.get("fusion", 0.0) + time.perf_counter() - t0
+            if rec is not None:
+                t0 = time.perf_counter()
+                self._record_frame(rec, t, image, K, T_w_cam, depth, gt, row, traj, tsdf)
+                self.timings["recording"] = self.timings.get("recording", 0.0) + time.perf_counter() - t0
+            if self.progress and row["fuse"] is not None:
+                bar.set_postfix(abs_rel=f"{row['fuse']['abs_rel']:.3f}")
+        bar.close()
+        stats = {"complete": not stopped, "resumed_frames": resumed, "per_frame": per_frame,
+                 "tsdf": tsdf, "rec": rec}
+        if stopped and rec is not None:
+            # Keep the partial recording viewable beside, never as, run.rrd.
+            rec.__exit__(RuntimeError, None, None)
+        return stats
+
+    # ------------------------------------------------------------------ recording
+    def _open_recording(self):
+        if not self.cfg.record.enabled:
+            return None
+        from pipeline.recording import RunRecording
+
+        rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key)
+        return rec
+
+    def _record_frame(self, rec, t, image, K, T_w_cam, depth, gt, row, traj, tsdf) -> None:
+        err = None
+        if gt is not None:
+            err = np.where(gt > 0, np.abs(depth.d_fuse - gt), 0.0).astype(np.float32)
+        lidar = None
+        if self.seq.has_lidar:
+            scan = self.seq.scan(t)[:: self.cfg.record.lidar_stride, :3]
+            T_w_velo = traj.poses[t] @ self.seq.calib.require_lidar()
+            lidar = transform_points(T_w_velo, scan)
+        abs_rel = row["fuse"]["abs_rel"] if row.get("fuse") else None
+        rec.log_frame(t, float(self.seq.times[t]), image=image, K=K, T_w_cam=T_w_cam,
+                      d_fuse=depth.d_fuse, d_single=depth.d_single, d_multi=depth.d_multi,
+                      m_single=depth.M_single, m_multi=depth.M_multi, m_warp=depth.M_warp,
+                      depth_error=err, lidar_points=lidar, abs_rel=abs_rel, status=row["status"])
+        i = self.frames.index(t)
+        upto = self.frames[: i + 1]
+        gt_poses = self.seq.gt_poses[upto] if self.seq.gt_poses is not None else None
+        rec.log_trajectories(traj.poses[upto], gt_poses, name=self.cfg.poses.split(":")[0],
+                             index=t, time=float(self.seq.times[t]))
+        if i % self.cfg.record.map_every == 0 or t == self.frames[-1]:
+            pcd = tsdf.point_cloud()
+            if "positions" in pcd.point and pcd.point.positions.shape[0]:
+                pts = pcd.point.positions.numpy()
+                col = (np.clip(pcd.point.colors.numpy(), 0, 1) * 255).astype(np.uint8) \
+                    if "colors" in pcd.point else None
+                rec.log_map(t, pts, col, time=float(self.seq.times[t]))
+
+    # ------------------------------------------------------------------ outputs
+    def _export(self, traj, stats) -> None:
+        tsdf, rec = stats["tsdf"], stats["rec"]
+        n_pts, n_tri = tsdf.save(self.folder.path / "map.ply", self.folder.path / "mesh.ply")
+        metrics = self._metrics(traj, stats["per_frame"])
+        write_json(self.folder.path / "metrics.json", metrics)
+        if rec is not None:
+            rec.log_summary(self._summary_text(metrics, n_pts, n_tri))
+            rec.close()
+        stats.update(metrics=metrics, map_points=n_pts, mesh_triangles=n_tri, paths={
+            "map": str(self.folder.path / "map.ply"), "mesh": str(self.folder.path / "mesh.ply"),
+            "recording": str(self.folder.path / "run.rrd"),
+            "metrics": str(self.folder.path / "metrics.json")})
+
+    def _metrics(self, traj, per_frame: list[dict]) -> dict:
+        out = {"protocol": self.cfg.evaluation.protocol, "ground_truth": self.gt_kind,
+               "camera": self.cam, "frames": len(per_frame), "pose_source": self.cfg.poses,
+               "pose_status": {name: int(np.sum(traj.status[self.frames] == code))
+                               for code, name in STATUS_NAMES.items()}}
+        out["depth"] = {b: mean_metrics([r[b] for r in per_frame]) for b in BRANCHES}
+        if any(f"{b}_dynamic" in r for r in per_frame for b in BRANCHES):
+            out["depth_dynamic"] = {b: mean_metrics([r.get(f"{b}_dynamic") for r in per_frame])
+                                    for b in BRANCHES}
+        if self.seq.gt_poses is not None and self.cfg.poses != "gt":
+            from slam_adapters.metrics import evaluate
+
+            out["trajectory"] = evaluate(traj, self.seq.gt_poses)
+        out["per_frame"] = per_frame
+        return json.loads(json.dumps(out, default=float))
+
+    def _summary_text(self, metrics: dict, n_pts: int, n_tri: int) -> str:
+        lines = [f"# afmap run of {self.seq.path}", "",
+                 f"pose source **{self.cfg.poses}**, protocol {metrics['protocol']}, "
+                 f"ground truth {metrics['ground_truth']}", "",
+                 "| depth | AbsRel | RMSE | a1 |", "|---|---|---|---|"]
+        for b in BRANCHES:
+            m = metrics["depth"][b]
+            lines.append(f"| {b} | {m['abs_rel']:.4f} | {m['rmse']:.3f} | {m['a1']:.3f} |")
+        if "trajectory" in metrics:
+            lines += ["", f"ATE {metrics['trajectory']['ate']['rmse']:.3f} m"]
+        lines += ["", f"map: {n_pts} points, mesh: {n_tri} triangles"]
+        return "\n".join(lines)
+
+    def _write_manifest(self, complete: bool, resumed: bool) -> None:
+        ckpt = self.ident.get("checkpoint_sha256") if hasattr(self, "ident") else None
+        self.folder.write_manifest({
+            "run_key": getattr(self, "key", None), "identity": getattr(self, "ident", {}),
+            "complete": complete, "resumed": resumed, "checkpoint_sha256": ckpt,
+            "command": sys.argv, "versions": package_versions(), "timings_s": self.timings,
+            "frames": len(self.frames),
+        })

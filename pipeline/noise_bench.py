@@ -1,0 +1,103 @@
+"""The paper's synthetic pose-noise benchmark (its table labelled tab:Robust1).
+
+For every frame of every sequence, the relative poses of the window are
+perturbed (afnet.pose_noise): Euler angles and translation times 1 + delta for
+half the samples and 1 - delta for the other half (the halves drawn with a
+seed), delta in {0, 0.01, 0.025, 0.05}; and "ID": identity relative poses with
+the source images replaced by the reference. Poses are the ground truth.
+AbsRel (and the other metrics) of the fused, single-view and multi-view depth
+are averaged per setting; R-Rel = mean + standard deviation (population) of a
+branch's AbsRel over the five settings.
+
+Each frame's features are computed once and reused by every setting and window.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
+from pipeline.errors import DataError
+from pipeline.geometry import lidar_depth, resize_depth, resize_image
+from pipeline.kitti import KittiSequence
+
+BRANCHES = ("fuse", "single", "multi")
+
+
+@dataclass
+class NoiseBenchResult:
+    settings: tuple[str, ...]
+    sequences: list[str]
+    # per_sequence[name][setting][branch] -> mean metrics dict
+    per_sequence: dict = field(default_factory=dict)
+    # overall[setting][branch] -> mean metrics over all frames of all sequences
+    overall: dict = field(default_factory=dict)
+
+    def r_rel(self, branch: str, where: dict | None = None) -> float:
+        where = self.overall if where is None else where
+        values = [where[s][branch]["abs_rel"] for s in self.settings]
+        return float(np.mean(values) + np.std(values))
+
+    def as_dict(self) -> dict:
+        return {"settings": list(self.settings), "sequences": self.sequences,
+                "overall": self.overall, "per_sequence": self.per_sequence,
+                "r_rel": {b: self.r_rel(b) for b in BRANCHES},
+                "r_rel_per_sequence": {n: {b: self.r_rel(b, v) for b in BRANCHES}
+                                       for n, v in self.per_sequence.items()}}
+
+
+def ground_truth_depth(seq: KittiSequence, t: int, cam: int, K: np.ndarray, size) -> np.ndarray:
+    """Dense depth where the sequence has it (synthetic), else projected LiDAR."""
+    if seq.has_dense_depth(cam):
+        return resize_depth(seq.dense_depth(t, cam), size)
+    if seq.has_lidar:
+        return lidar_depth(seq.scan(t), seq.calib.T_cam_velo(cam), K, size)
+    raise DataError(f"the noise benchmark needs ground-truth depth: camera {cam} has no dense "
+                    "depth and the sequence has no LiDAR", seq.path)
+
+
+def run_noise_bench(model, sequences: list[KittiSequence], cam: int = 2,
+                    settings: tuple[str, ...] | None = None, protocol: str = "afnet",
+                    seed: int = 0, every: int = 1, progress: bool = True) -> NoiseBenchResult:
+    """Run the benchmark with `model` (AFNet, eval mode) on ground-truth poses."""
+    from tqdm import tqdm
+
+    from afnet.pose_noise import BENCHMARK_SETTINGS, noise_signs
+    from pipeline.depth_stage import DepthStage
+    from pipeline.training.samples import camera_poses
+
+    settings = tuple(settings or BENCHMARK_SETTINGS)
+    proto = PROTOCOLS[protocol]
+    size = (model.config.width, model.config.height)
+    result = NoiseBenchResult(settings, [])
+    all_rows = {s: {b: [] for b in BRANCHES} for s in settings}
+    for seq in sequences:
+        if seq.gt_poses is None:
+            raise DataError("the noise benchmark perturbs ground-truth poses; the sequence "
+                            "has none", seq.path)
+        seq.require_camera(cam)
+        name = str(seq.path)
+        result.sequences.append(name)
+        T_w_cam = camera_poses(seq, cam, seq.gt_poses)
+        K_img = seq.calib.K(cam)
+        stage = DepthStage(model, len(seq), lambda t, seq=seq: seq.image(t, cam), K_img,
+                           lambda t, T=T_w_cam: np.linalg.inv(T[t]))
+        frames = list(range(0, len(seq), every))
+        signs = noise_signs(len(frames), seed)
+        rows = {s: {b: [] for b in BRANCHES} for s in settings}
+        for i, t in enumerate(tqdm(frames, desc=f"noise bench {seq.path.name}",
+                                   disable=not progress, unit="frame")):
+            _, K = resize_image(seq.image(t, cam), K_img, size)
+            gt = ground_truth_depth(seq, t, cam, K, size)
+            for s in settings:
+                d = stage.estimate(t, s, int(signs[i]))
+                for b in BRANCHES:
+                    m = depth_metrics(getattr(d, f"d_{b}"), gt, proto)
+                    rows[s][b].append(m)
+                    all_rows[s][b].append(m)
+        result.per_sequence[name] = {s: {b: mean_metrics(rows[s][b]) for b in BRANCHES}
+                                     for s in settings}
+    result.overall = {s: {b: mean_metrics(all_rows[s][b]) for b in BRANCHES} for s in settings}
+    return result

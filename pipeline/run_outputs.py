@@ -1,0 +1,114 @@
+"""The files of a mapping run's output folder, and how a run claims a folder.
+
+    DIR/manifest.json            what produced the run (config, checkpoint hash, versions,
+                                 timings per stage) and whether it completed
+    DIR/poses.txt                T_w_cam0 per frame (KITTI format) + poses.status.txt
+    DIR/depth/{fuse,single,multi}/NNNNNN.png   16-bit depth x 256, 0 invalid
+    DIR/confidence/NNNNNN.npz    float16 M_single, M_multi, M_warp (the frame's commit mark)
+    DIR/map.ply, DIR/mesh.ply    the fused TSDF map and mesh
+    DIR/run.rrd                  the rerun recording
+    DIR/metrics.json             per-frame and per-sequence depth metrics, trajectory metrics
+
+A folder belongs to one run, identified by `run_key` (sequence, config,
+checkpoint hash, code of the stages). Starting the same run again resumes;
+a folder holding another run is refused, nothing overwritten.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import kitti_io
+from pipeline.atomic import atomic_path, write_json
+from pipeline.errors import DataError
+from pipeline.kitti import frame_name
+
+BRANCHES = ("fuse", "single", "multi")
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def run_key(identity: dict) -> str:
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
+
+
+class RunFolder:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.path / "manifest.json"
+
+    def claim(self, key: str, identity: dict) -> bool:
+        """Take the folder for run `key`; True when resuming a run of that key.
+
+        A folder with another run's manifest, or with files but no manifest, is a
+        DataError and nothing in it is touched.
+        """
+        if self.manifest_path.exists():
+            try:
+                have = json.loads(self.manifest_path.read_text())
+            except ValueError:
+                raise DataError("the output folder's manifest cannot be read; choose another "
+                                "--out or delete the folder", self.manifest_path) from None
+            if have.get("run_key") != key:
+                diff = sorted(k for k in set(identity) | set(have.get("identity", {}))
+                              if identity.get(k) != have.get("identity", {}).get(k))
+                raise DataError("the output folder holds another run (it differs in: "
+                                f"{', '.join(diff) or 'run key'}); nothing was overwritten: "
+                                "choose another --out or delete the folder", self.manifest_path)
+            return True
+        if self.path.exists() and any(self.path.iterdir()):
+            raise DataError("the output folder holds files but no manifest.json of an afmap run; "
+                            "nothing was overwritten: choose another --out or an empty folder",
+                            self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        return False
+
+    def write_manifest(self, manifest: dict) -> None:
+        write_json(self.manifest_path, manifest)
+
+    # ------------------------------------------------------------ per frame
+    def depth_path(self, branch: str, t: int) -> Path:
+        return self.path / "depth" / branch / f"{frame_name(t)}.png"
+
+    def confidence_path(self, t: int) -> Path:
+        return self.path / "confidence" / f"{frame_name(t)}.npz"
+
+    def frame_done(self, t: int) -> bool:
+        # The confidence file is written last: its presence means the frame is complete.
+        return self.confidence_path(t).exists() and all(
+            self.depth_path(b, t).exists() for b in BRANCHES)
+
+    def write_frame(self, t: int, depth) -> None:
+        """depth: a pipeline.depth_stage.DepthFrame."""
+        for b in BRANCHES:
+            kitti_io.write_depth_png(self.depth_path(b, t), getattr(depth, f"d_{b}"))
+        with atomic_path(self.confidence_path(t)) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, M_single=depth.M_single.astype(np.float16),
+                                    M_multi=depth.M_multi.astype(np.float16),
+                                    M_warp=depth.M_warp.astype(np.float16))
+
+    def read_frame(self, t: int):
+        from pipeline.depth_stage import DepthFrame
+
+        d = {b: kitti_io.read_depth_png(self.depth_path(b, t)) for b in BRANCHES}
+        try:
+            with np.load(self.confidence_path(t)) as z:
+                c = {k: z[k].astype(np.float32) for k in ("M_single", "M_multi", "M_warp")}
+        except (OSError, KeyError, ValueError):
+            raise DataError("confidence file of a finished frame cannot be read",
+                            self.confidence_path(t)) from None
+        return DepthFrame(d["fuse"], d["single"], d["multi"], c["M_single"], c["M_multi"],
+                          c["M_warp"])

@@ -1,0 +1,78 @@
+"""The paper's SLAM-pose table: depth error per sequence under each pose source.
+
+Every (sequence, pose source) pair is one mapping run (pipeline.mapping_run)
+in `<out>/runs/<sequence>_<source>/`; the table reads the runs' metrics.json,
+so its numbers are the runs' numbers. A source that fails on a sequence
+(missing sensor, lost track beyond recovery, bad file) is in the table as
+failed, with its reason, not as a number.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from configs.run import RunConfig
+from pipeline.errors import AfmapError
+
+BRANCHES = ("fuse", "single", "multi")
+
+
+def safe_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "x"
+
+
+@dataclass
+class Cell:
+    """One (sequence, source): the run's metrics, or why it failed."""
+
+    run_dir: Path
+    metrics: dict | None = None
+    error: str | None = None
+
+    def abs_rel(self, branch: str) -> float | None:
+        if not self.metrics:
+            return None
+        m = self.metrics["depth"][branch]
+        return m["abs_rel"] if m["frames"] else None
+
+    @property
+    def ate(self) -> float | None:
+        if not self.metrics:
+            return None
+        if self.metrics.get("trajectory"):
+            return self.metrics["trajectory"]["ate"]["rmse"]
+        return 0.0 if self.metrics["pose_source"] == "gt" else None
+
+
+@dataclass
+class SlamTable:
+    sequences: list[str]
+    sources: list[str]
+    cells: dict = field(default_factory=dict)  # (sequence, source) -> Cell
+
+
+def run_slam_table(sequences: list[tuple[str, object]], sources: list[str], out: Path,
+                   base: RunConfig, progress: bool = True) -> SlamTable:
+    """sequences: (label, KittiSequence) pairs; base: the run config (poses replaced)."""
+    from pipeline.mapping_run import MappingRun
+
+    table = SlamTable([label for label, _ in sequences], list(sources))
+    for label, seq in sequences:
+        for source in sources:
+            run_dir = out / "runs" / f"{safe_name(label)}_{safe_name(source)}"
+            cell = Cell(run_dir)
+            cfg = base.model_copy(update={"poses": source})
+            try:
+                MappingRun(cfg, seq, run_dir, progress=progress).run()
+                cell.metrics = json.loads((run_dir / "metrics.json").read_text())
+            except AfmapError as exc:
+                cell.error = str(exc)
+            except (RuntimeError, ValueError) as exc:  # a source that broke down
+                cell.error = f"{type(exc).__name__}: {exc}"
+            table.cells[(label, source)] = cell
+            if progress:
+                state = "failed" if cell.error else f"AbsRel {cell.abs_rel('fuse')}"
+                print(f"{label} / {source}: {state}", flush=True)
+    return table

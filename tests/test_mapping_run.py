@@ -1,0 +1,175 @@
+"""The mapping run: outputs, map accuracy, recording, resume, bad input."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from configs.run import RunConfig
+from configs.synth import SynthConfig
+from pipeline.errors import CheckpointError, DataError
+from pipeline.kitti import KittiSequence
+from tests.conftest import require_shared
+
+TINY_MODEL = {
+    "backbone": "mobilenet_v2", "num_depth_bins": 16, "num_anchors": 32,
+    "matching_channels": 8, "decoder_channels": [16, 32, 64], "exchange_channels": 16,
+    "head_channels": 16, "depth_feature_channels": 16, "upsample_channels": 8,
+    "fusion": "af", "height": 64, "width": 224,
+}
+
+
+@pytest.fixture(scope="module")
+def synth_seq(tmp_path_factory) -> KittiSequence:
+    from pipeline.synth import generate_sequence
+
+    root = tmp_path_factory.mktemp("synth")
+    cfg = SynthConfig(seed=21, frames=10, width=416, height=128)
+    return generate_sequence(cfg, root, "00", progress=False)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory) -> Path:
+    import torch
+
+    from afnet.checkpoint import save_checkpoint
+    from afnet.model import AFNet
+    from configs.model import ModelConfig
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(AFNet(ModelConfig.model_validate(TINY_MODEL)), path)
+    return path
+
+
+def _cfg(ckpt, **over) -> RunConfig:
+    data = {"depth": {"checkpoint": str(ckpt), "threads": 1},
+            "record": {"map_every": 3}}
+    for k, v in over.items():
+        node = data
+        *ps, leaf = k.split(".")
+        for p in ps:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return RunConfig.model_validate(data)
+
+
+def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
+    """The fusion itself is right: true depth and poses give a mesh on the true surfaces."""
+    import open3d as o3d
+
+    from pipeline.mapping_run import MappingRun
+    from pipeline.synth import build_world
+    from pipeline.synth.generate import RECORD_NAME
+    from pipeline.tsdf import distance_to_surface
+
+    cfg = _cfg("unused", **{"depth.source": "ground-truth", "tsdf.voxel_size": 0.1,
+                            "record.enabled": False})
+    out = MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()
+    mesh = o3d.t.io.read_triangle_mesh(out.paths["mesh"])
+    verts = mesh.vertex.positions.numpy()
+    assert len(verts) > 5000
+    record = json.loads((synth_seq.path / RECORD_NAME).read_text())
+    world = build_world(SynthConfig.model_validate(record["config"]))
+    dist = distance_to_surface(verts, world.static_mesh())
+    # Half a voxel would be 0.05 m; exact depth puts the median far below it.
+    assert np.median(dist) < 0.05, np.median(dist)
+    # Exact depth scores perfectly against itself.
+    assert out.metrics["depth"]["fuse"]["abs_rel"] < 1e-3
+
+
+def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
+    from pipeline.mapping_run import MappingRun
+    from pipeline.recording import check_recording, entities_per_frame, verify_with_cli
+
+    cfg = _cfg(tiny_checkpoint)
+    full = MappingRun(cfg, synth_seq, tmp_path / "full", progress=False).run()
+    d = tmp_path / "full"
+    for name in ("poses.txt", "map.ply", "mesh.ply", "run.rrd", "metrics.json", "manifest.json"):
+        assert (d / name).is_file(), name
+    for t in range(len(synth_seq)):
+        for b in ("fuse", "single", "multi"):
+            assert (d / "depth" / b / f"{t:06d}.png").is_file()
+        assert (d / "confidence" / f"{t:06d}.npz").is_file()
+    manifest = json.loads((d / "manifest.json").read_text())
+    assert manifest["complete"] and len(manifest["checkpoint_sha256"]) == 64
+    assert {"poses", "depth", "fusion", "export"} <= set(manifest["timings_s"])
+    assert "torch" in manifest["versions"]
+    metrics = json.loads((d / "metrics.json").read_text())
+    assert metrics["frames"] == 10 and metrics["depth"]["fuse"]["frames"] == 10
+    assert metrics["ground_truth"] == "dense" and "depth_dynamic" in metrics
+
+    required = entities_per_frame("gt", depth_error=True, lidar=True, abs_rel=True)
+    problems = check_recording(d / "run.rrd", list(range(10)), required)
+    assert problems == []
+    ok, text = verify_with_cli(d / "run.rrd")
+    assert ok, text
+
+    # Interrupt after 4 new frames, then start the same run again.
+    part = MappingRun(cfg, synth_seq, tmp_path / "resumed", progress=False, stop_after=4)
+    first = part.run()
+    assert not json.loads((tmp_path / "resumed" / "manifest.json").read_text())["complete"]
+    assert not (tmp_path / "resumed" / "run.rrd").exists()
+    again = MappingRun(cfg, synth_seq, tmp_path / "resumed", progress=False).run()
+    assert again.resumed_frames == 4
+    r = tmp_path / "resumed"
+    for t in range(10):
+        for b in ("fuse", "single", "multi"):
+            rel = Path("depth") / b / f"{t:06d}.png"
+            assert (d / rel).read_bytes() == (r / rel).read_bytes(), rel
+    assert (d / "poses.txt").read_bytes() == (r / "poses.txt").read_bytes()
+    m_full = json.loads((d / "metrics.json").read_text())
+    m_res = json.loads((r / "metrics.json").read_text())
+    assert m_full == m_res
+    assert full.map_points == again.map_points and full.mesh_triangles == again.mesh_triangles
+    import open3d as o3d
+    va = o3d.t.io.read_triangle_mesh(str(d / "mesh.ply")).vertex.positions.numpy()
+    vb = o3d.t.io.read_triangle_mesh(str(r / "mesh.ply")).vertex.positions.numpy()
+    np.testing.assert_array_equal(np.unique(va, axis=0), np.unique(vb, axis=0))
+
+
+def test_output_folder_of_another_run_is_refused(synth_seq, tiny_checkpoint, tmp_path):
+    from pipeline.mapping_run import MappingRun
+
+    cfg = _cfg(tiny_checkpoint, **{"record.enabled": False})
+    MappingRun(cfg, synth_seq, tmp_path / "a", progress=False, stop_after=1).run()
+    other = _cfg(tiny_checkpoint, **{"record.enabled": False, "tsdf.voxel_size": 0.2})
+    before = sorted(p.name for p in (tmp_path / "a").rglob("*"))
+    with pytest.raises(DataError, match=r"holds another run .*config"):
+        MappingRun(other, synth_seq, tmp_path / "a", progress=False).run()
+    assert sorted(p.name for p in (tmp_path / "a").rglob("*")) == before
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "notes.txt").write_text("mine")
+    with pytest.raises(DataError, match="no manifest.json"):
+        MappingRun(cfg, synth_seq, tmp_path / "b", progress=False).run()
+
+
+def test_checkpoint_that_does_not_fit(synth_seq, tmp_path):
+    from pipeline.mapping_run import MappingRun
+
+    bad = tmp_path / "bad.pt"
+    import torch
+    torch.save({"format": "afmap-afnet", "version": 1, "config": TINY_MODEL,
+                "state_dict": {"backbone.nonsense": torch.zeros(3)}, "extra": {}}, bad)
+    with pytest.raises(CheckpointError, match="backbone"):
+        MappingRun(_cfg(bad), synth_seq, tmp_path / "x", progress=False).run()
+    with pytest.raises(CheckpointError, match="not found"):
+        MappingRun(_cfg(tmp_path / "missing.pt"), synth_seq, tmp_path / "y", progress=False).run()
+
+
+def test_real_sequence_06_grey_with_orb_stereo(tiny_checkpoint, tmp_path):
+    from pipeline.mapping_run import MappingRun
+
+    root = require_shared("data", "kitti_odometry")
+    seq = KittiSequence.from_root(root, "06")
+    with pytest.raises(DataError, match=r"camera 2 .*no P2 line"):
+        MappingRun(_cfg(tiny_checkpoint), seq, tmp_path / "c2", progress=False).run()
+    cfg = _cfg(tiny_checkpoint, poses="orb-stereo", **{"depth.camera": 0, "last_frame": 9})
+    out = MappingRun(cfg, seq, tmp_path / "06", progress=False).run()
+    assert out.frames == 10
+    m = json.loads((tmp_path / "06" / "metrics.json").read_text())
+    assert m["ground_truth"] == "none" and m["depth"]["fuse"]["frames"] == 0
+    assert m["trajectory"]["ate"]["rmse"] < 1.0
+    assert (tmp_path / "06" / "mesh.ply").is_file()
