@@ -42,6 +42,10 @@ class EvalConfig(BaseModel):
     protocol: Literal["afnet", "kitti"] = "afnet"
     ground_truth: Literal["auto", "dense", "lidar", "none"] = Field(
         "auto", description="auto: dense synthetic depth if present, else projected LiDAR")
+    instance_masks: str | None = Field(
+        None, description="folder in the sequence with instance masks (NNNNNN.png, non-zero = "
+                          "may move) for the dynamic-region metrics of real data; synthetic "
+                          "sequences use their true dynamic_<cam>/ masks")
 
 
 class RecordConfig(BaseModel):

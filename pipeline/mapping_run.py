@@ -183,9 +183,30 @@ class MappingRun:
         return None
 
     def _dynamic_mask(self, t: int, size) -> np.ndarray | None:
-        if not self.seq.has_dynamic_masks(self.cam):
+        if self.seq.has_dynamic_masks(self.cam):
+            return resize_depth(self.seq.dynamic_mask(t, self.cam).astype(np.uint8), size) > 0
+        return None
+
+    def _instance_dynamic_mask(self, t, size, K, gt, depth, traj) -> np.ndarray | None:
+        """Real data: the supplementary's SSIM < 0.7 recipe on user-given instance masks."""
+        folder = self.cfg.evaluation.instance_masks
+        if folder is None:
             return None
-        return resize_depth(self.seq.dynamic_mask(t, self.cam).astype(np.uint8), size) > 0
+        from pipeline import kitti_io
+        from pipeline.dynamic_regions import dynamic_region_mask
+        from pipeline.geometry import resize_image
+        from pipeline.kitti import frame_name
+
+        inst = kitti_io.read_mask_png(self.seq.path / folder / f"{frame_name(t)}.png")
+        inst = resize_depth(inst.astype(np.uint8), size) > 0
+        K_img = self.seq.calib.K(self.cam)
+        neighbours = [s for s in (t - 1, t + 1) if 0 <= s < len(self.seq)]
+        imgs = [resize_image(self.seq.image(s, self.cam), K_img, size)[0] for s in neighbours]
+        T_ref = self._camera_pose(traj, t)
+        T = [np.linalg.inv(self._camera_pose(traj, s)) @ T_ref for s in neighbours]
+        ref = resize_image(self.seq.image(t, self.cam), K_img, size)[0]
+        warp_depth = np.where(gt > 0, gt, depth.d_fuse) if gt is not None else depth.d_fuse
+        return dynamic_region_mask(ref, imgs, T, K, warp_depth, inst)
 
     def _run_frames(self, traj) -> dict:
         from tqdm import tqdm
@@ -237,6 +258,8 @@ class MappingRun:
             t0 = time.perf_counter()
             gt = self._ground_truth(t, K, size)
             dyn = self._dynamic_mask(t, size)
+            if dyn is None:
+                dyn = self._instance_dynamic_mask(t, size, K, gt, depth, traj)
             row = {"frame": t, "status": STATUS_NAMES.get(status, str(status))}
             for b in BRANCHES:
                 row[b] = depth_metrics(getattr(depth, f"d_{b}"), gt, protocol) if gt is not None else None
