@@ -30,6 +30,10 @@ def load_depth_model(cfg: DepthStageConfig, device: torch.device):
     from afnet.model import AFNet
 
     path = Path(cfg.checkpoint)
+    if not path.is_absolute() and not path.is_file():
+        from configs.run import REPO
+        if (REPO / path).is_file():  # a path relative to the checkout, as in the presets
+            path = REPO / path
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found; train one with 'afmap train' "
                               "or give the released model_kitti.pth with checkpoint_format official")
