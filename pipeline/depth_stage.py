@@ -24,16 +24,22 @@ from pipeline.errors import CheckpointError, DataError
 from pipeline.geometry import resize_image
 
 
+def resolve_checkpoint(checkpoint: str | Path) -> Path:
+    """The checkpoint file; a relative path missing here is tried in the checkout."""
+    path = Path(checkpoint)
+    if not path.is_absolute() and not path.is_file():
+        from configs.run import REPO
+        if (REPO / path).is_file():  # a path relative to the checkout, as in the presets
+            return REPO / path
+    return path
+
+
 def load_depth_model(cfg: DepthStageConfig, device: torch.device):
     """The AFNet of `cfg.checkpoint` in eval mode on `device`, with the fusion asked for."""
     from afnet.checkpoint import FORMAT, load_checkpoint, load_official_checkpoint
     from afnet.model import AFNet
 
-    path = Path(cfg.checkpoint)
-    if not path.is_absolute() and not path.is_file():
-        from configs.run import REPO
-        if (REPO / path).is_file():  # a path relative to the checkout, as in the presets
-            path = REPO / path
+    path = resolve_checkpoint(cfg.checkpoint)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found; train one with 'afmap train' "
                               "or give the released model_kitti.pth with checkpoint_format official")

@@ -142,7 +142,9 @@ class MappingRun:
         """What makes two runs the same run (and so resumable into one folder)."""
         ckpt = None
         if self.cfg.depth.source == "network":
-            ckpt = file_sha256(self.cfg.depth.checkpoint)
+            from pipeline.depth_stage import resolve_checkpoint
+
+            ckpt = file_sha256(resolve_checkpoint(self.cfg.depth.checkpoint))
         return {"sequence": str(self.seq.path.resolve()), "frames": len(self.seq),
                 "config": self.cfg.model_dump(mode="json"), "checkpoint_sha256": ckpt}
 
