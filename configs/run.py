@@ -9,10 +9,10 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from configs.loading import read_yaml_mapping, validate
 from configs.mapping import TsdfConfig
-from pipeline.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_CHECKPOINT = REPO / "checkpoints" / "afnet_cpu.pt"
@@ -67,27 +67,15 @@ class RunConfig(BaseModel):
 
     @classmethod
     def from_yaml(cls, path: str | Path | None, overrides: dict | None = None) -> "RunConfig":
-        data: dict = {}
-        if path is not None:
-            path = Path(path)
-            try:
-                data = yaml.safe_load(path.read_text()) or {}
-            except FileNotFoundError:
-                raise ConfigError(f"{path}: run config file not found") from None
-            except yaml.YAMLError as exc:
-                raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+        """The config of YAML `path` (None: the defaults) with dotted-key `overrides`."""
+        data = read_yaml_mapping(path, "run config") if path is not None else {}
         for key, value in (overrides or {}).items():
             node = data
             *parents, leaf = key.split(".")
             for p in parents:
                 node = node.setdefault(p, {})
             node[leaf] = value
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}"
-                                 for e in exc.errors())
-            raise ConfigError(f"{path or 'run config'}: invalid run config: {problems}") from None
+        return validate(cls, data, str(path or "run config"), "run config")
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)

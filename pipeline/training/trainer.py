@@ -270,12 +270,12 @@ class Trainer:
         }
         save_training_checkpoint(self.out_dir / "last.pt", state)
 
-    def _weight_checksums(self) -> list[str]:
-        """A hash of this process's weights, gathered from every process."""
+    def _checksums(self, tensors) -> list[str]:
+        """A hash of this process's `tensors`, gathered from every process."""
         import hashlib
 
         h = hashlib.sha256()
-        for v in self.model.state_dict().values():
+        for v in tensors:
             h.update(v.detach().cpu().contiguous().numpy().tobytes())
         mine = h.hexdigest()[:16]
         if self.dist.world == 1:
@@ -291,26 +291,13 @@ class Trainer:
             for buf in self.model.buffers():
                 torch.distributed.broadcast(buf, src=0)
 
-    def _param_checksums(self) -> list[str]:
-        import hashlib
-
-        h = hashlib.sha256()
-        for v in self.model.parameters():
-            h.update(v.detach().cpu().contiguous().numpy().tobytes())
-        mine = h.hexdigest()[:16]
-        if self.dist.world == 1:
-            return [mine]
-        out = [None] * self.dist.world
-        torch.distributed.all_gather_object(out, mine)
-        return out
-
     def _finish(self, val: dict, wall: float, start: int) -> dict:
         from afnet.checkpoint import save_checkpoint
 
         steps_run = len(self.step_times)
-        params = self._param_checksums()
+        params = self._checksums(self.model.parameters())
         self._sync_buffers()
-        checksums = self._weight_checksums()
+        checksums = self._checksums(self.model.state_dict().values())
         summary = {
             "steps": self.cfg.optim.steps,
             "resumed_from_step": start,
