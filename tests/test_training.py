@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -113,3 +114,29 @@ def test_torchrun_two_processes_end_identical(tmp_path, cache):
     assert len(summary["weight_checksums"]) == 2
     assert len(set(summary["parameter_checksums"])) == 1, summary["parameter_checksums"]
     assert summary["weights_identical_across_processes"], summary["weight_checksums"]
+
+
+def test_kitti_layout_data_with_lidar_ground_truth(tmp_path):
+    """The real-data path: a KITTI-layout folder, LiDAR projected as ground truth,
+    poses from a pose source (here the ground truth)."""
+    from configs.synth import SynthConfig
+    from pipeline.synth import generate_sequence
+    from pipeline.training.samples import load_sequence
+    from pipeline.training.trainer import Trainer
+
+    root = tmp_path / "kitti"
+    seq = generate_sequence(SynthConfig(seed=13, frames=5, width=192, height=64,
+                                        cameras=(2,), dense_depth=False, dynamic_masks=False),
+                            root, "04", progress=False)
+    from pipeline.geometry import lidar_depth
+
+    loaded = load_sequence(seq, 2, (192, 64))
+    expected = lidar_depth(seq.scan(3), seq.calib.T_cam_velo(2), loaded.K, (192, 64))
+    np.testing.assert_array_equal(loaded.depth[3], expected)
+    assert 0.05 < (loaded.depth > 0).mean() < 0.9
+    cfg = _cfg(tmp_path, tmp_path / "unused", steps=2,
+               data={"synthetic": None, "kitti": {"root": str(root), "train_sequences": ["04"],
+                                                  "val_sequences": ["04"]}})
+    summary = Trainer(cfg, progress=False).run()
+    assert summary["finished"]
+    assert summary["validation"]["fuse"]["frames"] >= 1
