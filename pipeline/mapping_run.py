@@ -280,7 +280,7 @@ class MappingRun:
             self.timings["fusion"] = self.timings.get("fusion", 0.0) + time.perf_counter() - t0
             if rec is not None:
                 t0 = time.perf_counter()
-                self._record_frame(rec, t, image, K, T_w_cam, depth, gt, row, traj, tsdf)
+                self._record_frame(rec, local[t], image, K, T_w_cam, depth, gt, row, traj, tsdf)
                 self.timings["recording"] = self.timings.get("recording", 0.0) + time.perf_counter() - t0
             if self.progress and row["fuse"] is not None:
                 bar.set_postfix(abs_rel=f"{row['fuse']['abs_rel']:.3f}")
@@ -301,7 +301,9 @@ class MappingRun:
         rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key)
         return rec
 
-    def _record_frame(self, rec, t, image, K, T_w_cam, depth, gt, row, traj, tsdf) -> None:
+    def _record_frame(self, rec, i, image, K, T_w_cam, depth, gt, row, traj, tsdf) -> None:
+        """Log frame self.frames[i] (the i-th frame of this run)."""
+        t = self.frames[i]
         err = None
         if gt is not None:
             err = np.where(gt > 0, np.abs(depth.d_fuse - gt), 0.0).astype(np.float32)
@@ -315,9 +317,9 @@ class MappingRun:
                       d_fuse=depth.d_fuse, d_single=depth.d_single, d_multi=depth.d_multi,
                       m_single=depth.M_single, m_multi=depth.M_multi, m_warp=depth.M_warp,
                       depth_error=err, lidar_points=lidar, abs_rel=abs_rel, status=row["status"])
-        i = self.frames.index(t)
         upto = self.frames[: i + 1]
-        gt_poses = self.seq.gt_poses[upto] if self.seq.gt_poses is not None else None
+        # The whole ground truth each time: the recording logs it once, as it never changes.
+        gt_poses = self.seq.gt_poses[self.frames] if self.seq.gt_poses is not None else None
         rec.log_trajectories(traj.poses[upto], gt_poses, name=self.cfg.poses.split(":")[0],
                              index=t, time=float(self.seq.times[t]))
         if i % self.cfg.record.map_every == 0 or t == self.frames[-1]:
