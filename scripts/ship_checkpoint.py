@@ -1,0 +1,124 @@
+"""Ship a finished training run as the project's checkpoint, with its provenance.
+
+    .venv/bin/python scripts/ship_checkpoint.py --run runs/train_cpu \
+        --config configs/train_cpu.yaml --out checkpoints/afnet_cpu.pt
+
+Copies RUN/model.pt to OUT and writes OUT's provenance beside it
+(`afnet_cpu.provenance.json` and `.md`): the exact training command, seeds,
+steps, wall time and per-step time, the machine, the validation metrics of the
+last validation, and the held-out evaluation (the pose-noise benchmark on seeds
+never used in training).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def machine() -> dict:
+    import torch
+
+    cpu = "unknown"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(), "python": platform.python_version(),
+            "platform": platform.platform()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", default="runs/train_cpu")
+    ap.add_argument("--config", default="configs/train_cpu.yaml")
+    ap.add_argument("--out", default="checkpoints/afnet_cpu.pt")
+    ap.add_argument("--heldout-seeds", type=int, nargs="+", default=[4000, 4001])
+    ap.add_argument("--heldout-frames", type=int, default=40)
+    args = ap.parse_args()
+
+    from afnet.checkpoint import load_checkpoint
+    from configs.synth import SynthConfig
+    from configs.train import TrainConfig
+    from pipeline.atomic import atomic_path, write_json, write_text
+    from pipeline.noise_bench import run_noise_bench
+    from pipeline.run_outputs import file_sha256
+    from pipeline.synth import generate_sequence
+
+    run = Path(args.run)
+    summary = json.loads((run / "summary.json").read_text())
+    if not summary.get("finished"):
+        sys.exit(f"{run}: the training run has not finished; resume it first")
+    out = Path(args.out)
+    with atomic_path(out) as tmp:
+        shutil.copyfile(run / "model.pt", tmp)
+    model, extra = load_checkpoint(out)
+    cfg = TrainConfig.from_yaml(args.config)
+    seqs = []
+    for seed in args.heldout_seeds:
+        sc = SynthConfig(seed=seed, frames=args.heldout_frames, width=model.config.width,
+                         height=model.config.height, cameras=(2,), lidar=False)
+        seqs.append(generate_sequence(sc, REPO / "cache" / "synth" /
+                                      f"heldout{seed}_f{args.heldout_frames}", "00",
+                                      progress=False))
+    bench = run_noise_bench(model, seqs, 2, progress=True)
+    rows = (run / "metrics.csv").read_text().splitlines()
+    prov = {
+        "checkpoint": str(out), "sha256": file_sha256(out), "bytes": out.stat().st_size,
+        "command": f".venv/bin/afmap train --config {args.config}",
+        "train_config": cfg.model_dump(mode="json"),
+        "model_config": model.config.model_dump(mode="json"),
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "train_seeds": cfg.data.synthetic.train_seeds if cfg.data.synthetic else [],
+        "validation_seeds": cfg.data.synthetic.val_seeds if cfg.data.synthetic else [],
+        "heldout_seeds": args.heldout_seeds,
+        "steps": summary["steps"], "batch_size": cfg.optim.batch_size,
+        "wall_time_s": summary["wall_time_s"], "seconds_per_step": summary["seconds_per_step"],
+        "resumed_from_step": summary["resumed_from_step"],
+        "code_version": summary["code_version"], "machine": machine(),
+        "validation": summary["validation"],
+        "heldout_noise_bench": bench.as_dict(),
+    }
+    base = out.with_suffix("")
+    write_json(base.with_name(base.name + ".provenance.json"), prov)
+    o = bench.overall
+    lines = [
+        f"# Provenance of `{out.name}`", "",
+        f"- sha256 `{prov['sha256']}`, {prov['bytes'] / 1e6:.1f} MB, {prov['parameters']:,} parameters",
+        f"- trained with `{prov['command']}` (code `{prov['code_version']}`)",
+        f"- {prov['steps']} steps of batch {prov['batch_size']}, "
+        f"{prov['wall_time_s'] / 60:.1f} min wall time in the last process "
+        f"({prov['seconds_per_step']:.2f} s/step; resumed from step {prov['resumed_from_step']})",
+        f"- machine: {prov['machine']['cpu']}, {prov['machine']['cores']} cores, torch "
+        f"{prov['machine']['torch']}",
+        f"- training worlds: seeds {prov['train_seeds'][0]}..{prov['train_seeds'][-1]} "
+        f"(cameras 2 and 3); validation: {prov['validation_seeds']}; held out: {args.heldout_seeds}",
+        "", "## Validation at the last step (ground-truth poses, AFNet protocol)", "",
+        "| depth | AbsRel | RMSE | a1 |", "|---|---|---|---|",
+    ]
+    for b, m in summary["validation"].items():
+        lines.append(f"| {b} | {m['abs_rel']:.4f} | {m['rmse']:.3f} | {m['a1']:.3f} |")
+    lines += ["", f"## Held-out seeds {args.heldout_seeds}: pose-noise benchmark (AbsRel)", "",
+              "| depth | " + " | ".join(bench.settings) + " | R-Rel |",
+              "|---|" + "---|" * (len(bench.settings) + 1)]
+    for b in ("fuse", "single", "multi"):
+        lines.append(f"| {b} | " + " | ".join(f"{o[s][b]['abs_rel']:.4f}" for s in bench.settings)
+                     + f" | {bench.r_rel(b):.4f} |")
+    lines += ["", "Training curves: `metrics.csv` rows of the run:", "", "```", *rows, "```"]
+    write_text(base.with_name(base.name + ".provenance.md"), "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
