@@ -41,7 +41,7 @@ from slam_adapters.ground_plane import road_height
 from slam_adapters.local_map import LocalMap
 from slam_adapters.metrics import align_poses
 from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState, follow,
-                                        project)
+                                        project, track_frame)
 from slam_adapters.rotations import interpolate_pose, invert, make_pose
 from slam_adapters.trajectory import PoseStatus
 
@@ -283,13 +283,8 @@ class MonoOrbOdometry:
         st = self.state
         kf = self.keyframe
         T_pred = st.predict(tc.max_lost_predict)
-        T_c_kf_pred = invert(T_pred) @ kf.T_w_c
-        res = self.tracker.track(kf, self.prev_image, image, T_c_kf_pred)
-        feats = None
-        if res.T_c_kf is None:
-            feats = self.extractor.detect(image)
-            res = self.tracker.match(kf, feats, T_c_kf_pred, tc.relocalise_radius_px)
-        T_w_c = None if res.T_c_kf is None else kf.T_w_c @ invert(res.T_c_kf)
+        res, T_w_c, feats = track_frame(self.tracker, self.extractor, kf, self.prev_image, image,
+                                        T_pred, tc.relocalise_radius_px)
         if T_w_c is not None and not self._plausible(T_w_c):
             T_w_c = None
         if T_w_c is None:

@@ -28,7 +28,7 @@ from slam_adapters.base import PoseEstimate, PoseSource, grey_image, to_cam0
 from slam_adapters.features import (Features, OrbExtractor, match_stereo, refine_disparity,
                                     unoccupied)
 from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState,
-                                        step_is_plausible)
+                                        step_is_plausible, track_frame)
 from slam_adapters.rotations import invert, rotation_angle
 from slam_adapters.trajectory import PoseStatus
 
@@ -62,13 +62,8 @@ class StereoOrbOdometry:
             return np.eye(4), PoseStatus.TRACKED
         kf = self.keyframe
         T_pred = st.predict(tc.max_lost_predict)
-        T_c_kf_pred = invert(T_pred) @ kf.T_w_c
-        res = self.tracker.track(kf, self.prev_image, left, T_c_kf_pred)
-        feats = None
-        if res.T_c_kf is None:
-            feats = self.extractor.detect(left)
-            res = self.tracker.match(kf, feats, T_c_kf_pred, tc.relocalise_radius_px)
-        T_w_c = None if res.T_c_kf is None else kf.T_w_c @ invert(res.T_c_kf)
+        res, T_w_c, feats = track_frame(self.tracker, self.extractor, kf, self.prev_image, left,
+                                        T_pred, tc.relocalise_radius_px)
         if T_w_c is not None and not step_is_plausible(st.T_w_last, T_w_c, tc.max_step_m):
             T_w_c = None
         self.prev_image = left

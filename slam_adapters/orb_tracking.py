@@ -239,3 +239,21 @@ class MotionState:
 def step_is_plausible(T_prev: np.ndarray, T_new: np.ndarray, max_step_m: float) -> bool:
     d = invert(T_prev) @ T_new
     return bool(np.linalg.norm(d[:3, 3]) <= max_step_m and rotation_angle(d[:3, :3]) < 0.5)
+
+
+def track_frame(tracker: KeyframeTracker, extractor, kf: Keyframe, prev_image: np.ndarray,
+                image: np.ndarray, T_w_pred: np.ndarray, relocalise_radius_px: float
+                ) -> tuple[TrackResult, np.ndarray | None, Features | None]:
+    """Track `image` against keyframe `kf`: optical flow from the previous image first,
+    ORB descriptor matching around the predicted pose if that fails.
+
+    Returns (result, T_w_c or None when lost, the ORB features if they were detected).
+    """
+    T_c_kf_pred = invert(T_w_pred) @ kf.T_w_c
+    res = tracker.track(kf, prev_image, image, T_c_kf_pred)
+    feats = None
+    if res.T_c_kf is None:
+        feats = extractor.detect(image)
+        res = tracker.match(kf, feats, T_c_kf_pred, relocalise_radius_px)
+    T_w_c = None if res.T_c_kf is None else kf.T_w_c @ invert(res.T_c_kf)
+    return res, T_w_c, feats
