@@ -7,6 +7,12 @@ L_c = mean_{Omega_s} |M_s - (1 - |d_s - d*| / d*)| + mean_{Omega_m} |M_m - (1 - 
       with Omega_b = {valid pixels with |d_b - d*| < d*}
 L   = L_d + L_c
 
+Ground truth outside the network's depth range (``depth_range``, the model's
+min_depth..max_depth) can be left out of every term: the soft-argmax over anchors
+in that range cannot reach it, so such pixels (the synthetic world's far
+facades and hills, 6.6 % of training pixels beyond 60 m, up to 255 m) only add an
+irreducible L1 whose gradient drags every far prediction to the cap.
+
 The confidence maps supervised are the heads' raw (unclipped) confidence
 channels, and the target 1 - relative error is detached: the confidence learns
 to predict the error, it does not pull the depth. The released trainer has the
@@ -51,17 +57,23 @@ def confidence_target(depth: torch.Tensor, depth_gt: torch.Tensor) -> tuple[torc
     return 1 - rel, valid & (err < depth_gt)
 
 
-def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0) -> LossTerms:
+def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0,
+               depth_range: tuple[float, float] | None = None) -> LossTerms:
     """The paper's loss for one batch.
 
     result: the model output; depth_gt (B, 1, H, W) metres, 0 (or negative /
     non-finite) where there is no ground truth. fused_weight: weight of the d_fuse
-    L1 term (use 0 with fusion "none", where d_fuse is d_multi).
+    L1 term (use 0 with fusion "none", where d_fuse is d_multi). depth_range:
+    (lo, hi) metres; ground truth outside [lo, hi] counts as missing (None: all
+    positive ground truth counts).
     """
     if depth_gt.shape != result.d_multi.shape:
         raise InputShapeError(f"depth_gt has shape {tuple(depth_gt.shape)}, the prediction "
                               f"{tuple(result.d_multi.shape)}: give ground truth at input resolution")
     depth_gt = torch.nan_to_num(depth_gt, nan=0.0, posinf=0.0, neginf=0.0)
+    if depth_range is not None:
+        lo, hi = depth_range
+        depth_gt = torch.where((depth_gt >= lo) & (depth_gt <= hi), depth_gt, torch.zeros_like(depth_gt))
     valid = (depth_gt > 0).float()
     l1 = {name: _masked_mean((getattr(result, name) - depth_gt).abs(), valid)
           for name in ("d_single", "d_multi", "d_fuse")}

@@ -66,6 +66,9 @@ class TrainConfig(BaseModel):
     data: DataConfig = Field(default_factory=DataConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
+    loss_in_depth_range: bool = Field(True, description=(
+        "leave ground truth outside the model's min_depth..max_depth out of the loss "
+        "(the anchors cannot reach it; see afnet.loss)"))
     seed: int = 0
     threads: int = Field(0, ge=0, description="torch threads per process; 0 = leave as is")
     val_every: int = Field(250, ge=1, description="steps between validations ('epochs')")

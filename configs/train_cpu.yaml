@@ -16,7 +16,7 @@ optim:
   max_lr: 6.0e-4
   weight_decay: 1.0e-2
   batch_size: 4
-  steps: 3600
+  steps: 4000
   pct_start: 0.1
   grad_clip: 5.0
 augment:
@@ -24,6 +24,7 @@ augment:
   pose_noise_max_delta: 0.05
   identity_prob: 0.1
   photometric: 1.0
+loss_in_depth_range: true
 seed: 0
 threads: 2
 val_every: 300

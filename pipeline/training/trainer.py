@@ -61,6 +61,9 @@ class Trainer:
         self.progress = progress
         self.device = resolve_device(cfg.device)
         self.dist = init_distributed(self.device)
+        #: The code that trains: taken now, so that edits made while a long run
+        #: goes on are not credited to it (a resumed run keeps its first version).
+        self.code_version = code_version()
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
 
@@ -136,6 +139,7 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.history = state.get("history", [])
+        self.code_version = state.get("code_version", self.code_version)
         return int(state["step"])
 
     def _write_config(self) -> None:
@@ -155,6 +159,7 @@ class Trainer:
             self.history = []
         net = self.ddp or self.model
         fused_weight = 0.0 if self.model_cfg.fusion == "none" else 1.0
+        depth_range = (self.model_cfg.min_depth, self.model_cfg.max_depth) if cfg.loss_in_depth_range else None
         bar = tqdm(range(start, o.steps), initial=start, total=o.steps, desc="train",
                    disable=not (self.progress and self.dist.main), dynamic_ncols=True)
         running = None
@@ -175,7 +180,7 @@ class Trainer:
             images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng)
             images01 = photometric(images01.cpu(), gen, cfg.augment.photometric).to(self.device)
             result = net(normalise(images01, self.model_cfg), b["K"], E)
-            loss = afnet_loss(result, b["depth"], fused_weight)
+            loss = afnet_loss(result, b["depth"], fused_weight, depth_range)
             self.optimizer.zero_grad(set_to_none=True)
             loss.total.backward()
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)
@@ -265,7 +270,7 @@ class Trainer:
             "scheduler": self.scheduler.state_dict(),
             "model_config": self.model_cfg.model_dump(mode="json"),
             "train_config": json.loads(json.dumps(self.cfg.model_dump(mode="json"))),
-            "code_version": code_version(),
+            "code_version": self.code_version,
             "history": self.history,
         }
         save_training_checkpoint(self.out_dir / "last.pt", state)
@@ -308,7 +313,7 @@ class Trainer:
             "weight_checksums": checksums,
             "parameter_checksums": params,
             "weights_identical_across_processes": len(set(checksums)) == 1,
-            "code_version": code_version(),
+            "code_version": self.code_version,
             "validation": val,
         }
         finished = start + steps_run >= self.cfg.optim.steps
