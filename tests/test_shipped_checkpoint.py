@@ -44,7 +44,7 @@ def _abs_rel(res, setting="0"):
     return {b: res.overall[setting][b]["abs_rel"] for b in ("fuse", "single", "multi")}
 
 
-@pytest.mark.xfail(strict=False, reason="the checkpoint trained here reaches AbsRel 0.087 on "
+@pytest.mark.xfail(strict=False, reason="the checkpoint trained here reaches AbsRel 0.083 on "
                    "the held-out seeds, short of the issue's 0.08 (see its provenance file)")
 def test_fused_abs_rel_at_most_0_08_on_held_out_seeds(bench):
     assert _abs_rel(bench[0])["fuse"] <= 0.08
@@ -63,3 +63,14 @@ def test_robust_to_pose_noise_in_the_papers_sense(bench):
         single = res.overall[s]["single"]["abs_rel"]
         assert fuse <= 1.05 * single, (s, fuse, single)
     assert res.r_rel("fuse") < res.r_rel("multi")
+
+
+@pytest.mark.xfail(strict=False, reason="the multi-view branch of the checkpoint trained here "
+                   "ignores its cost volume: its depth hardly moves with the poses (provenance file)")
+def test_multi_view_depth_reacts_to_the_poses(bench):
+    # A branch that matches across views gets worse when the relative poses are
+    # 5 % off; one that ignores the poses does not change at all.
+    res, _ = bench
+    exact = res.overall["0"]["multi"]["abs_rel"]
+    noisy = res.overall["0.05"]["multi"]["abs_rel"]
+    assert noisy > 1.01 * exact, (exact, noisy)
