@@ -37,6 +37,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=4400)
     ap.add_argument("--size", default="1241x376")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_mapping"))
+    ap.add_argument("--set", nargs="*", default=[], help="run config overrides key=value")
     args = ap.parse_args()
 
     from configs.synth import SynthConfig, parse_size
@@ -44,7 +45,7 @@ def main() -> None:
 
     w, h = parse_size(args.size)
     out = Path(args.out)
-    rows = []
+    rows, stages = [], []
     for n in args.lengths:
         seq = generate_sequence(SynthConfig(seed=args.seed, frames=n, width=w, height=h),
                                 REPO / "cache" / "synth" / f"bench{args.seed}_{w}x{h}_f{n}", "00")
@@ -53,11 +54,13 @@ def main() -> None:
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", PEAK_WRAPPER, "run", "--sequence",
                                str(seq.path), "--poses", args.poses, "--out", str(run_dir),
-                               "--quiet"], cwd=REPO, check=True, capture_output=True, text=True)
+                               "--quiet"] + (["--set", *args.set] if args.set else []), cwd=REPO, check=True, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         peak = int(proc.stderr.rsplit("PEAK_RSS_KB", 1)[1].split()[0])
-        t = json.loads((run_dir / "manifest.json").read_text())["timings_s"]
+        manifest = json.loads((run_dir / "manifest.json").read_text())
+        t = manifest["timings_s"]
         rows.append((n, wall, peak / 1024, t))
+        stages.append((n, manifest.get("peak_rss_mb_after_stage", {})))
     print(f"\nmapping run, {args.size} input, poses {args.poses}, shipped checkpoint")
     print("| frames | wall s | pipeline frames/s | " +
           " | ".join(f"{k} frames/s" for k in rows[0][3]) + " | peak RSS MB |")
@@ -65,6 +68,9 @@ def main() -> None:
     for n, wall, rss, t in rows:
         print(f"| {n} | {wall:.1f} | {n / wall:.2f} | " +
               " | ".join(f"{n / v:.1f}" if v > 0 else "-" for v in t.values()) + f" | {rss:.0f} |")
+    print("\npeak RSS MB when each stage ended:")
+    for n, st in stages:
+        print(f"  {n} frames: " + ", ".join(f"{k} {v:.0f}" for k, v in st.items()))
     if len(rows) > 1:
         print(f"\npeak RSS ratio {rows[-1][0]} vs {rows[0][0]} frames: {rows[-1][2] / rows[0][2]:.3f}")
 

@@ -79,6 +79,8 @@ class MappingRun:
         self.progress = progress
         self.stop_after = stop_after
         self.timings: dict[str, float] = {}
+        #: The process's peak RSS (MB) when each stage ended (finds the stage that grows).
+        self.peak_rss_mb: dict[str, float] = {}
         self.cam = cfg.depth.camera
         last = len(sequence) - 1 if cfg.last_frame is None else cfg.last_frame
         if not 0 <= cfg.first_frame <= last < len(sequence):
@@ -92,6 +94,7 @@ class MappingRun:
         resumed = self._claim_output()
         traj = self._timed("poses", self._run_poses)
         stats = self._run_frames(traj)
+        self._note_peak_rss("frames")
         if stats["complete"]:
             self._timed("export", lambda: self._export(traj, stats))
         self._write_manifest(complete=stats["complete"], resumed=resumed)
@@ -103,7 +106,13 @@ class MappingRun:
         t0 = time.perf_counter()
         out = fn()
         self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+        self._note_peak_rss(name)
         return out
+
+    def _note_peak_rss(self, stage: str) -> None:
+        import resource
+
+        self.peak_rss_mb[stage] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     def _check_inputs(self) -> None:
         """Fail before any work on what the sequence or checkpoint cannot give."""
@@ -332,13 +341,17 @@ class MappingRun:
 
     # ------------------------------------------------------------------ outputs
     def _export(self, traj, stats) -> None:
-        tsdf, rec = stats["tsdf"], stats["rec"]
-        n_pts, n_tri = tsdf.save(self.folder.path / "map.ply", self.folder.path / "mesh.ply")
+        tsdf, rec = stats.pop("tsdf"), stats.pop("rec")
         metrics = self._metrics(traj, stats["per_frame"])
         write_json(self.folder.path / "metrics.json", metrics)
+        n_pts = tsdf.save_point_cloud(self.folder.path / "map.ply")
         if rec is not None:
-            rec.log_summary(self._summary_text(metrics, n_pts, n_tri))
+            # Closed before the mesh is extracted: the recording's buffers are
+            # freed before marching cubes takes its map-sized working memory.
+            rec.log_summary(self._summary_text(metrics, n_pts))
             rec.close()
+            del rec
+        n_tri = tsdf.save_mesh(self.folder.path / "mesh.ply")
         stats.update(metrics=metrics, map_points=n_pts, mesh_triangles=n_tri, paths={
             "map": str(self.folder.path / "map.ply"), "mesh": str(self.folder.path / "mesh.ply"),
             "recording": str(self.folder.path / "run.rrd"),
@@ -360,7 +373,7 @@ class MappingRun:
         out["per_frame"] = per_frame
         return json.loads(json.dumps(out, default=float))
 
-    def _summary_text(self, metrics: dict, n_pts: int, n_tri: int) -> str:
+    def _summary_text(self, metrics: dict, n_pts: int) -> str:
         lines = [f"# afmap run of {self.seq.path}", "",
                  f"pose source **{self.cfg.poses}**, protocol {metrics['protocol']}, "
                  f"ground truth {metrics['ground_truth']}", "",
@@ -370,7 +383,7 @@ class MappingRun:
             lines.append(f"| {b} | {m['abs_rel']:.4f} | {m['rmse']:.3f} | {m['a1']:.3f} |")
         if "trajectory" in metrics:
             lines += ["", f"ATE {metrics['trajectory']['ate']['rmse']:.3f} m"]
-        lines += ["", f"map: {n_pts} points, mesh: {n_tri} triangles"]
+        lines += ["", f"map: {n_pts} points in map.ply, its mesh in mesh.ply"]
         return "\n".join(lines)
 
     def _write_manifest(self, complete: bool, resumed: bool) -> None:
@@ -379,5 +392,5 @@ class MappingRun:
             "run_key": getattr(self, "key", None), "identity": getattr(self, "ident", {}),
             "complete": complete, "resumed": resumed, "checkpoint_sha256": ckpt,
             "command": sys.argv, "versions": package_versions(), "timings_s": self.timings,
-            "frames": len(self.frames),
+            "peak_rss_mb_after_stage": self.peak_rss_mb, "frames": len(self.frames),
         })

@@ -69,6 +69,9 @@ import rerun.blueprint as rrb
 # Entity paths
 # --------------------------------------------------------------------------------------
 
+#: log_frame waits for the file to catch up every this many frames (bounds the queue).
+FLUSH_EVERY_FRAMES = 10
+
 WORLD = "world"
 CAMERA = "world/camera"
 IMAGE = "world/camera/image"
@@ -268,6 +271,7 @@ class RunRecording:
         self._closed = False
         self._jpeg_quality = jpeg_quality
         self._times: dict[int, float] = {}
+        self._frames_logged = 0
         self._gt_logged: np.ndarray | None = None
         try:
             self.rec = rr.RecordingStream(application_id=application_id,
@@ -398,6 +402,11 @@ class RunRecording:
         status = str(status)
         rec.log(POSE_STATUS, rr.TextLog(status, level=_STATUS_LEVEL.get(status.lower(), "WARN")))
         rec.log(POSE_STATUS_CODE, rr.Scalars(float(POSE_STATUS_CODES.get(status.lower(), -1))))
+        self._frames_logged += 1
+        if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
+            # Wait for the file sink to catch up: on busy cores its encoder falls
+            # behind and the queued chunks would pile up in memory.
+            rec.flush()
 
     def log_trajectories(self, estimated: np.ndarray, ground_truth: np.ndarray | None = None,
                          name: str = DEFAULT_TRAJECTORY_NAME, *, index: int | None = None,

@@ -83,15 +83,28 @@ class TsdfMap:
 
     def save(self, point_cloud_path: str | Path, mesh_path: str | Path) -> tuple[int, int]:
         """Write map and mesh as .ply atomically; returns (points, triangles)."""
+        return self.save_point_cloud(point_cloud_path), self.save_mesh(mesh_path)
+
+    def save_point_cloud(self, path: str | Path) -> int:
+        """Write the zero-crossing points as .ply atomically; returns their number."""
         pcd = self.point_cloud()
-        mesh = self.mesh()
-        with atomic_path(point_cloud_path) as tmp:
+        n = int(pcd.point.positions.shape[0]) if "positions" in pcd.point else 0
+        with atomic_path(path) as tmp:
             o3d.t.io.write_point_cloud(str(tmp), pcd)
-        with atomic_path(mesh_path) as tmp:
+        return n
+
+    def save_mesh(self, path: str | Path) -> int:
+        """Write the marching-cubes mesh as .ply atomically; returns its triangles.
+
+        open3d's marching cubes allocates working memory in proportion to the
+        blocks in use (about 120 MB for a 300-frame synthetic sequence): call it
+        with as little else alive as possible, it is the peak of a long run.
+        """
+        mesh = self.mesh()
+        n = int(mesh.triangle.indices.shape[0]) if "indices" in mesh.triangle else 0
+        with atomic_path(path) as tmp:
             o3d.t.io.write_triangle_mesh(str(tmp), mesh)
-        n_pts = int(pcd.point.positions.shape[0]) if "positions" in pcd.point else 0
-        n_tri = int(mesh.triangle.indices.shape[0]) if "indices" in mesh.triangle else 0
-        return n_pts, n_tri
+        return n
 
 
 def distance_to_surface(points: np.ndarray, surface: o3d.t.geometry.TriangleMesh | o3d.geometry.TriangleMesh
