@@ -53,6 +53,9 @@ class RecordConfig(BaseModel):
     enabled: bool = True
     map_every: int = Field(10, ge=1, description="log the growing map every N frames")
     lidar_stride: int = Field(4, ge=1, description="log every N-th LiDAR point")
+    map_max_points: int = Field(150_000, ge=1000, description=(
+        "the logged map is thinned (every k-th point) to at most this many points, so the "
+        "recording's memory does not grow with the map; map.ply keeps every point"))
 
 
 class RunConfig(BaseModel):

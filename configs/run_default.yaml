@@ -28,6 +28,7 @@ record:
   enabled: true
   map_every: 10
   lidar_stride: 4
+  map_max_points: 150000   # the logged map is thinned to this; map.ply keeps every point
 first_frame: 0
 last_frame: null
 

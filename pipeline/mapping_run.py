@@ -334,9 +334,11 @@ class MappingRun:
         if i % self.cfg.record.map_every == 0 or t == self.frames[-1]:
             pcd = tsdf.point_cloud()
             if "positions" in pcd.point and pcd.point.positions.shape[0]:
-                pts = pcd.point.positions.numpy()
-                col = (np.clip(pcd.point.colors.numpy(), 0, 1) * 255).astype(np.uint8) \
+                step = -(-pcd.point.positions.shape[0] // self.cfg.record.map_max_points)
+                pts = pcd.point.positions.numpy()[::step]
+                col = (np.clip(pcd.point.colors.numpy()[::step], 0, 1) * 255).astype(np.uint8) \
                     if "colors" in pcd.point else None
+                del pcd
                 rec.log_map(t, pts, col, time=float(self.seq.times[t]))
 
     # ------------------------------------------------------------------ outputs
