@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from configs.loading import read_yaml_mapping, validate
 from configs.model import ModelConfig, load_preset
+from configs.synth import WorldConfig
 
 
 class SyntheticData(BaseModel):
@@ -18,6 +19,8 @@ class SyntheticData(BaseModel):
     val_seeds: list[int] = Field(default_factory=lambda: [9000, 9001])
     frames: int = Field(80, ge=3)
     cache_dir: str = "cache/synth"
+    world: WorldConfig = Field(default_factory=WorldConfig, description=(
+        "the generator's street and ego drive (e.g. stop: false for a car that keeps moving)"))
 
 
 class KittiData(BaseModel):

@@ -140,3 +140,19 @@ def test_kitti_layout_data_with_lidar_ground_truth(tmp_path):
     summary = Trainer(cfg, progress=False).run()
     assert summary["finished"]
     assert summary["validation"]["fuse"]["frames"] >= 1
+
+
+def test_training_world_without_a_stop_gets_its_own_cache(tmp_path):
+    from configs.synth import WorldConfig
+    from pipeline.training.trainer import synthetic_sequence
+
+    kw = dict(seed=3, frames=40, size=(64, 32), cache_dir=tmp_path, cameras=(2,))
+    default = synthetic_sequence(**kw)
+    moving = synthetic_sequence(**kw, world=WorldConfig(stop=False))
+    assert default.path != moving.path
+    step = lambda seq: np.linalg.norm(np.diff(seq.gt_poses[:, :3, 3], axis=0), axis=1)
+    # The default drive stands still for some frames; without the stop the car keeps moving.
+    assert step(default).min() < 1e-3
+    assert step(moving).min() > 0.1
+    cfg = TrainConfig.model_validate({"data": {"synthetic": {"world": {"stop": False}}}})
+    assert cfg.data.synthetic.world.stop is False

@@ -13,6 +13,7 @@ a summary. Outputs in `out_dir`:
 """
 from __future__ import annotations
 
+import hashlib
 import csv
 import json
 import math
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 import yaml
 
-from configs.synth import SynthConfig
+from configs.synth import SynthConfig, WorldConfig
 from configs.train import TrainConfig
 from pipeline.atomic import atomic_path, write_json, write_text
 from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
@@ -37,14 +38,23 @@ from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequen
 
 
 def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
-                       cameras=(2, 3), progress: bool = False) -> KittiSequence:
-    """The generator's sequence for `seed` at `size`, generated once into the cache."""
+                       cameras=(2, 3), progress: bool = False,
+                       world: WorldConfig | None = None) -> KittiSequence:
+    """The generator's sequence for `seed` at `size`, generated once into the cache.
+
+    A world other than the default gets its own cache folder (suffix: a hash of it).
+    """
     from pipeline.synth import generate_sequence
 
     w, h = size
+    world = world or WorldConfig()
     cfg = SynthConfig(seed=seed, frames=frames, width=w, height=h, cameras=tuple(cameras),
-                      lidar=False)
-    root = Path(cache_dir) / f"seed{seed}_{w}x{h}_f{frames}"
+                      lidar=False, world=world)
+    suffix = ""
+    if world != WorldConfig():
+        digest = hashlib.sha256(world.model_dump_json().encode()).hexdigest()[:8]
+        suffix = f"_world{digest}"
+    root = Path(cache_dir) / f"seed{seed}_{w}x{h}_f{frames}{suffix}"
     return generate_sequence(cfg, root, "00", progress=progress)
 
 
@@ -90,7 +100,8 @@ class Trainer:
                     for seeds, out in ((s.train_seeds, train), (s.val_seeds, val)):
                         for seed in seeds:
                             seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
-                                                     progress=self.progress and self.dist.main)
+                                                     progress=self.progress and self.dist.main,
+                                                     world=s.world)
                             for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):
                                 if out is val and cam != d.camera:
                                     continue
