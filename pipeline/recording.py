@@ -651,3 +651,23 @@ def verify_with_cli(path: str | Path, timeout: float = 120.0) -> tuple[bool, str
         return False, f"rerun rrd verify timed out after {timeout} s: {exc}"
     output = (proc.stdout or "") + (proc.stderr or "")
     return proc.returncode == 0, output.strip()
+
+
+def read_point_counts(path: str | Path, entity: str = MAP) -> dict[int, int]:
+    """Points logged under `entity` (a Points3D) at each frame of the recording at `path`."""
+    from rerun.chunk import RrdReader
+
+    entity = _norm(entity)
+    counts: dict[int, int] = {}
+    for chunk in RrdReader(Path(path)).stream():
+        if _norm(chunk.entity_path) != entity or chunk.is_static or "frame" not in chunk.timeline_names:
+            continue
+        batch = chunk.to_record_batch()
+        if "Points3D:positions" not in batch.schema.names:
+            continue
+        frames = batch.column("frame").to_pylist()
+        positions = batch.column("Points3D:positions").to_pylist()
+        for f, p in zip(frames, positions):
+            if p is not None:
+                counts[int(f)] = len(p)
+    return counts

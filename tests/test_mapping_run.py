@@ -173,3 +173,20 @@ def test_real_sequence_06_grey_with_orb_stereo(tiny_checkpoint, tmp_path):
     assert m["ground_truth"] == "none" and m["depth"]["fuse"]["frames"] == 0
     assert m["trajectory"]["ate"]["rmse"] < 1.0
     assert (tmp_path / "06" / "mesh.ply").is_file()
+
+
+def test_logged_map_is_thinned_but_map_ply_keeps_every_point(synth_seq, tiny_checkpoint, tmp_path):
+    import open3d as o3d
+
+    from pipeline.mapping_run import MappingRun
+    from pipeline.recording import read_point_counts
+
+    cfg = _cfg(tiny_checkpoint, **{"depth.source": "ground-truth", "record.map_max_points": 1000})
+    MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()
+    full = o3d.t.io.read_point_cloud(str(tmp_path / "run" / "map.ply")).point.positions.shape[0]
+    logged = read_point_counts(tmp_path / "run" / "run.rrd")
+    assert full > 1000
+    # map_every 3 and the last frame; frame 0 alone has no voxel seen twice, so no map yet.
+    assert sorted(logged) == [3, 6, 9]
+    assert all(0 < n <= 1000 for n in logged.values()), logged
+    assert logged[9] >= 1000 // 2  # every k-th point: thinned, not emptied
