@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
+from configs.loading import read_yaml_mapping, validate
 from pipeline.errors import ConfigError
 
 PRESET_DIR = Path(__file__).resolve().parent
@@ -145,29 +146,12 @@ class ModelConfig(BaseModel):
     @classmethod
     def from_yaml(cls, path: str | Path) -> "ModelConfig":
         """Read a config from YAML; a ConfigError names the file and each bad key."""
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError as exc:
-            raise ConfigError(f"{path}: model config file not found") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: expected a mapping of model options, got {type(data).__name__}")
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_yaml_mapping(path, "model config"), source=str(path))
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "model config") -> "ModelConfig":
         """Validate a plain dict (as stored in our checkpoints); raises ConfigError."""
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            problems = "; ".join(
-                f"{'.'.join(str(p) for p in err['loc']) or '<root>'}: {err['msg']}" for err in exc.errors()
-            )
-            raise ConfigError(f"{source}: invalid model config: {problems}") from exc
+        return validate(cls, data, source, "model config")
 
     def to_yaml(self, path: str | Path) -> None:
         """Write the effective config (every field) as YAML."""

@@ -15,6 +15,7 @@ from pathlib import Path
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from configs.loading import read_yaml_mapping
 from pipeline.errors import ConfigError
 
 MIN_SIDE, MAX_SIDE = 16, 4096
@@ -138,15 +139,7 @@ def make_synth_config(data: dict, source: str = "synth config") -> SynthConfig:
 
 def load_synth_config(path: str | Path, **overrides) -> SynthConfig:
     """Read a YAML synth config; keyword overrides (not None) replace top-level keys."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: synth config file is missing")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of config keys, got {type(data).__name__}")
+    data = read_yaml_mapping(path, "synth config")
     data.update({k: v for k, v in overrides.items() if v is not None})
     return make_synth_config(data, str(path))
 
