@@ -52,9 +52,11 @@ def main() -> None:
         run_dir = out / f"run_{n}"
         shutil.rmtree(run_dir, ignore_errors=True)
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-c", PEAK_WRAPPER, "run", "--sequence",
-                               str(seq.path), "--poses", args.poses, "--out", str(run_dir),
-                               "--quiet"] + (["--set", *args.set] if args.set else []), cwd=REPO, check=True, capture_output=True, text=True)
+        cmd = [sys.executable, "-c", PEAK_WRAPPER, "run", "--sequence", str(seq.path),
+               "--poses", args.poses, "--out", str(run_dir), "--quiet"]
+        if args.set:
+            cmd += ["--set", *args.set]
+        proc = subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         peak = int(proc.stderr.rsplit("PEAK_RSS_KB", 1)[1].split()[0])
         manifest = json.loads((run_dir / "manifest.json").read_text())

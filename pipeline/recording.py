@@ -65,12 +65,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+#: log_frame waits for the file to catch up every this many frames (bounds the queue).
+FLUSH_EVERY_FRAMES = 10
+
 # --------------------------------------------------------------------------------------
 # Entity paths
 # --------------------------------------------------------------------------------------
-
-#: log_frame waits for the file to catch up every this many frames (bounds the queue).
-FLUSH_EVERY_FRAMES = 10
 
 WORLD = "world"
 CAMERA = "world/camera"
@@ -601,15 +601,9 @@ def has_blueprint(path: str | Path) -> bool:
 
 def read_camera_poses(path: str | Path, entity: str = CAMERA) -> dict[int, np.ndarray]:
     """frame -> (4, 4) float64 T_w_cam as logged at `entity` (float32 precision)."""
-    from rerun.chunk import RrdReader
-
-    entity = _norm(entity)
     trans: dict[int, np.ndarray] = {}
     rots: dict[int, np.ndarray] = {}
-    for chunk in RrdReader(Path(path)).stream():
-        if _norm(chunk.entity_path) != entity or chunk.is_static or "frame" not in chunk.timeline_names:
-            continue
-        batch = chunk.to_record_batch()
+    for batch in _frame_batches(path, entity):
         names = batch.schema.names
         if "Transform3D:translation" not in names and "Transform3D:mat3x3" not in names:
             continue
@@ -655,14 +649,8 @@ def verify_with_cli(path: str | Path, timeout: float = 120.0) -> tuple[bool, str
 
 def read_point_counts(path: str | Path, entity: str = MAP) -> dict[int, int]:
     """Points logged under `entity` (a Points3D) at each frame of the recording at `path`."""
-    from rerun.chunk import RrdReader
-
-    entity = _norm(entity)
     counts: dict[int, int] = {}
-    for chunk in RrdReader(Path(path)).stream():
-        if _norm(chunk.entity_path) != entity or chunk.is_static or "frame" not in chunk.timeline_names:
-            continue
-        batch = chunk.to_record_batch()
+    for batch in _frame_batches(path, entity):
         if "Points3D:positions" not in batch.schema.names:
             continue
         frames = batch.column("frame").to_pylist()
@@ -671,3 +659,13 @@ def read_point_counts(path: str | Path, entity: str = MAP) -> dict[int, int]:
             if p is not None:
                 counts[int(f)] = len(p)
     return counts
+
+
+def _frame_batches(path: str | Path, entity: str):
+    """Record batches of the non-static chunks of `entity` on the `frame` timeline."""
+    from rerun.chunk import RrdReader
+
+    entity = _norm(entity)
+    for chunk in RrdReader(Path(path)).stream():
+        if _norm(chunk.entity_path) == entity and not chunk.is_static and "frame" in chunk.timeline_names:
+            yield chunk.to_record_batch()

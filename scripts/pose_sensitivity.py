@@ -4,7 +4,8 @@
 
 On held-out seed 4000 (40 frames at 320x96, camera 2), with the default drive
 (one full stop) and with a drive without the stop, prints the multi-view AbsRel
-(AFNet protocol, 1..60 m, every 4th frame) with the true relative poses, with
+(pipeline.depth_metrics' AFNet protocol: 1..60 m and its crop; every 4th
+frame) with the true relative poses, with
 them scaled by 1.05, and with no motion at all (scaled by 0), next to the
 single-view AbsRel. A branch that matches across views gets much worse without
 motion; one that ignores the cost volume does not change.
@@ -31,6 +32,7 @@ def main() -> None:
     from afnet.model import normalize_image
     from afnet.pose_noise import perturb_extrinsics
     from configs.synth import WorldConfig
+    from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics
     from pipeline.training.samples import WindowDataset, load_sequence
     from pipeline.training.trainer import synthetic_sequence
 
@@ -52,14 +54,14 @@ def main() -> None:
                 imgs = torch.stack([normalize_image(x.permute(1, 2, 0).numpy(), model.config.image_mean,
                                                     model.config.image_std) for x in s["images"]])[None]
                 gt = s["depth"][0].numpy()
-                m = (gt >= 1) & (gt <= 60)
+                abs_rel = lambda d: depth_metrics(d[0, 0].numpy(), gt, AFNET_PROTOCOL)["abs_rel"]
                 for c in multi:
                     E = s["extrinsics"][None] if c == 1.0 else perturb_extrinsics(s["extrinsics"][None], c)
                     with torch.no_grad():
                         r = model(imgs, s["K"][None], E)
-                    multi[c].append(np.mean(np.abs(r.d_multi[0, 0].numpy()[m] - gt[m]) / gt[m]))
+                    multi[c].append(abs_rel(r.d_multi))
                     if c == 1.0:
-                        single.append(np.mean(np.abs(r.d_single[0, 0].numpy()[m] - gt[m]) / gt[m]))
+                        single.append(abs_rel(r.d_single))
             print(f"| {ck} | {name} | {np.mean(multi[1.0]):.4f} | {np.mean(multi[1.05]):.4f} | "
                   f"{np.mean(multi[0.0]):.4f} | {np.mean(single):.4f} |")
 

@@ -13,8 +13,8 @@ a summary. Outputs in `out_dir`:
 """
 from __future__ import annotations
 
-import hashlib
 import csv
+import hashlib
 import json
 import math
 import time
