@@ -60,6 +60,9 @@ class AugmentConfig(BaseModel):
     pose_noise_prob: float = Field(0.5, ge=0, le=1)
     pose_noise_max_delta: float = Field(0.05, ge=0, le=0.5)
     identity_prob: float = Field(0.1, ge=0, le=1)
+    pose_noise_from_step: int = Field(0, ge=0, description=(
+        "training steps with the true poses only, before pose noise and ID samples begin "
+        "(so the multi-view branch first learns to match)"))
     photometric: float = Field(1.0, ge=0, le=3)
 
 

@@ -2,7 +2,9 @@
 #   .venv/bin/afmap train --config configs/train_cpu.yaml
 # 24 synthetic training worlds (seeds 1000-1023, both colour cameras), two held-out
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
-# and serve the evaluations (the demo uses 4242).
+# and serve the evaluations (the demo uses 4242). The drives keep moving (no stop), and
+# for the first 1000 steps every sample has its true poses, so that the multi-view
+# branch learns to match before pose noise and ID samples teach the AF module doubt.
 model: cpu
 data:
   synthetic:
@@ -11,6 +13,7 @@ data:
     val_seeds: [9000, 9001]
     frames: 100
     cache_dir: cache/synth
+    world: {stop: false}
   camera: 2
 optim:
   max_lr: 6.0e-4
@@ -23,6 +26,7 @@ augment:
   pose_noise_prob: 0.3
   pose_noise_max_delta: 0.05
   identity_prob: 0.1
+  pose_noise_from_step: 1000
   photometric: 1.0
 loss_in_depth_range: true
 seed: 0

@@ -156,3 +156,19 @@ def test_training_world_without_a_stop_gets_its_own_cache(tmp_path):
     assert step(moving).min() > 0.1
     cfg = TrainConfig.model_validate({"data": {"synthetic": {"world": {"stop": False}}}})
     assert cfg.data.synthetic.world.stop is False
+
+
+def test_pose_noise_begins_at_pose_noise_from_step():
+    from configs.train import AugmentConfig
+    from pipeline.training.engine import augment_poses
+
+    aug = AugmentConfig(pose_noise_prob=0.5, identity_prob=0.5, pose_noise_from_step=10)
+    images = torch.rand(6, 3, 3, 8, 16)
+    E = torch.eye(4).repeat(6, 3, 1, 1)
+    E[:, 1:, 0, 3] = 1.0  # the sources are 1 m away from the reference
+    early_i, early_E = augment_poses(images, E, aug, np.random.default_rng(0), step=9)
+    assert torch.equal(early_i, images) and torch.equal(early_E, E)
+    late_i, late_E = augment_poses(images, E, aug, np.random.default_rng(0), step=10)
+    changed = [not (torch.equal(late_i[b], images[b]) and torch.equal(late_E[b], E[b]))
+               for b in range(6)]
+    assert all(changed)  # every sample is either ID or noisy once the step is reached

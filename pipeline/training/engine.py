@@ -109,14 +109,17 @@ def normalise(images01: torch.Tensor, model_cfg) -> torch.Tensor:
     return (images01 - mean) / std
 
 
-def augment_poses(images01: torch.Tensor, extrinsics: torch.Tensor, aug, rng: np.random.Generator
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
+def augment_poses(images01: torch.Tensor, extrinsics: torch.Tensor, aug, rng: np.random.Generator,
+                  step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Per sample: with prob. identity_prob the ID setting, else with prob. pose_noise_prob
-    relative poses scaled by 1 +- U(0, max_delta) (the benchmark's perturbation)."""
+    relative poses scaled by 1 +- U(0, max_delta) (the benchmark's perturbation).
+    Before step aug.pose_noise_from_step every sample keeps its true poses."""
     from afnet.pose_noise import perturb_extrinsics
 
     images01 = images01.clone()
     extrinsics = extrinsics.clone()
+    if step < aug.pose_noise_from_step:
+        return images01, extrinsics
     for b in range(images01.shape[0]):
         r = rng.random()
         if r < aug.identity_prob:

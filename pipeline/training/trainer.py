@@ -188,7 +188,7 @@ class Trainer:
             b = prepare_batch(batch, self.model_cfg, self.device)
             rng = np.random.default_rng([cfg.seed, step, self.dist.rank])
             gen = torch.Generator(device="cpu").manual_seed(int(rng.integers(2**31)))
-            images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng)
+            images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng, step)
             images01 = photometric(images01.cpu(), gen, cfg.augment.photometric).to(self.device)
             result = net(normalise(images01, self.model_cfg), b["K"], E)
             loss = afnet_loss(result, b["depth"], fused_weight, depth_range)
