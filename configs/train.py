@@ -21,6 +21,9 @@ class SyntheticData(BaseModel):
     cache_dir: str = "cache/synth"
     world: WorldConfig = Field(default_factory=WorldConfig, description=(
         "the generator's street and ego drive (e.g. stop: false for a car that keeps moving)"))
+    extra_worlds: list[WorldConfig] = Field(default_factory=list, description=(
+        "further worlds in which the train seeds are generated too (more sequences per seed); "
+        "validation uses `world` only"))
 
 
 class KittiData(BaseModel):

@@ -2,9 +2,11 @@
 #   .venv/bin/afmap train --config configs/train_cpu.yaml
 # 24 synthetic training worlds (seeds 1000-1023, both colour cameras), two held-out
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
-# and serve the evaluations (the demo uses 4242). The drives keep moving (no stop), and
-# for the first 1000 steps every sample has its true poses, so that the multi-view
-# branch learns to match before pose noise and ID samples teach the AF module doubt.
+# and serve the evaluations (the demo uses 4242). Each training seed is generated twice:
+# with the default drive (one full stop at a crossing) and with a drive that keeps
+# moving, where the multi-view branch has motion to match across. For the first 1000
+# steps every sample has its true poses, so that the branch learns to match before
+# pose noise and ID samples teach the AF module when to doubt it.
 model: cpu
 data:
   synthetic:
@@ -13,7 +15,7 @@ data:
     val_seeds: [9000, 9001]
     frames: 100
     cache_dir: cache/synth
-    world: {stop: false}
+    extra_worlds: [{stop: false}]
   camera: 2
 optim:
   max_lr: 6.0e-4

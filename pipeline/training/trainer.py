@@ -97,15 +97,17 @@ class Trainer:
             # Rank 0 generates what is missing; the others then read the cache.
             for rank_pass in ((0,) if self.dist.world == 1 else (0, 1)):
                 if (self.dist.rank == 0) == (rank_pass == 0):
-                    for seeds, out in ((s.train_seeds, train), (s.val_seeds, val)):
-                        for seed in seeds:
-                            seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
-                                                     progress=self.progress and self.dist.main,
-                                                     world=s.world)
-                            for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):
-                                if out is val and cam != d.camera:
-                                    continue
-                                out.append(load_sequence(seq, cam, size))
+                    jobs = [(seed, w, train) for w in [s.world, *s.extra_worlds]
+                            for seed in s.train_seeds]
+                    jobs += [(seed, s.world, val) for seed in s.val_seeds]
+                    for seed, world, out in jobs:
+                        seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
+                                                 progress=self.progress and self.dist.main,
+                                                 world=world)
+                        for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):
+                            if out is val and cam != d.camera:
+                                continue
+                            out.append(load_sequence(seq, cam, size))
                 if self.dist.world > 1:
                     torch.distributed.barrier()
         if d.kitti is not None:
