@@ -104,6 +104,11 @@ def main() -> None:
         f"{prov['machine']['torch']}",
         f"- training worlds: seeds {prov['train_seeds'][0]}..{prov['train_seeds'][-1]} "
         f"(cameras 2 and 3); validation: {prov['validation_seeds']}; held out: {args.heldout_seeds}",
+        f"- generator world of training and validation: "
+        f"{cfg.data.synthetic.world.model_dump(exclude_defaults=True) if cfg.data.synthetic else {}} "
+        "(the held-out sequences use the default drive, with its stop)",
+        f"- pose noise: prob. {cfg.augment.pose_noise_prob}, delta up to {cfg.augment.pose_noise_max_delta}, "
+        f"ID prob. {cfg.augment.identity_prob}, from step {cfg.augment.pose_noise_from_step}",
         "", "## Validation at the last step (ground-truth poses, AFNet protocol)", "",
         "| depth | AbsRel | RMSE | a1 |", "|---|---|---|---|",
     ]

@@ -172,3 +172,19 @@ def test_pose_noise_begins_at_pose_noise_from_step():
     changed = [not (torch.equal(late_i[b], images[b]) and torch.equal(late_E[b], E[b]))
                for b in range(6)]
     assert all(changed)  # every sample is either ID or noisy once the step is reached
+
+
+def test_extra_worlds_add_the_train_seeds_in_each_world(tmp_path, cache):
+    from pipeline.training.trainer import Trainer
+
+    base = _cfg(tmp_path, cache)
+    data = base.model_dump(mode="json")
+    data["data"]["synthetic"]["extra_worlds"] = [{"stop": False}]
+    cfg = TrainConfig.model_validate(data)
+    one, val_one = Trainer(base, progress=False)._prepare_data()
+    two, val_two = Trainer(cfg, progress=False)._prepare_data()
+    assert len(two.sequences) == 2 * len(one.sequences)  # both cameras, in two worlds
+    assert len(val_two) == len(val_one) == 1             # validation stays in `world`
+    # The drive of each world: the default one and the one without the stop differ.
+    assert np.allclose(two.sequences[0].T_w_cam, one.sequences[0].T_w_cam)
+    assert not np.allclose(two.sequences[0].T_w_cam, two.sequences[-1].T_w_cam)
