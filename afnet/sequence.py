@@ -46,6 +46,50 @@ def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]
     return sorted(chosen)
 
 
+class FeatureCache:
+    """Per-frame network inputs and encoder features, kept while a window may use them.
+
+    entries: t -> (image (3, H, W) normalised, extrinsics (4, 4) float64
+    world-to-camera, FrameFeatures of `AFNet.encode`). Both the streaming
+    `SequenceDepthEstimator` and the mapping run's random-access depth stage
+    (pipeline.depth_stage) keep their frames here.
+    """
+
+    def __init__(self, model: AFNet):
+        self.model = model
+        self.device = next(model.parameters()).device
+        self.entries: OrderedDict[int, tuple] = OrderedDict()
+        #: Frames encoded so far, and the most frames held at once.
+        self.encode_calls = 0
+        self.peak = 0
+
+    def __contains__(self, t: int) -> bool:
+        return t in self.entries
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def add(self, t: int, image, extrinsic) -> None:
+        """Encode frame t: image (3, H, W) normalised, extrinsic (4, 4) world-to-camera."""
+        image = torch.as_tensor(image, dtype=torch.float32, device=self.device)
+        extrinsic = torch.as_tensor(extrinsic, dtype=torch.float64, device=self.device)
+        self.encode_calls += 1
+        self.entries[t] = (image, extrinsic, self.model.encode(image[None]))
+        self.peak = max(self.peak, len(self.entries))
+
+    def drop_before(self, t: int) -> None:
+        """Forget frames before t (a later window reaches back no further)."""
+        for j in [j for j in self.entries if j < t]:
+            del self.entries[j]
+
+    def window(self, order: list[int]) -> tuple[torch.Tensor, torch.Tensor, list[FrameFeatures]]:
+        """(images (1, N, 3, H, W), extrinsics (1, N, 4, 4), features) of frames `order`,
+        reference first; a frame may repeat (the ID setting)."""
+        views = [self.entries[j] for j in order]
+        return (torch.stack([v[0] for v in views])[None], torch.stack([v[1] for v in views])[None],
+                [v[2] for v in views])
+
+
 class SequenceDepthEstimator:
     """Streams depth over a sequence with per-frame feature reuse.
 
@@ -65,28 +109,19 @@ class SequenceDepthEstimator:
         self.encode_calls = 0
         self.peak_cached = 0
 
-    def _encode(self, image: torch.Tensor) -> FrameFeatures:
-        self.encode_calls += 1
-        return self.model.encode(image[None])
-
-    def _infer(self, t: int, sources: list[int], cache: OrderedDict) -> DepthResult:
-        order = [t] + sources
-        images = torch.stack([cache[j][0] for j in order])[None]
-        extrinsics = torch.stack([cache[j][1] for j in order])[None]
-        views = [cache[j][2] for j in order]
+    def _infer(self, t: int, sources: list[int], cache: FeatureCache) -> DepthResult:
+        images, extrinsics, views = cache.window([t] + sources)
         return self.model.forward_with_features(images, self.K, extrinsics, views)
 
     @torch.inference_mode()
     def run(self, frames: Iterable) -> Iterator[tuple[int, DepthResult]]:
-        cache: OrderedDict[int, tuple] = OrderedDict()
+        cache = FeatureCache(self.model)
         self.encode_calls = self.peak_cached = 0
         next_ref = 0
         n = 0
         for image, extrinsic in frames:
-            image = torch.as_tensor(image, dtype=torch.float32, device=self.device)
-            extrinsic = torch.as_tensor(extrinsic, dtype=torch.float64, device=self.device)
-            cache[n] = (image, extrinsic, self._encode(image))
-            self.peak_cached = max(self.peak_cached, len(cache))
+            cache.add(n, image, extrinsic)
+            self.encode_calls, self.peak_cached = cache.encode_calls, cache.peak
             n += 1
             while n >= self.num_sources + 1:
                 sources = window_indices(next_ref, math.inf, self.num_sources)
@@ -94,9 +129,7 @@ class SequenceDepthEstimator:
                     break
                 yield next_ref, self._infer(next_ref, sources, cache)
                 next_ref += 1
-                # A later window reaches back at most num_sources frames.
-                for j in [j for j in cache if j < next_ref - self.num_sources]:
-                    del cache[j]
+                cache.drop_before(next_ref - self.num_sources)
         if n == 0:
             return
         if n < self.num_sources + 1:

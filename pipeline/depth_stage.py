@@ -11,7 +11,6 @@ Images are resized to the network's size with the intrinsics scaled to match
 """
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -97,8 +96,8 @@ class DepthStage:
         self.size = (self.cfg.width, self.cfg.height)
         self.device = next(model.parameters()).device
         self._normalize = normalize_image
-        self._cache: OrderedDict[int, tuple] = OrderedDict()
-        self.encode_calls = 0
+        from afnet.sequence import FeatureCache
+        self._cache = FeatureCache(model)
         self.K = None  # (3, 3) at the network's size, set by the first frame
 
     def network_image(self, t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -106,15 +105,17 @@ class DepthStage:
         img = self.image_of(t)
         return resize_image(img, self.K_image, self.size)
 
-    def _view(self, t: int):
+    @property
+    def encode_calls(self) -> int:
+        """Frames encoded so far (each once while the calls go forward)."""
+        return self._cache.encode_calls
+
+    def _ensure(self, t: int) -> None:
         if t not in self._cache:
             img, K = self.network_image(t)
             self.K = K
-            x = self._normalize(img, self.cfg.image_mean, self.cfg.image_std).to(self.device)
-            E = torch.as_tensor(np.asarray(self.E_of(t), dtype=np.float64), device=self.device)
-            self.encode_calls += 1
-            self._cache[t] = (x, E, self.model.encode(x[None]))
-        return self._cache[t]
+            x = self._normalize(img, self.cfg.image_mean, self.cfg.image_std)
+            self._cache.add(t, x, np.asarray(self.E_of(t), dtype=np.float64))
 
     @torch.inference_mode()
     def estimate(self, t: int, setting: str = "0", sign: int = 1) -> DepthFrame:
@@ -128,20 +129,19 @@ class DepthStage:
         if not 0 <= t < self.n:
             raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
         order = [t] + window_indices(t, self.n, self.num_sources)
-        views = [self._view(j) for j in order]
+        for j in order:
+            self._ensure(j)
         # Frames before t - num_sources serve no later window.
-        for j in [j for j in self._cache if j < t - self.num_sources]:
-            del self._cache[j]
+        self._cache.drop_before(t - self.num_sources)
         delta = setting_delta(setting)
         if delta is None:  # ID: every source is the reference, with its pose
-            views = [views[0]] * len(views)
-        images = torch.stack([v[0] for v in views])[None]
-        E = torch.stack([v[1] for v in views])[None]
+            order = [t] * len(order)
+        images, E, features = self._cache.window(order)
         if delta:
             E = perturb_extrinsics(E, 1.0 + sign * delta)
         K4 = torch.eye(4, device=self.device)
         K4[:3, :3] = torch.as_tensor(self.K, dtype=torch.float32)
-        r = self.model.forward_with_features(images, K4[None], E, [v[2] for v in views])
+        r = self.model.forward_with_features(images, K4[None], E, features)
         a = lambda x: x[0, 0].float().cpu().numpy()
         return DepthFrame(a(r.d_fuse), a(r.d_single), a(r.d_multi), a(r.M_single),
                           a(r.M_multi), a(r.M_warp))
