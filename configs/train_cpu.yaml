@@ -2,11 +2,7 @@
 #   .venv/bin/afmap train --config configs/train_cpu.yaml
 # 24 synthetic training worlds (seeds 1000-1023, both colour cameras), two held-out
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
-# and serve the evaluations (the demo uses 4242). Each training seed is generated twice:
-# with the default drive (one full stop at a crossing) and with a drive that keeps
-# moving, where the multi-view branch has motion to match across. For the first 1000
-# steps every sample has its true poses, so that the branch learns to match before
-# pose noise and ID samples teach the AF module when to doubt it.
+# and serve the evaluations (the demo uses 4242).
 model: cpu
 data:
   synthetic:
@@ -15,7 +11,6 @@ data:
     val_seeds: [9000, 9001]
     frames: 100
     cache_dir: cache/synth
-    extra_worlds: [{stop: false}]
   camera: 2
 optim:
   max_lr: 6.0e-4
@@ -28,7 +23,6 @@ augment:
   pose_noise_prob: 0.3
   pose_noise_max_delta: 0.05
   identity_prob: 0.1
-  pose_noise_from_step: 1000
   photometric: 1.0
 loss_in_depth_range: true
 seed: 0
