@@ -11,6 +11,12 @@ window from scratch.
 Windows (DESIGN.md): reference t with sources t-1 and t+1; at the ends of a
 sequence the nearest frames on one side (t = 0: 1, 2; t = last: last-2, last-1).
 With more sources, the nearest frames, nearer first, ties to the earlier frame.
+
+With a minimum baseline (ModelConfig.source_min_baseline, `select_sources`),
+frames whose camera centre is closer than that to the reference's are skipped:
+the sources are the nearest frames on each side that far away, so a car that
+slows down or stands still keeps the parallax its cost volume needs. Where too
+few frames are that far away, the farthest remaining frames fill the window.
 """
 from __future__ import annotations
 
@@ -44,6 +50,60 @@ def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]
                 chosen.append(j)
         d += 1
     return sorted(chosen)
+
+
+def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 0.0,
+                   complete: bool = True) -> tuple[list[int], bool]:
+    """Source frames of reference ``t`` given the camera centres of known frames.
+
+    centres: (F, 3) world positions (metres) of frames 0..F-1. With min_baseline 0
+    this is `window_indices(t, F)`. Otherwise frames nearer than min_baseline to
+    frame t are skipped, and sides alternate (previous first) as in
+    window_indices; where fewer than num_sources frames qualify, the farthest
+    other frames fill in. complete=False says that frames after F-1 may still
+    come (a stream).
+
+    Returns (sorted sources, final): final is False when frames yet to come
+    could change the choice (only possible with complete=False).
+    """
+    import numpy as np
+
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    n = len(c)
+    if min_baseline <= 0:
+        if not complete:
+            chosen = window_indices(t, math.inf, num_sources)
+            return chosen, chosen[-1] < n
+        return window_indices(t, n, num_sources), True
+    if complete and n < num_sources + 1:
+        raise AfmapError(f"a sequence of {n} frames is too short for windows of "
+                         f"{num_sources + 1} frames (reference + {num_sources} sources)")
+    if not 0 <= t < n:
+        raise AfmapError(f"reference frame {t} outside the known frames 0..{n - 1}")
+    dist = np.linalg.norm(c - c[t], axis=1)
+    far = dist >= min_baseline
+    before = [j for j in range(t - 1, -1, -1) if far[j]]
+    after = [j for j in range(t + 1, n) if far[j]]
+    chosen: list[int] = []
+    final = True
+    i = 0
+    while len(chosen) < num_sources and (i < len(before) or i < len(after) or not complete):
+        if i < len(before):
+            chosen.append(before[i])
+        if len(chosen) < num_sources:
+            if i < len(after):
+                chosen.append(after[i])
+            elif not complete:
+                final = False  # a later frame may still qualify on this side
+                break
+        i += 1
+    if len(chosen) < num_sources:
+        if not complete:
+            final = False
+        rest = sorted((j for j in range(n) if j != t and j not in chosen),
+                      key=lambda j: (-dist[j], abs(j - t), j))
+        chosen += rest[:num_sources - len(chosen)]
+    return sorted(chosen), final
 
 
 class FeatureCache:

@@ -25,6 +25,8 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], help="overrides key=value (YAML values)")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--channels-last", action="store_true", help="model and images in channels_last")
+    ap.add_argument("--bf16", action="store_true", help="forward under torch.autocast(bfloat16)")
     args = ap.parse_args()
 
     from afnet.loss import afnet_loss
@@ -48,8 +50,14 @@ def main() -> None:
     E[:, 2, 2, 3] = -1.0
     gt = torch.rand(B, 1, H, W) * 40 + 2
 
+    if args.channels_last:
+        for m in model.modules():  # 2D convolutions only (the cost volume's are 3D)
+            if isinstance(m, torch.nn.Conv2d):
+                m.to(memory_format=torch.channels_last)
+
     def step():
-        r = model(images, K, E)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+            r = model(images, K, E)
         loss = afnet_loss(r, gt)
         opt.zero_grad()
         loss.total.backward()
@@ -71,7 +79,8 @@ def main() -> None:
     print(f"{cfg.backbone} {W}x{H} D={cfg.num_depth_bins} batch {B}: {params/1e6:.2f} M params, "
           f"{gflop:.1f} GFLOP/step, {s:.3f} s/step (best of {args.steps}), "
           f"{gflop/s:.1f} GFLOP/s = {100*gflop/s/PEAK:.0f}% of {PEAK:.0f} peak, "
-          f"threads {torch.get_num_threads()}")
+          f"threads {torch.get_num_threads()}"
+          f"{', channels_last' if args.channels_last else ''}{', bf16 autocast' if args.bf16 else ''}")
 
 
 if __name__ == "__main__":

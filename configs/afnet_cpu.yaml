@@ -19,6 +19,9 @@ upsample_channels: 16
 fusion: af
 fusion_channels: 16
 photometric_scale: 0.1
+# Sources at least 0.7 m from the reference (afnet.sequence.select_sources), chosen
+# on the validation seeds 9000/9001: the synthetic car brakes and stands still.
+source_min_baseline: 0.7
 height: 96
 width: 320
 image_mean: [0.485, 0.456, 0.406]

@@ -10,6 +10,8 @@ the offending key.
 """
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 from typing import Literal
 
@@ -67,12 +69,24 @@ class ModelConfig(BaseModel):
     #: Photometric scale (in [0, 1] intensity units) of the warping confidence
     #: exp(-error / scale) used by the rule fusion and by fusion "none".
     photometric_scale: float = 0.1
+    #: Source frames (afnet.sequence.select_sources): the nearest frames on each side
+    #: of the reference whose camera centre is at least this many metres away from the
+    #: reference's. 0 = the adjacent frames (the paper's windows). With a baseline the
+    #: cost volume keeps its parallax when the car slows down or stands still.
+    source_min_baseline: float = 0.0
     #: Working resolution of the data stages (input H, W); each a multiple of 32.
     height: int = 352
     width: int = 1216
     #: Image normalisation of the released code (ImageNet statistics on [0, 1] RGB).
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+
+    @field_validator("source_min_baseline")
+    @classmethod
+    def _baseline(cls, value: float) -> float:
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"must be a finite number of metres >= 0, got {value}")
+        return value
 
     @field_validator("min_depth", "max_depth", "photometric_scale")
     @classmethod

@@ -78,6 +78,9 @@ class TrainConfig(BaseModel):
     loss_in_depth_range: bool = Field(True, description=(
         "leave ground truth outside the model's min_depth..max_depth out of the loss "
         "(the anchors cannot reach it; see afnet.loss)"))
+    channels_last: bool = Field(True, description=(
+        "2D convolution weights in channels_last memory format (oneDNN's fast path: "
+        "16 % less time per step on this CPU, benchmarks/RESULTS_training.md)"))
     seed: int = 0
     threads: int = Field(0, ge=0, description="torch threads per process; 0 = leave as is")
     val_every: int = Field(250, ge=1, description="steps between validations ('epochs')")

@@ -1,6 +1,6 @@
 """Three-frame training samples from KITTI-layout sequences.
 
-A sample is a reference frame with its source frames (afnet.sequence.window_indices), the
+A sample is a reference frame with its source frames (afnet.sequence.select_sources), the
 intrinsics and world-to-camera extrinsics of the chosen camera, and ground-truth
 depth: the dense depth of synthetic sequences, or the LiDAR scan projected into
 the camera for real KITTI.
@@ -96,13 +96,16 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
 
 class WindowDataset(torch.utils.data.Dataset):
     """Every (reference, sources) window of a list of loaded sequences
-    (windows as in afnet.sequence.window_indices)."""
+    (windows as in afnet.sequence.select_sources: adjacent frames, or with
+    min_baseline > 0 the nearest frames at least that many metres away)."""
 
-    def __init__(self, sequences: list[LoadedSequence], num_sources: int = 2):
+    def __init__(self, sequences: list[LoadedSequence], num_sources: int = 2,
+                 min_baseline: float = 0.0):
         if not sequences:
             raise DataError("no usable frames: the training data list is empty")
         self.sequences = sequences
         self.num_sources = num_sources
+        self.min_baseline = min_baseline
         self.index = [(s, t) for s, seq in enumerate(sequences) for t in range(len(seq))
                       if len(seq) > num_sources and (seq.depth[t] > 0).any()]
         if not self.index:
@@ -115,9 +118,10 @@ class WindowDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         s, t = self.index[i]
         seq = self.sequences[s]
-        from afnet.sequence import window_indices
+        from afnet.sequence import select_sources
 
-        views = [t] + window_indices(t, len(seq), self.num_sources)
+        sources, _ = select_sources(t, seq.T_w_cam[:, :3, 3], self.num_sources, self.min_baseline)
+        views = [t] + sources
         K4 = np.eye(4, dtype=np.float32)
         K4[:3, :3] = seq.K
         E = np.linalg.inv(seq.T_w_cam[views]).astype(np.float32)

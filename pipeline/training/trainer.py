@@ -120,13 +120,17 @@ class Trainer:
                         from slam_adapters import get_pose_source
                         poses = get_pose_source(k.poses).estimate(seq).poses
                     out.append(load_sequence(seq, d.camera, size, poses, ground_truth="lidar"))
-        return WindowDataset(train, self.model_cfg.num_views - 1), val
+        return WindowDataset(train, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline), val
 
     def _build(self, n_train: int) -> None:
         from afnet.model import AFNet
 
         torch.manual_seed(self.cfg.seed)
         self.model = AFNet(self.model_cfg).to(self.device)
+        if self.cfg.channels_last:
+            for m in self.model.modules():  # the 2D convolutions (the cost volume's are 3D)
+                if isinstance(m, torch.nn.Conv2d):
+                    m.to(memory_format=torch.channels_last)
         self.ddp = None
         if self.dist.world > 1:
             self.ddp = torch.nn.parallel.DistributedDataParallel(
@@ -223,7 +227,7 @@ class Trainer:
         if not val:
             return {}
         self.model.eval()
-        ds = WindowDataset(val, self.model_cfg.num_views - 1)
+        ds = WindowDataset(val, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline)
         per = {"fuse": [], "single": [], "multi": []}
         for i in range(0, len(ds), every):
             b = prepare_batch(torch.utils.data.default_collate([ds[i]]), self.model_cfg,
