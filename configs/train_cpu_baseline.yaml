@@ -1,5 +1,5 @@
 # Training with sources at least 0.7 m away (configs/afnet_cpu.yaml: source_min_baseline)
-# and channels_last convolutions (4400 steps in the time of 4000).
+# and channels_last convolutions (5000 steps in about the time of 4000).
 #   .venv/bin/afmap train --config configs/train_cpu_baseline.yaml
 # 24 synthetic training worlds (seeds 1000-1023, both colour cameras), two held-out
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
@@ -17,7 +17,7 @@ optim:
   max_lr: 6.0e-4
   weight_decay: 1.0e-2
   batch_size: 4
-  steps: 4400
+  steps: 5000
   pct_start: 0.1
   grad_clip: 5.0
 augment:
