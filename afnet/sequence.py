@@ -24,6 +24,7 @@ import math
 from collections import OrderedDict
 from typing import Iterable, Iterator
 
+import numpy as np
 import torch
 
 from pipeline.errors import AfmapError
@@ -53,7 +54,7 @@ def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]
 
 
 def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 0.0,
-                   complete: bool = True) -> tuple[list[int], bool]:
+                   complete: bool = True, first: int = 0) -> tuple[list[int], bool]:
     """Source frames of reference ``t`` given the camera centres of known frames.
 
     centres: (F, 3) world positions (metres) of frames 0..F-1. With min_baseline 0
@@ -61,16 +62,15 @@ def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 
     frame t are skipped, and sides alternate (previous first) as in
     window_indices; where fewer than num_sources frames qualify, the farthest
     other frames fill in. complete=False says that frames after F-1 may still
-    come (a stream).
+    come (a stream); frames before `first` are not candidates (a stream that
+    has let them go).
 
     Returns (sorted sources, final): final is False when frames yet to come
     could change the choice (only possible with complete=False).
     """
-    import numpy as np
-
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
     n = len(c)
-    if min_baseline <= 0:
+    if min_baseline <= 0 and first == 0:
         if not complete:
             chosen = window_indices(t, math.inf, num_sources)
             return chosen, chosen[-1] < n
@@ -82,7 +82,7 @@ def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 
         raise AfmapError(f"reference frame {t} outside the known frames 0..{n - 1}")
     dist = np.linalg.norm(c - c[t], axis=1)
     far = dist >= min_baseline
-    before = [j for j in range(t - 1, -1, -1) if far[j]]
+    before = [j for j in range(t - 1, first - 1, -1) if far[j]]
     after = [j for j in range(t + 1, n) if far[j]]
     chosen: list[int] = []
     final = True
@@ -100,10 +100,31 @@ def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 
     if len(chosen) < num_sources:
         if not complete:
             final = False
-        rest = sorted((j for j in range(n) if j != t and j not in chosen),
+        rest = sorted((j for j in range(first, n) if j != t and j not in chosen),
                       key=lambda j: (-dist[j], abs(j - t), j))
         chosen += rest[:num_sources - len(chosen)]
     return sorted(chosen), final
+
+
+def camera_centre(extrinsic) -> np.ndarray:
+    """(3,) world position of a camera from its (4, 4) world-to-camera extrinsics."""
+    if isinstance(extrinsic, torch.Tensor):
+        extrinsic = extrinsic.detach().cpu().double().numpy()
+    E = np.asarray(extrinsic, dtype=np.float64)
+    R, tr = E[:3, :3], E[:3, 3]
+    return -R.T @ tr
+
+
+def reach_back(t: int, centres, num_sources: int, min_baseline: float, first: int = 0) -> int:
+    """The earliest frame that the window of `t` or of a later reference can use when the
+    camera keeps moving away from where it was: the num_sources-th nearest earlier frame
+    at least min_baseline from frame t (or `first` while there are fewer)."""
+    if min_baseline <= 0:
+        return max(first, t - num_sources)
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    dist = np.linalg.norm(c[first:t] - c[t], axis=1)
+    far = [first + j for j in range(len(dist) - 1, -1, -1) if dist[j] >= min_baseline]
+    return far[num_sources - 1] if len(far) >= num_sources else first
 
 
 class FeatureCache:
@@ -163,6 +184,7 @@ class SequenceDepthEstimator:
     def __init__(self, model: AFNet, K: torch.Tensor, num_sources: int | None = None):
         self.model = model.eval()
         self.num_sources = num_sources if num_sources is not None else model.config.num_views - 1
+        self.min_baseline = model.config.source_min_baseline
         self.device = next(model.parameters()).device
         self.K = torch.as_tensor(K, dtype=torch.float32, device=self.device).reshape(1, 4, 4)
         #: Frames encoded by the last run, and the most frames it held in its cache at once.
@@ -177,25 +199,31 @@ class SequenceDepthEstimator:
     def run(self, frames: Iterable) -> Iterator[tuple[int, DepthResult]]:
         cache = FeatureCache(self.model)
         self.encode_calls = self.peak_cached = 0
-        next_ref = 0
+        S, b = self.num_sources, self.min_baseline
+        centres: list = []
+        next_ref = first = 0
         n = 0
         for image, extrinsic in frames:
             cache.add(n, image, extrinsic)
+            centres.append(camera_centre(extrinsic))
             self.encode_calls, self.peak_cached = cache.encode_calls, cache.peak
             n += 1
-            while n >= self.num_sources + 1:
-                sources = window_indices(next_ref, math.inf, self.num_sources)
-                if sources[-1] >= n:
+            while n >= S + 1 and next_ref < n:
+                sources, final = select_sources(next_ref, centres, S, b, complete=False, first=first)
+                if not final:
                     break
                 yield next_ref, self._infer(next_ref, sources, cache)
                 next_ref += 1
-                cache.drop_before(next_ref - self.num_sources)
+                if next_ref < n:
+                    first = reach_back(next_ref, centres, S, b, first)
+                    cache.drop_before(first)
         if n == 0:
             return
-        if n < self.num_sources + 1:
-            raise AfmapError(f"a sequence of {n} frames is too short for windows of {self.num_sources + 1} frames")
+        if n < S + 1:
+            raise AfmapError(f"a sequence of {n} frames is too short for windows of {S + 1} frames")
         for t in range(next_ref, n):
-            yield t, self._infer(t, window_indices(t, n, self.num_sources), cache)
+            sources, _ = select_sources(t, centres, S, b, first=first)
+            yield t, self._infer(t, sources, cache)
 
 
 @torch.inference_mode()
@@ -209,8 +237,9 @@ def run_per_window(model: AFNet, frames: list, K: torch.Tensor, num_sources: int
     num_sources = num_sources if num_sources is not None else model.config.num_views - 1
     device = next(model.parameters()).device
     K = torch.as_tensor(K, dtype=torch.float32, device=device).reshape(1, 4, 4)
+    centres = [camera_centre(f[1]) for f in frames]
     for t in range(len(frames)):
-        order = [t] + window_indices(t, len(frames), num_sources)
+        order = [t] + select_sources(t, centres, num_sources, model.config.source_min_baseline)[0]
         images = torch.stack([torch.as_tensor(frames[j][0], dtype=torch.float32) for j in order])[None].to(device)
         extrinsics = torch.stack([torch.as_tensor(frames[j][1], dtype=torch.float64) for j in order])[None].to(device)
         yield t, model(images, K, extrinsics)

@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from configs.loading import read_yaml_mapping, validate
 from configs.model import ModelConfig, load_preset
 from configs.synth import WorldConfig
+from pipeline.errors import ConfigError
 
 
 class SyntheticData(BaseModel):
@@ -72,6 +73,9 @@ class AugmentConfig(BaseModel):
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     model: ModelConfig | str = "small"
+    model_overrides: dict[str, Any] = Field(default_factory=dict, description=(
+        "model config keys set over `model` (e.g. source_min_baseline: 0.0 for the "
+        "adjacent windows of the runs before that option)"))
     data: DataConfig = Field(default_factory=DataConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
@@ -92,10 +96,22 @@ class TrainConfig(BaseModel):
     def _data(self) -> "TrainConfig":
         if self.data.synthetic is None and self.data.kitti is None:
             raise ValueError("data needs 'synthetic' or 'kitti' (or both)")
+        if self.model_overrides:
+            unknown = sorted(set(self.model_overrides) - set(ModelConfig.model_fields))
+            if unknown:
+                raise ValueError(f"model_overrides: unknown model config keys {unknown}")
+            try:
+                self.model_config_resolved()
+            except ConfigError as exc:
+                raise ValueError(f"model_overrides: {exc}") from None
         return self
 
     def model_config_resolved(self) -> ModelConfig:
-        return load_preset(self.model) if isinstance(self.model, str) else self.model
+        base = load_preset(self.model) if isinstance(self.model, str) else self.model
+        if not self.model_overrides:
+            return base
+        return ModelConfig.from_dict({**base.model_dump(mode="json"), **self.model_overrides},
+                                     source="training config (model with model_overrides)")
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "TrainConfig":

@@ -1,7 +1,8 @@
 """The depth stage of a mapping run: AFNet on every frame with the run's poses.
 
 `DepthStage.estimate(t)` gives the DepthResult of reference frame t with its
-sources (afnet.sequence.window_indices). Each frame's backbone and matching
+sources (afnet.sequence.select_sources: adjacent frames, or the nearest ones
+at least the model's source_min_baseline away). Each frame's backbone and matching
 features are computed once and kept while a later window can still use them, so
 frames are encoded once even when the run starts in the middle (a resumed run).
 Any order of calls is correct; increasing t is what keeps the cache small.
@@ -99,11 +100,19 @@ class DepthStage:
         from afnet.sequence import FeatureCache
         self._cache = FeatureCache(model)
         self.K = None  # (3, 3) at the network's size, set by the first frame
+        self._centres = None
 
     def network_image(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         """(uint8 image at the network size, its (3, 3) K)."""
         img = self.image_of(t)
         return resize_image(img, self.K_image, self.size)
+
+    def centres(self) -> np.ndarray:
+        """(n, 3) camera centres in the world of every frame (from E_of)."""
+        if self._centres is None:
+            from afnet.sequence import camera_centre
+            self._centres = np.stack([camera_centre(self.E_of(t)) for t in range(self.n)])
+        return self._centres
 
     @property
     def encode_calls(self) -> int:
@@ -124,15 +133,18 @@ class DepthStage:
         sample's half (+1: 1 + delta, -1: 1 - delta). Features are reused across
         settings: noise changes poses only, and ID reuses the reference's."""
         from afnet.pose_noise import perturb_extrinsics, setting_delta
-        from afnet.sequence import window_indices
+        from afnet.sequence import reach_back, select_sources
 
         if not 0 <= t < self.n:
             raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
-        order = [t] + window_indices(t, self.n, self.num_sources)
+        centres = self.centres()
+        b = self.cfg.source_min_baseline
+        order = [t] + select_sources(t, centres, self.num_sources, b)[0]
         for j in order:
             self._ensure(j)
-        # Frames before t - num_sources serve no later window.
-        self._cache.drop_before(t - self.num_sources)
+        # Frames before this serve no later window while the camera moves on (a frame
+        # dropped too early is encoded again).
+        self._cache.drop_before(min(order[1:] + [reach_back(t, centres, self.num_sources, b)]))
         delta = setting_delta(setting)
         if delta is None:  # ID: every source is the reference, with its pose
             order = [t] * len(order)

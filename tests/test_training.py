@@ -89,6 +89,21 @@ def test_bad_configs_fail_before_work(tmp_path):
     p.write_text(yaml.safe_dump({"data": {"synthetic": None, "kitti": None}}))
     with pytest.raises(ConfigError, match="synthetic' or 'kitti"):
         TrainConfig.from_yaml(p)
+    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_baseline": 1.0}}))
+    with pytest.raises(ConfigError, match=r"unknown model config keys \['source_baseline'\]"):
+        TrainConfig.from_yaml(p)
+    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_min_baseline": -1}}))
+    with pytest.raises(ConfigError, match="source_min_baseline: must be a finite number"):
+        TrainConfig.from_yaml(p)
+
+
+def test_model_overrides_apply_over_the_preset(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_min_baseline": 0.0}}))
+    cfg = TrainConfig.from_yaml(p).model_config_resolved()
+    assert cfg.source_min_baseline == 0.0
+    assert cfg.width == 320 and cfg.backbone == "mobilenet_v2"  # the rest from the preset
+    assert TrainConfig(model="cpu").model_config_resolved().source_min_baseline == 0.7
 
 
 def test_data_folder_with_no_usable_frames(tmp_path):
