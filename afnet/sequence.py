@@ -82,8 +82,8 @@ def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 
         raise AfmapError(f"reference frame {t} outside the known frames 0..{n - 1}")
     dist = np.linalg.norm(c - c[t], axis=1)
     far = dist >= min_baseline
-    before = [j for j in range(t - 1, first - 1, -1) if far[j]]
-    after = [j for j in range(t + 1, n) if far[j]]
+    before = (first + np.flatnonzero(far[first:t])[::-1]).tolist()
+    after = (t + 1 + np.flatnonzero(far[t + 1:])).tolist()
     chosen: list[int] = []
     final = True
     i = 0
@@ -123,8 +123,8 @@ def reach_back(t: int, centres, num_sources: int, min_baseline: float, first: in
         return max(first, t - num_sources)
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
     dist = np.linalg.norm(c[first:t] - c[t], axis=1)
-    far = [first + j for j in range(len(dist) - 1, -1, -1) if dist[j] >= min_baseline]
-    return far[num_sources - 1] if len(far) >= num_sources else first
+    far = first + np.flatnonzero(dist >= min_baseline)[::-1]
+    return int(far[num_sources - 1]) if len(far) >= num_sources else first
 
 
 class FeatureCache:
