@@ -100,8 +100,9 @@ def select_sources(t: int, centres, num_sources: int = 2, min_baseline: float = 
     if len(chosen) < num_sources:
         if not complete:
             final = False
+        known = np.nan_to_num(dist, nan=-1.0)  # a frame without a pose comes last
         rest = sorted((j for j in range(first, n) if j != t and j not in chosen),
-                      key=lambda j: (-dist[j], abs(j - t), j))
+                      key=lambda j: (-known[j], abs(j - t), j))
         chosen += rest[:num_sources - len(chosen)]
     return sorted(chosen), final
 
