@@ -1,4 +1,7 @@
-# The training run of the shipped checkpoint (checkpoints/afnet_cpu.pt).
+# The training run of the shipped checkpoint (checkpoints/afnet_cpu.pt): sources at
+# least 0.7 m away (configs/afnet_cpu.yaml: source_min_baseline) and channels_last
+# convolutions, 5000 steps in 86.5 min. (It ran as configs/train_cpu_baseline.yaml,
+# the same content, at code a54542d.)
 #   .venv/bin/afmap train --config configs/train_cpu.yaml
 # 24 synthetic training worlds (seeds 1000-1023, both colour cameras), two held-out
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
@@ -16,7 +19,7 @@ optim:
   max_lr: 6.0e-4
   weight_decay: 1.0e-2
   batch_size: 4
-  steps: 4000
+  steps: 5000
   pct_start: 0.1
   grad_clip: 5.0
 augment:
@@ -29,5 +32,5 @@ seed: 0
 threads: 2
 val_every: 300
 checkpoint_every: 100
-out_dir: runs/train_cpu
+out_dir: runs/train_cpu_baseline
 device: auto

@@ -1,7 +1,7 @@
 """Ship a finished training run as the project's checkpoint, with its provenance.
 
-    .venv/bin/python scripts/ship_checkpoint.py --run runs/train_cpu \
-        --config configs/train_cpu.yaml --out checkpoints/afnet_cpu.pt
+    .venv/bin/python scripts/ship_checkpoint.py --config configs/train_cpu.yaml \
+        --out checkpoints/afnet_cpu.pt
 
 Copies RUN/model.pt to OUT and writes OUT's provenance beside it
 (`afnet_cpu.provenance.json` and `.md`): the exact training command, seeds,
@@ -41,7 +41,7 @@ def machine() -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", default="runs/train_cpu")
+    ap.add_argument("--run", default=None, help="the run folder (default: the config's out_dir)")
     ap.add_argument("--config", default="configs/train_cpu.yaml")
     ap.add_argument("--out", default="checkpoints/afnet_cpu.pt")
     ap.add_argument("--heldout-seeds", type=int, nargs="+", default=[4000, 4001])
@@ -56,7 +56,7 @@ def main() -> None:
     from pipeline.run_outputs import file_sha256
     from pipeline.synth import generate_sequence
 
-    run = Path(args.run)
+    run = Path(args.run or TrainConfig.from_yaml(args.config).out_dir)
     summary = json.loads((run / "summary.json").read_text())
     if not summary.get("finished"):
         sys.exit(f"{run}: the training run has not finished; resume it first")

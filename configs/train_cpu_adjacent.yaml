@@ -1,10 +1,13 @@
-# Training with sources at least 0.7 m away (configs/afnet_cpu.yaml: source_min_baseline)
-# and channels_last convolutions (5000 steps in about the time of 4000).
-#   .venv/bin/afmap train --config configs/train_cpu_baseline.yaml
+# The run of the checkpoint shipped before the present one (held-out fused AbsRel
+# 0.0828): adjacent source frames, fp32 default memory format, 4000 steps in 80.9 min.
+#   .venv/bin/afmap train --config configs/train_cpu_adjacent.yaml
 # 24 synthetic training worlds (seeds 1000-1023, both colour cameras), two held-out
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
 # and serve the evaluations (the demo uses 4242).
 model: cpu
+model_overrides:
+  source_min_baseline: 0.0
+channels_last: false
 data:
   synthetic:
     train_seeds: [1000, 1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010, 1011,
@@ -17,7 +20,7 @@ optim:
   max_lr: 6.0e-4
   weight_decay: 1.0e-2
   batch_size: 4
-  steps: 5000
+  steps: 4000
   pct_start: 0.1
   grad_clip: 5.0
 augment:
@@ -30,5 +33,5 @@ seed: 0
 threads: 2
 val_every: 300
 checkpoint_every: 100
-out_dir: runs/train_cpu_baseline
+out_dir: runs/train_cpu
 device: auto
