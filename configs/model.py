@@ -11,7 +11,6 @@ the offending key.
 from __future__ import annotations
 
 import math
-
 from pathlib import Path
 from typing import Literal
 
