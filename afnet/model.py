@@ -172,3 +172,12 @@ class AFNet(nn.Module):
         warped, valid = warp_images(images[:, 1:], d_multi.detach(), scale_intrinsics(K, 1), T_src_ref)
         d_fuse, M_warp = self.fusion(FusionInputs(images[:, 0], warped, valid, d_single, d_multi, M_single, M_multi))
         return DepthResult(d_fuse, d_single, d_multi, M_single, M_multi, M_warp, conf_single, conf_multi)
+
+
+def use_channels_last(model: nn.Module) -> nn.Module:
+    """Put the 2D convolution weights of `model` in channels_last memory format (oneDNN's
+    fast path on CPU; the cost volume's 3D convolutions stay as they are). Returns model."""
+    for m in model.modules():
+        if isinstance(m, nn.Conv2d):
+            m.to(memory_format=torch.channels_last)
+    return model

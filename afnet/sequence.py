@@ -201,14 +201,17 @@ class SequenceDepthEstimator:
         cache = FeatureCache(self.model)
         self.encode_calls = self.peak_cached = 0
         S, b = self.num_sources, self.min_baseline
-        centres: list = []
+        buffer = np.empty((64, 3))  # camera centres of the frames read, grown by doubling
         next_ref = first = 0
         n = 0
         for image, extrinsic in frames:
             cache.add(n, image, extrinsic)
-            centres.append(camera_centre(extrinsic))
+            if n == len(buffer):
+                buffer = np.concatenate((buffer, np.empty_like(buffer)))
+            buffer[n] = camera_centre(extrinsic)
             self.encode_calls, self.peak_cached = cache.encode_calls, cache.peak
             n += 1
+            centres = buffer[:n]
             while n >= S + 1 and next_ref < n:
                 sources, final = select_sources(next_ref, centres, S, b, complete=False, first=first)
                 if not final:
@@ -222,6 +225,7 @@ class SequenceDepthEstimator:
             return
         if n < S + 1:
             raise AfmapError(f"a sequence of {n} frames is too short for windows of {S + 1} frames")
+        centres = buffer[:n]
         for t in range(next_ref, n):
             sources, _ = select_sources(t, centres, S, b, first=first)
             yield t, self._infer(t, sources, cache)

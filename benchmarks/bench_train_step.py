@@ -25,12 +25,13 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], help="overrides key=value (YAML values)")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=3)
-    ap.add_argument("--channels-last", action="store_true", help="model and images in channels_last")
+    ap.add_argument("--channels-last", action="store_true",
+                    help="2D convolutions in channels_last (afnet.model.use_channels_last)")
     ap.add_argument("--bf16", action="store_true", help="forward under torch.autocast(bfloat16)")
     args = ap.parse_args()
 
     from afnet.loss import afnet_loss
-    from afnet.model import AFNet
+    from afnet.model import AFNet, use_channels_last
     from configs.model import ModelConfig
 
     data = yaml.safe_load(open(args.config))
@@ -51,9 +52,7 @@ def main() -> None:
     gt = torch.rand(B, 1, H, W) * 40 + 2
 
     if args.channels_last:
-        for m in model.modules():  # 2D convolutions only (the cost volume's are 3D)
-            if isinstance(m, torch.nn.Conv2d):
-                m.to(memory_format=torch.channels_last)
+        use_channels_last(model)
 
     def step():
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):

@@ -123,14 +123,12 @@ class Trainer:
         return WindowDataset(train, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline), val
 
     def _build(self, n_train: int) -> None:
-        from afnet.model import AFNet
+        from afnet.model import AFNet, use_channels_last
 
         torch.manual_seed(self.cfg.seed)
         self.model = AFNet(self.model_cfg).to(self.device)
         if self.cfg.channels_last:
-            for m in self.model.modules():  # the 2D convolutions (the cost volume's are 3D)
-                if isinstance(m, torch.nn.Conv2d):
-                    m.to(memory_format=torch.channels_last)
+            use_channels_last(self.model)
         self.ddp = None
         if self.dist.world > 1:
             self.ddp = torch.nn.parallel.DistributedDataParallel(
