@@ -112,6 +112,9 @@ class AFNet(nn.Module):
         self.upsampler = DepthUpsampler(config.depth_feature_channels, config.upsample_channels)
         self.fusion = build_fusion(config)
         self.register_buffer("depth_anchors", log_depth_bins(config.min_depth, config.max_depth, config.num_anchors))
+        #: Leave the fusion out (d_fuse = d_multi, M_warp = 0, no warp): the first
+        #: stage of a two-stage training (TrainConfig.optim.fusion_steps).
+        self.skip_fusion = False
 
     # ---- per-frame part ------------------------------------------------------
     def encode(self, images: torch.Tensor) -> FrameFeatures:
@@ -142,7 +145,7 @@ class AFNet(nn.Module):
 
     def check_inputs(self, images: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor) -> None:
         """Raise InputShapeError / PoseError when inputs do not fit (see afnet.validation)."""
-        num_views = self.config.num_views if self.config.fusion == "af" else None
+        num_views = self.config.num_views if self.config.fusion in ("af", "guided") else None
         check_images(images, self.config.size_multiple, num_views)
         B, N = images.shape[:2]
         check_intrinsics(K, B)
@@ -169,8 +172,13 @@ class AFNet(nn.Module):
         conf_single = F.interpolate(conf_single_q, scale_factor=4, mode="nearest")
         M_multi, M_single = conf_multi.clamp(0, 1), conf_single.clamp(0, 1)
 
-        warped, valid = warp_images(images[:, 1:], d_multi.detach(), scale_intrinsics(K, 1), T_src_ref)
-        d_fuse, M_warp = self.fusion(FusionInputs(images[:, 0], warped, valid, d_single, d_multi, M_single, M_multi))
+        if self.skip_fusion:
+            return DepthResult(d_multi, d_single, d_multi, M_single, M_multi, torch.zeros_like(d_multi),
+                               conf_single, conf_multi)
+        K1 = scale_intrinsics(K, 1)
+        warped, valid = warp_images(images[:, 1:], d_multi.detach(), K1, T_src_ref)
+        d_fuse, M_warp = self.fusion(FusionInputs(images[:, 0], warped, valid, d_single, d_multi, M_single, M_multi,
+                                                  K1, T_src_ref, feat_single, feat_multi))
         return DepthResult(d_fuse, d_single, d_multi, M_single, M_multi, M_warp, conf_single, conf_multi)
 
 

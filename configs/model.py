@@ -61,9 +61,10 @@ class ModelConfig(BaseModel):
     depth_feature_channels: int = 256
     #: Hidden channels of the learned upsampling to input resolution.
     upsample_channels: int = 16
-    #: How d_fuse is made: "af" learned module (paper), "rule" parameter-free, "none" (d_fuse = d_multi).
-    fusion: Literal["af", "rule", "none"] = "af"
-    #: Hidden channels of the AF module's two-layer convolutions.
+    #: How d_fuse is made: "af" learned module (paper), "guided" the AF module with more
+    #: cues (afnet.fusion.GuidedFusion), "rule" parameter-free, "none" (d_fuse = d_multi).
+    fusion: Literal["af", "guided", "rule", "none"] = "af"
+    #: Hidden channels of the AF module's convolutions.
     fusion_channels: int = 16
     #: Photometric scale (in [0, 1] intensity units) of the warping confidence
     #: exp(-error / scale) used by the rule fusion and by fusion "none".

@@ -54,6 +54,16 @@ class OptimConfig(BaseModel):
     steps: int = Field(2000, ge=1)
     pct_start: float = Field(0.1, gt=0, lt=1)
     grad_clip: float = Field(5.0, gt=0)
+    fusion_steps: int = Field(0, ge=0, description=(
+        "a second stage of this many steps after `steps`: only the fusion module trains "
+        "(its own AdamW and one-cycle schedule to fusion_max_lr), the branches frozen at "
+        "their final weights in eval mode. With it the first stage leaves the fusion out "
+        "(d_fuse = d_multi, no fused loss term). 0 = one joint stage (the paper)"))
+    fusion_max_lr: float = Field(2e-3, gt=0, lt=1)
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps + self.fusion_steps
 
 
 class AugmentConfig(BaseModel):

@@ -86,3 +86,45 @@ def test_photometric_confidence_zero_without_valid_source():
     valid = torch.zeros(1, 2, 1, H, W, dtype=torch.bool)
     M = photometric(ref, torch.zeros(1, 2, 3, H, W), valid)
     assert M.shape == (1, 1, H, W) and (M == 0).all()
+
+
+def test_parallax_follows_baseline_and_vanishes_without_translation():
+    """Shift of a pixel's match when its depth grows 10 %: f b / d * (1 - 1/1.1) for a sideways baseline."""
+    from afnet.fusion import parallax
+
+    depth = torch.full((1, 1, H, W), 10.0)
+    T = torch.eye(4).repeat(1, 2, 1, 1)
+    T[0, 0, 0, 3] = -0.5  # 0.5 m sideways
+    T[0, 1, 0, 3] = -1.0  # 1 m sideways
+    expected = 40.0 * 1.0 / 10.0 * (1 - 1 / 1.1)  # the larger baseline wins
+    p = parallax(depth, _K(), T)
+    inside = p[..., 8:]  # the left 4 px leave the 1 m source's image
+    assert torch.allclose(torch.expm1(inside), torch.full_like(inside, expected), atol=1e-3)
+    rotation_only = torch.eye(4).repeat(1, 2, 1, 1)
+    c, s = torch.cos(torch.tensor(0.05)), torch.sin(torch.tensor(0.05))
+    rotation_only[0, :, 0, 0], rotation_only[0, :, 0, 2] = c, s
+    rotation_only[0, :, 2, 0], rotation_only[0, :, 2, 2] = -s, c
+    assert torch.expm1(parallax(depth, _K(), rotation_only)).abs().max() < 1e-3
+
+
+def test_guided_fusion_shapes_bounds_and_needs_context():
+    import pytest
+
+    from afnet.fusion import GuidedFusion
+    from configs.model import ModelConfig
+
+    config = ModelConfig(backbone="mobilenet_v2", fusion="guided", depth_feature_channels=8, num_views=3)
+    fusion = GuidedFusion(config)
+    x = _inputs(requires_grad=True)
+    with pytest.raises(ValueError, match="K, T_src_ref"):
+        fusion(x)
+    T = torch.eye(4).repeat(2, 2, 1, 1)
+    T[:, :, 0, 3] = -0.5
+    x.K, x.T_src_ref = _K().repeat(2, 1, 1).double(), T.double()
+    x.feat_single, x.feat_multi = torch.randn(2, 8, H // 4, W // 4), torch.randn(2, 8, H // 4, W // 4)
+    d_fuse, M_warp = fusion(x)
+    assert d_fuse.shape == (2, 1, H, W) and ((M_warp >= 0) & (M_warp <= 1)).all()
+    lo, hi = torch.minimum(x.d_single, x.d_multi), torch.maximum(x.d_single, x.d_multi)
+    assert ((d_fuse >= lo - 1e-4) & (d_fuse <= hi + 1e-4)).all()
+    d_fuse.mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in fusion.parameters())

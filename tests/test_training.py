@@ -114,8 +114,13 @@ def test_data_folder_with_no_usable_frames(tmp_path):
 
 
 @pytest.mark.slow
-def test_torchrun_two_processes_end_identical(tmp_path, cache):
-    cfg = _cfg(tmp_path, cache, steps=3)
+@pytest.mark.parametrize("stages", ["joint", "two-stage"])
+def test_torchrun_two_processes_end_identical(tmp_path, cache, stages):
+    if stages == "joint":
+        cfg = _cfg(tmp_path, cache, steps=3)
+    else:  # the fusion stage averages the fusion's gradients itself, outside DDP
+        cfg = _cfg(tmp_path, cache, model=dict(TINY_MODEL, fusion="guided"),
+                   optim={"batch_size": 2, "steps": 2, "fusion_steps": 2, "max_lr": 1e-3})
     path = tmp_path / "ddp.yaml"
     path.write_text(yaml.safe_dump(cfg.model_dump(mode="json")))
     torchrun = Path(sys.executable).parent / "torchrun"
@@ -203,3 +208,46 @@ def test_extra_worlds_add_the_train_seeds_in_each_world(tmp_path, cache):
     # The drive of each world: the default one and the one without the stop differ.
     assert np.allclose(two.sequences[0].T_w_cam, one.sequences[0].T_w_cam)
     assert not np.allclose(two.sequences[0].T_w_cam, two.sequences[-1].T_w_cam)
+
+
+def test_fusion_stage_trains_only_the_fusion_and_resumes_exactly(tmp_path, cache):
+    """optim.fusion_steps: stage 1 leaves the fusion out, stage 2 moves only fusion.* tensors."""
+    from pipeline.training.trainer import Trainer
+
+    model = dict(TINY_MODEL, fusion="guided")
+    optim = {"batch_size": 2, "steps": 2, "fusion_steps": 3, "max_lr": 1e-3}
+    full = Trainer(_cfg(tmp_path / "a", cache, model=model, optim=optim, checkpoint_every=1),
+                   progress=False, stop_after=2).run()
+    assert not full["finished"] and full["seconds_per_step_by_stage"].keys() == {"1"}
+    after_stage1 = _weights(tmp_path / "a" / "run" / "last.pt")
+    # A fresh fusion module is never trained in stage 1 (no fused loss term, no gradient).
+    fresh = Trainer(_cfg(tmp_path / "fresh", cache, model=model, optim=optim), progress=False)
+    fresh._build(1)
+    for k, v in fresh.model.state_dict().items():
+        if k.startswith("fusion."):
+            torch.testing.assert_close(after_stage1[k], v, rtol=0, atol=0, msg=k)
+    part = Trainer(_cfg(tmp_path / "a", cache, model=model, optim=optim, checkpoint_every=1),
+                   progress=False, stop_after=1).run()
+    assert part["resumed_from_step"] == 2 and not part["finished"]
+    state = torch.load(tmp_path / "a" / "run" / "last.pt", weights_only=True)
+    assert state["step"] == 3 and len(state["fusion_optimizer"]["state"]) > 0
+    rest = Trainer(_cfg(tmp_path / "a", cache, model=model, optim=optim), progress=False).run()
+    assert rest["finished"] and rest["steps"] == 5 and rest["seconds_per_step_by_stage"].keys() == {"2"}
+    end = _weights(tmp_path / "a" / "run" / "last.pt")
+    moved = {k for k in end if not torch.equal(end[k], after_stage1[k])}
+    assert moved and all(k.startswith("fusion.") for k in moved), sorted(moved)
+    # The same five steps in one go give the same weights.
+    Trainer(_cfg(tmp_path / "b", cache, model=model, optim=optim), progress=False).run()
+    one_go = _weights(tmp_path / "b" / "run" / "last.pt")
+    for k in end:
+        torch.testing.assert_close(end[k], one_go[k], rtol=0, atol=0, msg=k)
+    rows = (tmp_path / "b" / "run" / "metrics.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["2", "4", "5"]
+
+
+def test_fusion_stage_needs_a_learned_fusion(tmp_path, cache):
+    from pipeline.training.trainer import Trainer
+
+    with pytest.raises(ConfigError, match="fusion_steps"):
+        Trainer(_cfg(tmp_path, cache, model=dict(TINY_MODEL, fusion="rule"),
+                     optim={"steps": 2, "fusion_steps": 2}), progress=False)

@@ -66,6 +66,10 @@ class Trainer:
         self.cfg = cfg
         self.stop_after = stop_after
         self.model_cfg = cfg.model_config_resolved()
+        if cfg.optim.fusion_steps and self.model_cfg.fusion not in ("af", "guided"):
+            from pipeline.errors import ConfigError
+            raise ConfigError(f"optim.fusion_steps = {cfg.optim.fusion_steps} trains the fusion module, "
+                              f"but model fusion {self.model_cfg.fusion!r} has none (use 'af' or 'guided')")
         self.out_dir = Path(out_dir or cfg.out_dir)
         self.resume = resume
         self.progress = progress
@@ -129,6 +133,11 @@ class Trainer:
         self.model = AFNet(self.model_cfg).to(self.device)
         if self.cfg.channels_last:
             use_channels_last(self.model)
+        if self.cfg.optim.fusion_steps:
+            # Stage 1 leaves the fusion out; DDP must not wait for its gradients.
+            self.model.skip_fusion = True
+            for p in self.model.fusion.parameters():
+                p.requires_grad_(False)
         self.ddp = None
         if self.dist.world > 1:
             self.ddp = torch.nn.parallel.DistributedDataParallel(
@@ -139,6 +148,13 @@ class Trainer:
                                            weight_decay=o.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
             self.optimizer, max_lr=o.max_lr, total_steps=o.steps, pct_start=o.pct_start)
+        self.fusion_optimizer = self.fusion_scheduler = None
+        if o.fusion_steps:
+            self.fusion_optimizer = torch.optim.AdamW(self.model.fusion.parameters(), lr=o.fusion_max_lr,
+                                                      weight_decay=o.weight_decay)
+            self.fusion_scheduler = torch.optim.lr_scheduler.OneCycleLR(
+                self.fusion_optimizer, max_lr=o.fusion_max_lr, total_steps=o.fusion_steps,
+                pct_start=o.pct_start)
         self.n_train = n_train
 
     def _resume(self) -> int:
@@ -153,6 +169,9 @@ class Trainer:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        if self.fusion_optimizer is not None and "fusion_optimizer" in state:
+            self.fusion_optimizer.load_state_dict(state["fusion_optimizer"])
+            self.fusion_scheduler.load_state_dict(state["fusion_scheduler"])
         self.history = state.get("history", [])
         self.code_version = state.get("code_version", self.code_version)
         return int(state["step"])
@@ -173,19 +192,24 @@ class Trainer:
         if not hasattr(self, "history"):
             self.history = []
         net = self.ddp or self.model
-        fused_weight = 0.0 if self.model_cfg.fusion == "none" else 1.0
+        fused_weight = 0.0 if self.model_cfg.fusion == "none" or o.fusion_steps else 1.0
         depth_range = (self.model_cfg.min_depth, self.model_cfg.max_depth) if cfg.loss_in_depth_range else None
-        bar = tqdm(range(start, o.steps), initial=start, total=o.steps, desc="train",
+        total = o.total_steps
+        bar = tqdm(range(start, total), initial=start, total=total, desc="train",
                    disable=not (self.progress and self.dist.main), dynamic_ncols=True)
         running = None
         val_result = {}
-        self.step_times = []
+        self.step_times, self.stage_of_step = [], []
         done = saved = start
         for step in bar:
             if self.stop_after is not None and step - start >= self.stop_after:
                 break
             t0 = time.time()
-            self.model.train()
+            fusion_stage = step >= o.steps
+            if fusion_stage:
+                net = self._enter_fusion_stage()
+            else:
+                self.model.train()
             idx = global_batch_indices(len(data), o.batch_size * self.dist.world, step, cfg.seed)
             mine = idx[self.dist.rank::self.dist.world]
             batch = torch.utils.data.default_collate([data[int(i)] for i in mine])
@@ -195,28 +219,63 @@ class Trainer:
             images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng, step)
             images01 = photometric(images01.cpu(), gen, cfg.augment.photometric).to(self.device)
             result = net(normalise(images01, self.model_cfg), b["K"], E)
-            loss = afnet_loss(result, b["depth"], fused_weight, depth_range)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.total.backward()
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)
-            self.optimizer.step()
-            self.scheduler.step()
-            value = float(loss.total.detach())
+            if fusion_stage:
+                loss = afnet_loss(result, b["depth"], 1.0, depth_range)
+                self._fusion_step(loss.depth_fuse)
+                value = float(loss.depth_fuse.detach())
+            else:
+                loss = afnet_loss(result, b["depth"], fused_weight, depth_range)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.total.backward()
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)
+                self.optimizer.step()
+                self.scheduler.step()
+                value = float(loss.total.detach())
+            if fusion_stage and step == o.steps:
+                running = None  # the fusion stage reports its own (fused L1) loss
             running = value if running is None else 0.95 * running + 0.05 * value
             self.step_times.append(time.time() - t0)
-            bar.set_postfix(loss=f"{running:.3f}", lr=f"{self.scheduler.get_last_lr()[0]:.2e}")
+            self.stage_of_step.append(2 if fusion_stage else 1)
+            sched = self.fusion_scheduler if fusion_stage else self.scheduler
+            bar.set_postfix(stage=2 if fusion_stage else 1, loss=f"{running:.3f}",
+                            lr=f"{sched.get_last_lr()[0]:.2e}")
             done = step + 1
-            if done % cfg.val_every == 0 or done == o.steps:
+            if done % cfg.val_every == 0 or done in (o.steps, total):
                 val_result = self._validate(val) if self.dist.main else {}
                 if self.dist.main:
                     self._log_validation(done, running, loss.as_floats(), val_result)
-            if done % cfg.checkpoint_every == 0 or done == o.steps:
+            if done % cfg.checkpoint_every == 0 or done in (o.steps, total):
                 self._checkpoint(done)
                 saved = done
         if done != saved:  # stopped early: keep what was done
             self._checkpoint(done)
         bar.close()
         return val_result
+
+    def _enter_fusion_stage(self) -> torch.nn.Module:
+        """Second stage: branches frozen in eval mode, only the fusion trains.
+        Returns the module to call (the bare model: the fusion's gradients are
+        averaged over processes by `_fusion_step`, not by DDP)."""
+        if self.model.skip_fusion:
+            self.model.skip_fusion = False
+            fusion = {id(p) for p in self.model.fusion.parameters()}
+            for p in self.model.parameters():
+                p.requires_grad_(id(p) in fusion)
+        self.model.eval()
+        self.model.fusion.train()
+        return self.model
+
+    def _fusion_step(self, loss: torch.Tensor) -> None:
+        params = list(self.model.fusion.parameters())
+        self.fusion_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.dist.world > 1:
+            for p in params:
+                torch.distributed.all_reduce(p.grad)
+                p.grad /= self.dist.world
+        torch.nn.utils.clip_grad_norm_(params, self.cfg.optim.grad_clip)
+        self.fusion_optimizer.step()
+        self.fusion_scheduler.step()
 
     @torch.inference_mode()
     def _validate(self, val: list[LoadedSequence], every: int = 4) -> dict:
@@ -283,6 +342,8 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
+            **({"fusion_optimizer": self.fusion_optimizer.state_dict(),
+                "fusion_scheduler": self.fusion_scheduler.state_dict()} if self.fusion_optimizer else {}),
             "model_config": self.model_cfg.model_dump(mode="json"),
             "train_config": json.loads(json.dumps(self.cfg.model_dump(mode="json"))),
             "code_version": self.code_version,
@@ -318,12 +379,19 @@ class Trainer:
         params = self._checksums(self.model.parameters())
         self._sync_buffers()
         checksums = self._checksums(self.model.state_dict().values())
+        o = self.cfg.optim
+        times = np.asarray(self.step_times)
+        stages = np.asarray(self.stage_of_step)
         summary = {
-            "steps": self.cfg.optim.steps,
+            "steps": o.total_steps,
+            "stage_steps": {"joint" if not o.fusion_steps else "branches": o.steps,
+                            **({"fusion": o.fusion_steps} if o.fusion_steps else {})},
             "resumed_from_step": start,
             "steps_this_run": steps_run,
             "wall_time_s": wall,
             "seconds_per_step": float(np.mean(self.step_times)) if self.step_times else None,
+            "seconds_per_step_by_stage": {str(k): float(times[stages == k].mean())
+                                          for k in (1, 2) if (stages == k).any()},
             "processes": self.dist.world,
             "weight_checksums": checksums,
             "parameter_checksums": params,
@@ -331,7 +399,7 @@ class Trainer:
             "code_version": self.code_version,
             "validation": val,
         }
-        finished = start + steps_run >= self.cfg.optim.steps
+        finished = start + steps_run >= o.total_steps
         summary["finished"] = finished
         if self.dist.main and finished:
             with atomic_path(self.out_dir / "model.pt") as tmp:
