@@ -6,6 +6,8 @@
 # fusion fitted to the final branches picks better than one trained alongside
 # them). Steps cut from 5000 to 4400 so that both stages fit in 90 min.
 # Data, seeds, augmentation and source frames as configs/train_cpu.yaml.
+# Result (not shipped; checkpoints/README.md): 91.8 min; validation fused 0.0928
+# (multi 0.0962, single 0.0989); held out fused 0.0772 (single 0.0819).
 model: cpu
 model_overrides:
   fusion: guided

@@ -86,6 +86,8 @@ def main() -> None:
         "steps": summary["steps"], "batch_size": cfg.optim.batch_size,
         "wall_time_s": summary["wall_time_s"], "seconds_per_step": summary["seconds_per_step"],
         "resumed_from_step": summary["resumed_from_step"],
+        "stage_steps": summary.get("stage_steps", {"joint": summary["steps"]}),
+        "seconds_per_step_by_stage": summary.get("seconds_per_step_by_stage", {}),
         "code_version": summary["code_version"], "machine": machine(),
         "validation": summary["validation"],
         "heldout_noise_bench": bench.as_dict(),
@@ -100,6 +102,12 @@ def main() -> None:
         f"- {prov['steps']} steps of batch {prov['batch_size']}, "
         f"{prov['wall_time_s'] / 60:.1f} min wall time in the last process "
         f"({prov['seconds_per_step']:.2f} s/step; resumed from step {prov['resumed_from_step']})",
+        *([f"- two stages: {prov['stage_steps']['branches']} steps of the branches (fusion left out), "
+           f"then {prov['stage_steps']['fusion']} steps of the fusion module alone on the frozen branches "
+           f"({prov['seconds_per_step_by_stage'].get('1', float('nan')):.2f} and "
+           f"{prov['seconds_per_step_by_stage'].get('2', float('nan')):.2f} s/step)"]
+          if "fusion" in prov["stage_steps"] else []),
+        f"- fusion: {model.config.fusion}",
         f"- machine: {prov['machine']['cpu']}, {prov['machine']['cores']} cores, torch "
         f"{prov['machine']['torch']}",
         f"- training worlds: seeds {prov['train_seeds'][0]}..{prov['train_seeds'][-1]} "
