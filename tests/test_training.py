@@ -251,3 +251,28 @@ def test_fusion_stage_needs_a_learned_fusion(tmp_path, cache):
     with pytest.raises(ConfigError, match="fusion_steps"):
         Trainer(_cfg(tmp_path, cache, model=dict(TINY_MODEL, fusion="rule"),
                      optim={"steps": 2, "fusion_steps": 2}), progress=False)
+
+
+def test_stage1_geometric_mean_stands_in_for_the_fused_term(tmp_path, cache):
+    """stage1_fused_term: geometric_mean gives stage 1 a fused L1 term on sqrt(d_s d_m)."""
+    import csv
+
+    from pipeline.training.trainer import Trainer
+
+    model = dict(TINY_MODEL, fusion="guided")
+    rows = {}
+    for term in ("none", "geometric_mean"):
+        optim = {"batch_size": 2, "steps": 2, "fusion_steps": 1, "max_lr": 1e-3, "stage1_fused_term": term}
+        Trainer(_cfg(tmp_path / term, cache, model=model, optim=optim), progress=False, stop_after=2).run()
+        with open(tmp_path / term / "run" / "metrics.csv") as f:
+            rows[term] = next(csv.DictReader(f))  # the validation at step 2, end of stage 1
+    none, gm = rows["none"], rows["geometric_mean"]
+    # Without the stand-in d_fuse is d_multi and not in the loss; with it, the term is its own.
+    assert float(none["loss_depth_fuse"]) == pytest.approx(float(none["loss_depth_multi"]))
+    assert float(gm["loss_depth_fuse"]) != pytest.approx(float(gm["loss_depth_multi"]), rel=1e-4)
+    total = sum(float(gm[f"loss_{k}"]) for k in ("depth_single", "depth_multi", "depth_fuse",
+                                                  "conf_single", "conf_multi"))
+    assert float(gm["loss_total"]) == pytest.approx(total, rel=1e-5)
+    a = _weights(tmp_path / "none" / "run" / "last.pt")
+    b = _weights(tmp_path / "geometric_mean" / "run" / "last.pt")
+    assert any(not torch.equal(a[k], b[k]) for k in a if not k.startswith("fusion."))

@@ -192,7 +192,8 @@ class Trainer:
         if not hasattr(self, "history"):
             self.history = []
         net = self.ddp or self.model
-        fused_weight = 0.0 if self.model_cfg.fusion == "none" or o.fusion_steps else 1.0
+        stand_in = bool(o.fusion_steps) and o.stage1_fused_term == "geometric_mean"
+        fused_weight = 0.0 if self.model_cfg.fusion == "none" or (o.fusion_steps and not stand_in) else 1.0
         depth_range = (self.model_cfg.min_depth, self.model_cfg.max_depth) if cfg.loss_in_depth_range else None
         total = o.total_steps
         bar = tqdm(range(start, total), initial=start, total=total, desc="train",
@@ -224,6 +225,8 @@ class Trainer:
                 self._fusion_step(loss.depth_fuse)
                 value = float(loss.depth_fuse.detach())
             else:
+                if stand_in:  # stage 1: sqrt(d_s d_m) stands in for the fusion left out
+                    result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
                 loss = afnet_loss(result, b["depth"], fused_weight, depth_range)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.total.backward()
