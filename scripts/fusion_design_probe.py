@@ -22,6 +22,7 @@ from torch import nn
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "scripts"))
 
 from afnet.fusion import AdaptiveFusion, FusionInputs, GuidedFusion  # noqa: E402
 
@@ -59,23 +60,9 @@ def main() -> None:
     ap.add_argument("--checkpoint", default=str(REPO / "checkpoints" / "afnet_cpu.pt"))
     args = ap.parse_args()
 
-    from afnet.checkpoint import load_checkpoint
-    from configs.synth import SynthConfig
-    from configs.train import TrainConfig
-    from pipeline.noise_bench import run_noise_bench
-    from pipeline.synth import generate_sequence
-    from pipeline.training.augment import photometric
-    from pipeline.training.engine import augment_poses, global_batch_indices, normalise, prepare_batch
-    from pipeline.training.trainer import Trainer
+    from probe_common import augmented_batch, frozen_setup, heldout_sequences, scores
 
-    torch.set_num_threads(2)
-    cfg = TrainConfig.from_yaml(REPO / "configs" / "train_cpu.yaml")
-    trainer = Trainer(cfg, REPO / "runs" / "fusion_design_probe", resume=False)
-    data, val = trainer._prepare_data()
-    model, _ = load_checkpoint(args.checkpoint)
-    model.eval()
-    for p in model.parameters():
-        p.requires_grad_(False)
+    cfg, trainer, data, val, model = frozen_setup(args.checkpoint, "fusion_design_probe")
     mc = model.config
     lo, hi = mc.min_depth, mc.max_depth
     shipped = model.fusion
@@ -85,32 +72,17 @@ def main() -> None:
     t0 = time.time()
     with torch.no_grad():
         for step in range(args.batches):
-            idx = global_batch_indices(len(data), cfg.optim.batch_size, step, 777)
-            b = prepare_batch(torch.utils.data.default_collate([data[int(i)] for i in idx]), mc,
-                              torch.device("cpu"))
-            rng = np.random.default_rng([777, step])
-            gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-            images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng, step + 10**6)
-            images01 = photometric(images01, gen, cfg.augment.photometric)
-            model(normalise(images01, mc), b["K"], E)
-            gt = b["depth"]
+            images, K, E, gt = augmented_batch(data, cfg, mc, step, 777, noise_step=step + 10**6)
+            model(images, K, E)
             gts.append(torch.where((gt >= lo) & (gt <= hi), gt, torch.zeros_like(gt)))
     records = rec.records
     print(f"recorded {len(records)} batches in {time.time() - t0:.0f} s", flush=True)
-
-    seqs = [generate_sequence(SynthConfig(seed=s, frames=40, width=mc.width, height=mc.height,
-                                          cameras=(2,), lidar=False),
-                              REPO / "cache" / "synth" / f"heldout{s}_f40", "00", progress=False)
-            for s in (4000, 4001)]
+    seqs = heldout_sequences(mc)
 
     def evaluate(fusion: nn.Module, label: str) -> None:
         model.fusion = fusion.eval()
-        trainer.model = model
-        v = trainer._validate(val)
-        bench = run_noise_bench(model, seqs, 2, settings=("0",), progress=False)
-        print(f"{label}: validation", {k: round(m["abs_rel"], 4) for k, m in v.items()},
-              "held-out", {b: round(bench.overall["0"][b]["abs_rel"], 4) for b in ("fuse", "single", "multi")},
-              flush=True)
+        v, held = scores(trainer, model, val, seqs)
+        print(f"{label}: validation", v, "held-out", held, flush=True)
 
     with torch.no_grad():
         evaluate(shipped, "shipped af")

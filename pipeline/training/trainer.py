@@ -28,7 +28,7 @@ from configs.synth import SynthConfig, WorldConfig
 from configs.train import TrainConfig
 from pipeline.atomic import atomic_path, write_json, write_text
 from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
-from pipeline.errors import CheckpointError, DataError
+from pipeline.errors import CheckpointError, ConfigError, DataError
 from pipeline.kitti import KittiSequence
 from pipeline.training.augment import photometric
 from pipeline.training.engine import (augment_poses, code_version, global_batch_indices,
@@ -67,7 +67,6 @@ class Trainer:
         self.stop_after = stop_after
         self.model_cfg = cfg.model_config_resolved()
         if cfg.optim.fusion_steps and self.model_cfg.fusion not in ("af", "guided"):
-            from pipeline.errors import ConfigError
             raise ConfigError(f"optim.fusion_steps = {cfg.optim.fusion_steps} trains the fusion module, "
                               f"but model fusion {self.model_cfg.fusion!r} has none (use 'af' or 'guided')")
         self.out_dir = Path(out_dir or cfg.out_dir)
