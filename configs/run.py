@@ -29,7 +29,7 @@ class DepthStageConfig(BaseModel):
                             description="our checkpoint (afmap train) or the released one")
     checkpoint_format: Literal["auto", "afmap", "official"] = Field(
         "auto", description="'official' = the authors' model_kitti.pth (uses the rule fusion)")
-    fusion: Literal["checkpoint", "af", "rule", "none"] = Field(
+    fusion: Literal["checkpoint", "af", "guided", "rule", "none"] = Field(
         "checkpoint", description="fusion of the branches; 'checkpoint' keeps the model's own")
     camera: int = Field(2, ge=0, le=3, description="camera fed to the network (0/1 grey are "
                                                    "replicated to three channels)")

@@ -34,6 +34,9 @@ def resolve_checkpoint(checkpoint: str | Path) -> Path:
     return path
 
 
+LEARNED_FUSIONS = ("af", "guided")
+
+
 def load_depth_model(cfg: DepthStageConfig, device: torch.device):
     """The AFNet of `cfg.checkpoint` in eval mode on `device`, with the fusion asked for."""
     from afnet.checkpoint import FORMAT, load_checkpoint, load_official_checkpoint
@@ -48,11 +51,19 @@ def load_depth_model(cfg: DepthStageConfig, device: torch.device):
         payload = torch.load(path, map_location="cpu", weights_only=True)
         fmt = "afmap" if isinstance(payload, dict) and payload.get("format") == FORMAT else "official"
     if fmt == "official":
+        if cfg.fusion in LEARNED_FUSIONS:
+            raise CheckpointError(f"{path}: the released checkpoint has no trained {cfg.fusion!r} "
+                                  "fusion module; use fusion 'rule' (its default) or 'none'")
         fusion = "rule" if cfg.fusion in ("checkpoint", "rule") else cfg.fusion
         model = load_official_checkpoint(path, fusion=fusion)
     else:
         model, _ = load_checkpoint(path)
         if cfg.fusion not in ("checkpoint", model.config.fusion):
+            if cfg.fusion in LEARNED_FUSIONS:
+                # A fresh learned fusion would blend the branches at random.
+                raise CheckpointError(
+                    f"{path}: the checkpoint's fusion is {model.config.fusion!r}; it carries no "
+                    f"trained {cfg.fusion!r} module. Use 'checkpoint', 'rule' or 'none'")
             # Same branches, another fusion: keep every tensor but the fusion module's.
             new = AFNet(model.config.model_copy(update={"fusion": cfg.fusion}))
             state = {k: v for k, v in model.state_dict().items() if not k.startswith("fusion.")}

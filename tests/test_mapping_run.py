@@ -159,6 +159,24 @@ def test_checkpoint_that_does_not_fit(synth_seq, tmp_path):
         MappingRun(_cfg(tmp_path / "missing.pt"), synth_seq, tmp_path / "y", progress=False).run()
 
 
+def test_fusion_switch_keeps_the_branches_and_refuses_an_untrained_module(tiny_checkpoint):
+    import torch
+
+    from pipeline.depth_stage import load_depth_model
+
+    own = load_depth_model(_cfg(tiny_checkpoint).depth, torch.device("cpu"))
+    rule = load_depth_model(_cfg(tiny_checkpoint, **{"depth.fusion": "rule"}).depth,
+                            torch.device("cpu"))
+    assert own.config.fusion == "af" and rule.config.fusion == "rule"
+    branches = {k: v for k, v in own.state_dict().items() if not k.startswith("fusion.")}
+    assert all(torch.equal(rule.state_dict()[k], v) for k, v in branches.items())
+    assert not any(k.startswith("fusion.") for k in rule.state_dict())
+    # A guided module the checkpoint never trained would blend the branches at random.
+    with pytest.raises(CheckpointError, match=r"tiny\.pt.*no\s+trained 'guided'"):
+        load_depth_model(_cfg(tiny_checkpoint, **{"depth.fusion": "guided"}).depth,
+                         torch.device("cpu"))
+
+
 def test_real_sequence_06_grey_with_orb_stereo(tiny_checkpoint, tmp_path):
     from pipeline.mapping_run import MappingRun
 

@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--poses", default=None,
                    help="pose source: gt | orb-stereo | orb-mono | kiss-icp | file:PATH")
     p.add_argument("--checkpoint", default=None, help="AFNet checkpoint (default: the shipped one)")
-    p.add_argument("--fusion", choices=["checkpoint", "af", "rule", "none"], default=None,
+    p.add_argument("--fusion", choices=["checkpoint", "af", "guided", "rule", "none"], default=None,
                    help="fusion of the two branches (default: the checkpoint's own)")
     p.add_argument("--camera", type=int, default=None, help="camera fed to the network")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
