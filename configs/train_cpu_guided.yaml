@@ -4,7 +4,7 @@
 # term taken on sqrt(d_s d_m) (optim.stage1_fused_term: geometric_mean), which
 # the jointly trained AF module matches to 1e-3; so the branches get the
 # gradients of the joint run (configs/train_cpu.yaml), without the fusion.
-# Stage 2, 800 steps: only the guided fusion trains, on the frozen final
+# Stage 2, 400 steps: only the guided fusion trains, on the frozen final
 # branches. Steps chosen so both stages fit in 90 min at up to 1.13 s/step.
 # Data, seeds, augmentation and source frames as configs/train_cpu.yaml.
 model: cpu
@@ -25,7 +25,7 @@ optim:
   steps: 4400
   pct_start: 0.1
   grad_clip: 5.0
-  fusion_steps: 800
+  fusion_steps: 400
   fusion_max_lr: 2.0e-3
   stage1_fused_term: geometric_mean
 augment:

@@ -276,3 +276,22 @@ def test_stage1_geometric_mean_stands_in_for_the_fused_term(tmp_path, cache):
     a = _weights(tmp_path / "none" / "run" / "last.pt")
     b = _weights(tmp_path / "geometric_mean" / "run" / "last.pt")
     assert any(not torch.equal(a[k], b[k]) for k in a if not k.startswith("fusion."))
+
+
+def test_fusion_steps_may_change_before_the_fusion_stage_begins(tmp_path, cache):
+    """A run stopped in stage 1 resumes with another fusion_steps exactly as a fresh
+    run with that value (the fusion schedule is built from the config until it starts)."""
+    from pipeline.training.trainer import Trainer
+
+    model = dict(TINY_MODEL, fusion="guided")
+    planned = {"batch_size": 2, "steps": 2, "fusion_steps": 4, "max_lr": 1e-3}
+    changed = dict(planned, fusion_steps=2)
+    Trainer(_cfg(tmp_path / "a", cache, model=model, optim=planned, checkpoint_every=1),
+            progress=False, stop_after=1).run()
+    rest = Trainer(_cfg(tmp_path / "a", cache, model=model, optim=changed), progress=False).run()
+    assert rest["resumed_from_step"] == 1 and rest["finished"] and rest["steps"] == 4
+    Trainer(_cfg(tmp_path / "b", cache, model=model, optim=changed), progress=False).run()
+    a, b = (torch.load(tmp_path / r / "run" / "last.pt", weights_only=True) for r in "ab")
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=0, msg=k)
+    assert a["fusion_scheduler"]["total_steps"] == 2 == b["fusion_scheduler"]["total_steps"]

@@ -168,7 +168,10 @@ class Trainer:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
-        if self.fusion_optimizer is not None and "fusion_optimizer" in state:
+        # Before the fusion stage has begun its optimiser is untouched: keep the
+        # one built from this config (so fusion_steps may change until then).
+        if (self.fusion_optimizer is not None and "fusion_optimizer" in state
+                and int(state["step"]) > self.cfg.optim.steps):
             self.fusion_optimizer.load_state_dict(state["fusion_optimizer"])
             self.fusion_scheduler.load_state_dict(state["fusion_scheduler"])
         self.history = state.get("history", [])
