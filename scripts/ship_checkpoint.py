@@ -46,6 +46,9 @@ def main() -> None:
     ap.add_argument("--out", default="checkpoints/afnet_cpu.pt")
     ap.add_argument("--heldout-seeds", type=int, nargs="+", default=[4000, 4001])
     ap.add_argument("--heldout-frames", type=int, default=40)
+    ap.add_argument("--prior-wall-s", type=float, default=None,
+                    help="for a run resumed from a stopped process: that process's training-loop "
+                         "seconds up to the resumed step (from its progress bar), added to the total")
     args = ap.parse_args()
 
     from afnet.checkpoint import load_checkpoint
@@ -86,6 +89,8 @@ def main() -> None:
         "steps": summary["steps"], "batch_size": cfg.optim.batch_size,
         "wall_time_s": summary["wall_time_s"], "seconds_per_step": summary["seconds_per_step"],
         "resumed_from_step": summary["resumed_from_step"],
+        "prior_wall_time_s": args.prior_wall_s,
+        "total_wall_time_s": summary["wall_time_s"] + (args.prior_wall_s or 0.0),
         "stage_steps": summary.get("stage_steps", {"joint": summary["steps"]}),
         "seconds_per_step_by_stage": summary.get("seconds_per_step_by_stage", {}),
         "code_version": summary["code_version"], "machine": machine(),
@@ -107,6 +112,10 @@ def main() -> None:
            f"({prov['seconds_per_step_by_stage'].get('1', float('nan')):.2f} and "
            f"{prov['seconds_per_step_by_stage'].get('2', float('nan')):.2f} s/step)"]
           if "fusion" in prov["stage_steps"] else []),
+        *([f"- total training time {prov['total_wall_time_s'] / 60:.1f} min: "
+           f"{prov['prior_wall_time_s'] / 60:.1f} min in the stopped process up to step "
+           f"{prov['resumed_from_step']}, then {prov['wall_time_s'] / 60:.1f} min in the resumed one"]
+          if args.prior_wall_s is not None else []),
         f"- fusion: {model.config.fusion}",
         f"- machine: {prov['machine']['cpu']}, {prov['machine']['cores']} cores, torch "
         f"{prov['machine']['torch']}",
