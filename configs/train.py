@@ -51,7 +51,9 @@ class OptimConfig(BaseModel):
     max_lr: float = Field(1e-4, gt=0, lt=1)
     weight_decay: float = Field(1e-2, ge=0)
     batch_size: int = Field(4, ge=1)
-    steps: int = Field(2000, ge=1)
+    steps: int = Field(2000, ge=0, description=(
+        "joint steps (with fusion_steps: steps of the branches); 0 only with init_from "
+        "and fusion_steps, a run that trains just the fusion on a trained checkpoint"))
     pct_start: float = Field(0.1, gt=0, lt=1)
     grad_clip: float = Field(5.0, gt=0)
     fusion_steps: int = Field(0, ge=0, description=(
@@ -99,6 +101,11 @@ class TrainConfig(BaseModel):
     channels_last: bool = Field(True, description=(
         "2D convolution weights in channels_last memory format (oneDNN's fast path: "
         "16 % less time per step on this CPU, benchmarks/RESULTS_training.md)"))
+    init_from: str | None = Field(None, description=(
+        "an afmap checkpoint whose weights this run starts from; every tensor but the "
+        "fusion module's must fit the model config, the fusion module's are taken only "
+        "when its fusion is the same kind. With optim.steps 0 and fusion_steps N the run "
+        "fits a new fusion to that checkpoint's frozen branches"))
     seed: int = 0
     threads: int = Field(0, ge=0, description="torch threads per process; 0 = leave as is")
     val_every: int = Field(250, ge=1, description="steps between validations ('epochs')")
@@ -108,6 +115,9 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _data(self) -> "TrainConfig":
+        if self.optim.steps == 0 and not (self.init_from and self.optim.fusion_steps):
+            raise ValueError("optim.steps 0 trains nothing but a fusion stage: it needs "
+                             "init_from (the trained branches) and optim.fusion_steps > 0")
         if self.data.synthetic is None and self.data.kitti is None:
             raise ValueError("data needs 'synthetic' or 'kitti' (or both)")
         if self.model_overrides:

@@ -295,3 +295,30 @@ def test_fusion_steps_may_change_before_the_fusion_stage_begins(tmp_path, cache)
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=0, msg=k)
     assert a["fusion_scheduler"]["total_steps"] == 2 == b["fusion_scheduler"]["total_steps"]
+
+
+def test_fusion_only_run_on_a_trained_checkpoint(tmp_path, cache):
+    """init_from + steps 0 + fusion_steps: a new fusion fitted to frozen trained branches."""
+    from afnet.checkpoint import load_checkpoint
+    from pipeline.training.trainer import Trainer
+
+    Trainer(_cfg(tmp_path / "joint", cache, steps=2), progress=False).run()
+    joint_pt = tmp_path / "joint" / "run" / "model.pt"
+    joint, _ = load_checkpoint(joint_pt)
+    optim = {"batch_size": 2, "steps": 0, "fusion_steps": 2, "max_lr": 1e-3}
+    summary = Trainer(_cfg(tmp_path / "fit", cache, model=dict(TINY_MODEL, fusion="guided"),
+                           optim=optim, init_from=str(joint_pt)), progress=False).run()
+    assert summary["finished"] and summary["seconds_per_step_by_stage"].keys() == {"2"}
+    assert summary["init_from"]["fusion"] == "af" and not summary["init_from"]["fusion_loaded"]
+    assert summary["init_from"]["steps"] == 2 and summary["init_from"]["wall_time_s"] > 0
+    fitted, _ = load_checkpoint(tmp_path / "fit" / "run" / "model.pt")
+    assert fitted.config.fusion == "guided"
+    theirs = joint.state_dict()
+    for k, v in fitted.state_dict().items():
+        if not k.startswith("fusion."):
+            torch.testing.assert_close(v, theirs[k], rtol=0, atol=0, msg=k)
+    with pytest.raises(CheckpointError, match="another model configuration"):
+        Trainer(_cfg(tmp_path / "bad", cache, model=dict(TINY_MODEL, head_channels=24, fusion="guided"),
+                     optim=optim, init_from=str(joint_pt)), progress=False).run()
+    with pytest.raises(ValueError, match="init_from"):
+        _cfg(tmp_path / "none", cache, optim=dict(optim, fusion_steps=2), init_from=None)

@@ -130,6 +130,7 @@ class Trainer:
 
         torch.manual_seed(self.cfg.seed)
         self.model = AFNet(self.model_cfg).to(self.device)
+        self.init_info = self._init_from() if self.cfg.init_from else None
         if self.cfg.channels_last:
             use_channels_last(self.model)
         if self.cfg.optim.fusion_steps:
@@ -146,7 +147,8 @@ class Trainer:
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=o.max_lr,
                                            weight_decay=o.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
-            self.optimizer, max_lr=o.max_lr, total_steps=o.steps, pct_start=o.pct_start)
+            self.optimizer, max_lr=o.max_lr, total_steps=o.steps,
+            pct_start=o.pct_start) if o.steps else None
         self.fusion_optimizer = self.fusion_scheduler = None
         if o.fusion_steps:
             self.fusion_optimizer = torch.optim.AdamW(self.model.fusion.parameters(), lr=o.fusion_max_lr,
@@ -155,6 +157,32 @@ class Trainer:
                 self.fusion_optimizer, max_lr=o.fusion_max_lr, total_steps=o.fusion_steps,
                 pct_start=o.pct_start)
         self.n_train = n_train
+
+    def _init_from(self) -> dict:
+        """Start from the weights of cfg.init_from -> what the summary records of it."""
+        from afnet.checkpoint import load_checkpoint
+        from pipeline.run_outputs import file_sha256
+
+        path = Path(self.cfg.init_from)
+        if not path.is_file():
+            raise CheckpointError(f"{path}: init_from checkpoint not found")
+        init, extra = load_checkpoint(path)
+        ours, theirs = self.model_cfg.model_dump(), init.config.model_dump()
+        differ = sorted(k for k in ours if k != "fusion" and ours[k] != theirs.get(k))
+        if differ:
+            raise CheckpointError(f"{path}: init_from checkpoint is of another model configuration "
+                                  f"(differs in {differ})")
+        same_fusion = init.config.fusion == self.model_cfg.fusion
+        state = {k: v for k, v in init.state_dict().items()
+                 if same_fusion or not k.startswith("fusion.")}
+        missing, unexpected = self.model.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith("fusion.") for k in missing):
+            raise CheckpointError(f"{path}: init_from tensors do not fit the model "
+                                  f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+        summary = extra.get("train_summary", {})
+        return {"path": str(path), "sha256": file_sha256(path), "fusion": init.config.fusion,
+                "fusion_loaded": same_fusion, "steps": summary.get("steps"),
+                "wall_time_s": summary.get("wall_time_s")}
 
     def _resume(self) -> int:
         path = self.out_dir / "last.pt"
@@ -167,7 +195,8 @@ class Trainer:
                                   "or --no-resume")
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
+        if self.scheduler is not None:
+            self.scheduler.load_state_dict(state["scheduler"])
         # Before the fusion stage has begun its optimiser is untouched: keep the
         # one built from this config (so fusion_steps may change until then).
         if (self.fusion_optimizer is not None and "fusion_optimizer" in state
@@ -346,7 +375,7 @@ class Trainer:
             "step": step,
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
+            "scheduler": self.scheduler.state_dict() if self.scheduler is not None else None,
             **({"fusion_optimizer": self.fusion_optimizer.state_dict(),
                 "fusion_scheduler": self.fusion_scheduler.state_dict()} if self.fusion_optimizer else {}),
             "model_config": self.model_cfg.model_dump(mode="json"),
@@ -392,6 +421,7 @@ class Trainer:
             "stage_steps": {"joint" if not o.fusion_steps else "branches": o.steps,
                             **({"fusion": o.fusion_steps} if o.fusion_steps else {})},
             "resumed_from_step": start,
+            "init_from": self.init_info,
             "steps_this_run": steps_run,
             "wall_time_s": wall,
             "seconds_per_step": float(np.mean(self.step_times)) if self.step_times else None,
