@@ -1,7 +1,7 @@
 """Ship a finished training run as the project's checkpoint, with its provenance.
 
-    .venv/bin/python scripts/ship_checkpoint.py --config configs/train_cpu.yaml \
-        --out checkpoints/afnet_cpu.pt
+    .venv/bin/python scripts/ship_checkpoint.py --config configs/train_cpu_fusion.yaml \
+        --init-config configs/train_cpu.yaml --out checkpoints/afnet_cpu.pt
 
 Copies RUN/model.pt to OUT and writes OUT's provenance beside it
 (`afnet_cpu.provenance.json` and `.md`): the exact training command, seeds,
@@ -42,10 +42,13 @@ def machine() -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", default=None, help="the run folder (default: the config's out_dir)")
-    ap.add_argument("--config", default="configs/train_cpu.yaml")
+    ap.add_argument("--config", default="configs/train_cpu_fusion.yaml")
     ap.add_argument("--out", default="checkpoints/afnet_cpu.pt")
     ap.add_argument("--heldout-seeds", type=int, nargs="+", default=[4000, 4001])
     ap.add_argument("--heldout-frames", type=int, default=40)
+    ap.add_argument("--init-config", default=None,
+                    help="for a run with init_from: the training config that made that checkpoint "
+                         "(its command goes first in the provenance)")
     ap.add_argument("--prior-wall-s", type=float, default=None,
                     help="for a run resumed from a stopped process: that process's training-loop "
                          "seconds up to the resumed step (from its progress bar), added to the total")
@@ -79,7 +82,8 @@ def main() -> None:
     rows = (run / "metrics.csv").read_text().splitlines()
     prov = {
         "checkpoint": str(out), "sha256": file_sha256(out), "bytes": out.stat().st_size,
-        "command": f".venv/bin/afmap train --config {args.config}",
+        "command": (f".venv/bin/afmap train --config {args.init_config} && " if args.init_config else "")
+                   + f".venv/bin/afmap train --config {args.config}",
         "train_config": cfg.model_dump(mode="json"),
         "model_config": model.config.model_dump(mode="json"),
         "parameters": sum(p.numel() for p in model.parameters()),
@@ -90,7 +94,9 @@ def main() -> None:
         "wall_time_s": summary["wall_time_s"], "seconds_per_step": summary["seconds_per_step"],
         "resumed_from_step": summary["resumed_from_step"],
         "prior_wall_time_s": args.prior_wall_s,
-        "total_wall_time_s": summary["wall_time_s"] + (args.prior_wall_s or 0.0),
+        "init_from": summary.get("init_from"),
+        "total_wall_time_s": summary["wall_time_s"] + (args.prior_wall_s or 0.0)
+                             + ((summary.get("init_from") or {}).get("wall_time_s") or 0.0),
         "stage_steps": summary.get("stage_steps", {"joint": summary["steps"]}),
         "seconds_per_step_by_stage": summary.get("seconds_per_step_by_stage", {}),
         "code_version": summary["code_version"], "machine": machine(),
@@ -107,11 +113,19 @@ def main() -> None:
         f"- {prov['steps']} steps of batch {prov['batch_size']}, "
         f"{prov['wall_time_s'] / 60:.1f} min wall time in the last process "
         f"({prov['seconds_per_step']:.2f} s/step; resumed from step {prov['resumed_from_step']})",
+        *([f"- started from `{prov['init_from']['path']}` (sha256 `{prov['init_from']['sha256'][:8]}…`, "
+           f"{prov['init_from']['steps']} steps in {prov['init_from']['wall_time_s'] / 60:.1f} min, "
+           f"fusion {prov['init_from']['fusion']}"
+           + (", not kept" if not prov['init_from']['fusion_loaded'] else "") + "): "
+           f"total training time {prov['total_wall_time_s'] / 60:.1f} min"]
+          if prov["init_from"] else []),
         *([f"- two stages: {prov['stage_steps']['branches']} steps of the branches (fusion left out), "
            f"then {prov['stage_steps']['fusion']} steps of the fusion module alone on the frozen branches "
            f"({prov['seconds_per_step_by_stage'].get('1', float('nan')):.2f} and "
            f"{prov['seconds_per_step_by_stage'].get('2', float('nan')):.2f} s/step)"]
-          if "fusion" in prov["stage_steps"] else []),
+          if "fusion" in prov["stage_steps"] and not prov["init_from"] else []),
+        *([f"- {prov['stage_steps']['fusion']} steps of the fusion module alone on the frozen branches "
+           f"of that checkpoint"] if prov["init_from"] else []),
         *([f"- total training time {prov['total_wall_time_s'] / 60:.1f} min: "
            f"{prov['prior_wall_time_s'] / 60:.1f} min in the stopped process up to step "
            f"{prov['resumed_from_step']}, then {prov['wall_time_s'] / 60:.1f} min in the resumed one"]

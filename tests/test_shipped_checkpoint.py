@@ -37,7 +37,9 @@ def bench():
 def test_checkpoint_records_its_training(bench):
     _, extra = bench
     summary = extra["train_summary"]
-    assert summary["finished"] and summary["steps"] >= 1000
+    init = summary.get("init_from") or {}  # a fusion fitted to an earlier run's branches
+    assert summary["finished"] and summary["steps"] + (init.get("steps") or 0) >= 1000
+    assert summary["wall_time_s"] + (init.get("wall_time_s") or 0) <= 90 * 60
 
 
 def _abs_rel(res, setting="0"):
@@ -50,9 +52,6 @@ def test_fused_abs_rel_at_most_0_08_on_held_out_seeds(bench):
     assert m["fuse"] < 1.05 * min(m["single"], m["multi"]), m  # near the better branch at least
 
 
-@pytest.mark.xfail(strict=False, reason="on the held-out seeds the shipped checkpoint's fused "
-                   "AbsRel (0.0762) is 0.0002 above its single-view AbsRel (0.0760); on the "
-                   "validation seeds the fused depth is the best (provenance file)")
 def test_fused_no_worse_than_the_better_branch(bench):
     m = _abs_rel(bench[0])
     assert m["fuse"] <= min(m["single"], m["multi"]), m
