@@ -19,6 +19,7 @@ disturbed run) with the median beside it.
 Usage:
     .venv/bin/python benchmarks/bench_afnet.py                    # official + small
     .venv/bin/python benchmarks/bench_afnet.py --configs small --repeats 5
+    .venv/bin/python benchmarks/bench_afnet.py --configs cpu --fusions af guided --repeats 5
 """
 from __future__ import annotations
 
@@ -117,12 +118,15 @@ def time_interleaved(paths: dict, repeats: int, label: str) -> dict[str, list[tu
     return times
 
 
-def bench_config(name: str, repeats: int, size: tuple[int, int] | None, with_release: bool) -> dict:
+def bench_config(name: str, repeats: int, size: tuple[int, int] | None, with_release: bool,
+                 fusion: str | None = None) -> dict:
     config = load_preset(name)
+    if fusion:
+        config = config.model_copy(update={"fusion": fusion})
     height, width = size or (config.height, config.width)
     model = AFNet(config).eval()
     images, K, E = synthetic_window(height, width)
-    out = {"config": name, "backbone": config.backbone, "size": f"{height}x{width}",
+    out = {"config": name + (f" ({fusion} fusion)" if fusion else ""), "backbone": config.backbone, "size": f"{height}x{width}",
            "params_M": sum(p.numel() for p in model.parameters()) / 1e6}
     with torch.inference_mode():
         feats = model.encode(images[0])
@@ -202,10 +206,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"),
                         help="input size for every config (default: each config's height x width)")
     parser.add_argument("--no-release", action="store_true", help="skip the release-style baseline")
+    parser.add_argument("--fusions", nargs="+", default=[None], metavar="FUSION",
+                        help="fusion modules to time each config with (af guided rule none; "
+                             "default: each preset's own)")
     args = parser.parse_args(argv)
     peak = matmul_peak_gflops()
     results = [bench_config(name, args.repeats, tuple(args.size) if args.size else None,
-                            with_release=(name == "official" and not args.no_release)) for name in args.configs]
+                            with_release=(name == "official" and not args.no_release), fusion=fusion)
+               for name in args.configs for fusion in args.fusions]
     peak = max(peak, matmul_peak_gflops())
     print(report(results, peak, sys.argv[1:] if argv is None else argv))
 

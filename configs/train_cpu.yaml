@@ -1,4 +1,7 @@
-# The training run of the shipped checkpoint (checkpoints/afnet_cpu.pt): sources at
+# The first of the two training runs of the shipped checkpoint
+# (checkpoints/afnet_cpu.pt; the second is configs/train_cpu_fusion.yaml, which
+# fits the guided fusion to this run's frozen branches). On its own, with its AF
+# module, it was the checkpoint shipped before (sha256 adc56192...): sources at
 # least 0.7 m away (configs/afnet_cpu.yaml: source_min_baseline) and channels_last
 # convolutions, 5000 steps in 86.5 min. (It ran as configs/train_cpu_baseline.yaml,
 # the same content, at code a54542d.)

@@ -7,6 +7,10 @@
 # Stage 2, 400 steps: only the guided fusion trains, on the frozen final
 # branches. Steps chosen so both stages fit in 90 min at up to 1.13 s/step.
 # Data, seeds, augmentation and source frames as configs/train_cpu.yaml.
+# Result (not shipped; checkpoints/README.md): stopped at step 4328; branches at
+# step 4200 much weaker than the joint run's (validation single 0.0968, multi
+# 0.0931 against 0.0896 / 0.0868). The fusion stage was cut from 800 to 400
+# steps at a resume from step 1400.
 model: cpu
 model_overrides:
   fusion: guided

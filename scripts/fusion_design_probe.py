@@ -7,7 +7,10 @@ Freezes the branches of checkpoints/afnet_cpu.pt, records the fusion inputs of
 photometric augmentation), trains each candidate fusion on those records
 (the fused L1 term of the loss), and prints validation AbsRel (the trainer's
 protocol) and held-out AbsRel (seeds 4000/4001, 40 frames, ground-truth poses)
-with each candidate in the shipped model. Nothing is saved.
+with each candidate in the shipped model. Nothing is saved. The figures in
+checkpoints/README.md were measured on sha256 adc56192 (the joint run with its
+AF module, runs/train_cpu_baseline/model.pt after `afmap train --config
+configs/train_cpu.yaml`; give it with --checkpoint to redo them).
 """
 from __future__ import annotations
 

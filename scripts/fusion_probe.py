@@ -6,7 +6,9 @@ Fine-tunes only `model.fusion` of checkpoints/afnet_cpu.pt (branches frozen, in
 eval mode) on configs/train_cpu.yaml's data and augmentation (AdamW, one-cycle
 to --max-lr), then prints the validation AbsRel (the trainer's protocol) and
 the held-out AbsRel (seeds 4000/4001, 40 frames, ground-truth poses). Nothing
-is saved. Results: checkpoints/README.md.
+is saved. Results: checkpoints/README.md, measured on sha256 adc56192 (the joint
+run with its AF module, runs/train_cpu_baseline/model.pt after `afmap train
+--config configs/train_cpu.yaml`; give it with --checkpoint to redo them).
 """
 from __future__ import annotations
 
