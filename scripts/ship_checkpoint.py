@@ -115,6 +115,7 @@ def main() -> None:
         f"({prov['seconds_per_step']:.2f} s/step; resumed from step {prov['resumed_from_step']})",
         *([f"- started from `{prov['init_from']['path']}` (sha256 `{prov['init_from']['sha256'][:8]}…`, "
            f"{prov['init_from']['steps']} steps in {prov['init_from']['wall_time_s'] / 60:.1f} min, "
+           f"{prov['init_from']['wall_time_s'] / prov['init_from']['steps']:.2f} s/step with its validations, "
            f"fusion {prov['init_from']['fusion']}"
            + (", not kept" if not prov['init_from']['fusion_loaded'] else "") + "): "
            f"total training time {prov['total_wall_time_s'] / 60:.1f} min"]

@@ -165,7 +165,8 @@ class Trainer:
 
         path = Path(self.cfg.init_from)
         if not path.is_file():
-            raise CheckpointError(f"{path}: init_from checkpoint not found")
+            raise CheckpointError(f"{path}: init_from checkpoint not found (train that run first, "
+                                  "e.g. configs/train_cpu.yaml before configs/train_cpu_fusion.yaml)")
         init, extra = load_checkpoint(path)
         ours, theirs = self.model_cfg.model_dump(), init.config.model_dump()
         differ = sorted(k for k in ours if k != "fusion" and ours[k] != theirs.get(k))
