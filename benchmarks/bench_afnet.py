@@ -126,7 +126,8 @@ def bench_config(name: str, repeats: int, size: tuple[int, int] | None, with_rel
     height, width = size or (config.height, config.width)
     model = AFNet(config).eval()
     images, K, E = synthetic_window(height, width)
-    out = {"config": name + (f" ({fusion} fusion)" if fusion else ""), "backbone": config.backbone, "size": f"{height}x{width}",
+    out = {"config": name + (f" ({fusion} fusion)" if fusion else ""), "backbone": config.backbone,
+           "size": f"{height}x{width}",
            "params_M": sum(p.numel() for p in model.parameters()) / 1e6}
     with torch.inference_mode():
         feats = model.encode(images[0])

@@ -1,7 +1,7 @@
 """Compare AFNet checkpoints on a wider selection set of synthetic worlds.
 
     .venv/bin/python scripts/compare_checkpoints.py \
-        --checkpoints checkpoints/afnet_cpu.pt runs/candidate_guided/afnet_cpu.pt \
+        --checkpoints checkpoints/afnet_cpu.pt runs/candidate_fusion/afnet_cpu.pt \
         --out runs/compare
 
 The trainer's validation set is two worlds of 25 frames each (every 4th of 100),
@@ -36,21 +36,16 @@ def main() -> None:
     import torch
 
     from afnet.checkpoint import load_checkpoint
-    from configs.synth import SynthConfig
     from pipeline.atomic import write_json, write_text
     from pipeline.noise_bench import run_noise_bench
     from pipeline.run_outputs import file_sha256
-    from pipeline.synth import generate_sequence
+    from probe_common import heldout_sequences
 
     torch.set_num_threads(2)
     results = {}
     for path in args.checkpoints:
         model, _ = load_checkpoint(path)
-        seqs = [generate_sequence(SynthConfig(seed=s, frames=args.frames, width=model.config.width,
-                                              height=model.config.height, cameras=(2,), lidar=False),
-                                  REPO / "cache" / "synth" / f"select{s}_f{args.frames}", "00",
-                                  progress=False)
-                for s in args.seeds]
+        seqs = heldout_sequences(model.config, args.seeds, args.frames, cache_prefix="select")
         bench = run_noise_bench(model, seqs, 2, settings=("0",), progress=False)
         per_world = {seed: {b: v["0"][b]["abs_rel"] for b in ("fuse", "single", "multi")}
                      for seed, v in zip(args.seeds, bench.per_sequence.values())}

@@ -1,4 +1,5 @@
-"""Shared set-up of the fusion diagnostics (scripts/fusion_probe.py, scripts/fusion_design_probe.py).
+"""Shared set-up of the fusion diagnostics (scripts/fusion_probe.py, scripts/fusion_design_probe.py);
+`heldout_sequences` also serves scripts/ship_checkpoint.py and scripts/compare_checkpoints.py.
 
 Both take the shipped checkpoint with every weight frozen, draw augmented
 training batches as configs/train_cpu.yaml's trainer does, and score a model
@@ -50,13 +51,16 @@ def augmented_batch(data, cfg, model_cfg, step: int, seed: int, noise_step: int 
     return normalise(images01, model_cfg), b["K"], E, b["depth"]
 
 
-def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40):
+def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40, cache_prefix: str = "heldout"):
+    """Synthetic worlds `seeds` at the model's size (camera 2 only), cached under
+    cache/synth/<cache_prefix><seed>_f<frames>."""
     from configs.synth import SynthConfig
     from pipeline.synth import generate_sequence
 
     return [generate_sequence(SynthConfig(seed=s, frames=frames, width=model_cfg.width,
                                           height=model_cfg.height, cameras=(2,), lidar=False),
-                              REPO / "cache" / "synth" / f"heldout{s}_f{frames}", "00", progress=False)
+                              REPO / "cache" / "synth" / f"{cache_prefix}{s}_f{frames}", "00",
+                              progress=False)
             for s in seeds]
 
 

@@ -49,18 +49,14 @@ def main() -> None:
     ap.add_argument("--init-config", default=None,
                     help="for a run with init_from: the training config that made that checkpoint "
                          "(its command goes first in the provenance)")
-    ap.add_argument("--prior-wall-s", type=float, default=None,
-                    help="for a run resumed from a stopped process: that process's training-loop "
-                         "seconds up to the resumed step (from its progress bar), added to the total")
     args = ap.parse_args()
 
     from afnet.checkpoint import load_checkpoint
-    from configs.synth import SynthConfig
     from configs.train import TrainConfig
     from pipeline.atomic import atomic_path, write_json, write_text
     from pipeline.noise_bench import run_noise_bench
     from pipeline.run_outputs import file_sha256
-    from pipeline.synth import generate_sequence
+    from probe_common import heldout_sequences
 
     run = Path(args.run or TrainConfig.from_yaml(args.config).out_dir)
     summary = json.loads((run / "summary.json").read_text())
@@ -71,13 +67,7 @@ def main() -> None:
         shutil.copyfile(run / "model.pt", tmp)
     model, extra = load_checkpoint(out)
     cfg = TrainConfig.from_yaml(args.config)
-    seqs = []
-    for seed in args.heldout_seeds:
-        sc = SynthConfig(seed=seed, frames=args.heldout_frames, width=model.config.width,
-                         height=model.config.height, cameras=(2,), lidar=False)
-        seqs.append(generate_sequence(sc, REPO / "cache" / "synth" /
-                                      f"heldout{seed}_f{args.heldout_frames}", "00",
-                                      progress=False))
+    seqs = heldout_sequences(model.config, args.heldout_seeds, args.heldout_frames)
     bench = run_noise_bench(model, seqs, 2, progress=True)
     rows = (run / "metrics.csv").read_text().splitlines()
     prov = {
@@ -93,9 +83,8 @@ def main() -> None:
         "steps": summary["steps"], "batch_size": cfg.optim.batch_size,
         "wall_time_s": summary["wall_time_s"], "seconds_per_step": summary["seconds_per_step"],
         "resumed_from_step": summary["resumed_from_step"],
-        "prior_wall_time_s": args.prior_wall_s,
         "init_from": summary.get("init_from"),
-        "total_wall_time_s": summary["wall_time_s"] + (args.prior_wall_s or 0.0)
+        "total_wall_time_s": summary["wall_time_s"]
                              + ((summary.get("init_from") or {}).get("wall_time_s") or 0.0),
         "stage_steps": summary.get("stage_steps", {"joint": summary["steps"]}),
         "seconds_per_step_by_stage": summary.get("seconds_per_step_by_stage", {}),
@@ -127,10 +116,6 @@ def main() -> None:
           if "fusion" in prov["stage_steps"] and not prov["init_from"] else []),
         *([f"- {prov['stage_steps']['fusion']} steps of the fusion module alone on the frozen branches "
            f"of that checkpoint"] if prov["init_from"] else []),
-        *([f"- total training time {prov['total_wall_time_s'] / 60:.1f} min: "
-           f"{prov['prior_wall_time_s'] / 60:.1f} min in the stopped process up to step "
-           f"{prov['resumed_from_step']}, then {prov['wall_time_s'] / 60:.1f} min in the resumed one"]
-          if args.prior_wall_s is not None else []),
         f"- fusion: {model.config.fusion}",
         f"- machine: {prov['machine']['cpu']}, {prov['machine']['cores']} cores, torch "
         f"{prov['machine']['torch']}",
