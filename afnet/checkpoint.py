@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from afmap_core.errors import CheckpointError
 from configs.model import ModelConfig
-from pipeline.errors import CheckpointError
 
 from .model import AFNet
 
@@ -109,6 +109,7 @@ def _read(path: str | Path) -> dict:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any failure of an untrusted file is the same error
         import pickle
+
         # torch's own message advises loading with pickling allowed: never pass that on.
         if isinstance(exc, pickle.UnpicklingError) and "weights" in str(exc).lower():
             why = ("it holds pickled objects other than tensors and plain containers, which "

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.errors import ConfigError
+from afmap_core.errors import ConfigError
 
 #: The benchmark's settings, in the paper's column order.
 BENCHMARK_SETTINGS: tuple[str, ...] = ("0", "0.01", "0.025", "0.05", "ID")

@@ -27,7 +27,7 @@ from typing import Iterable, Iterator
 import numpy as np
 import torch
 
-from pipeline.errors import AfmapError
+from afmap_core.errors import AfmapError
 
 from .features import FrameFeatures
 from .model import AFNet, DepthResult
@@ -134,7 +134,7 @@ class FeatureCache:
     entries: t -> (image (3, H, W) normalised, extrinsics (4, 4) float64
     world-to-camera, FrameFeatures of `AFNet.encode`). Both the streaming
     `SequenceDepthEstimator` and the mapping run's random-access depth stage
-    (pipeline.depth_stage) keep their frames here.
+    (pipeline.mapping.depth_stage) keep their frames here.
     """
 
     def __init__(self, model: AFNet):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from pipeline.errors import AfmapError, PoseError
+from afmap_core.errors import AfmapError, PoseError
 
 
 class InputShapeError(AfmapError, ValueError):

@@ -53,7 +53,7 @@ def _noop_round_trips(n: int = 20) -> tuple[float, float]:
     """Seconds of a no-op task: the first (a worker process starts), then warm (median)."""
     import ray
 
-    from pipeline.batch import RayOptions, ray_session
+    from pipeline.mapping.batch import RayOptions, ray_session
 
     def noop():
         return os.getpid()
@@ -86,7 +86,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_batch"))
     args = ap.parse_args()
 
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
 
     specs = [f"synth:{args.seed + i}:{args.frames}:{args.size}" for i in range(args.runs)]
     for s in specs:  # generated before either path is timed

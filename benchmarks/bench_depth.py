@@ -1,6 +1,6 @@
 """Time per frame of `afmap depth` at the network sizes, and what full-resolution evaluation costs.
 
-For each inference size it runs the command's engine (`pipeline.depth_export.
+For each inference size it runs the command's engine (`pipeline.mapping.depth_export.
 SequenceDepthExport`, the code `afmap depth --sequence` runs) over the first
 frames of a sequence and splits each frame's time into:
 
@@ -42,19 +42,20 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from bench_afnet import matmul_peak_gflops  # noqa: E402
 
+from afmap_core.geometry import lidar_depth, scale_intrinsics  # noqa: E402
 from configs.run import RunConfig  # noqa: E402
 from configs.synth import SynthConfig, parse_size  # noqa: E402
-from pipeline.depth_export import SequenceDepthExport  # noqa: E402
-from pipeline.depth_metrics import KITTI_PROTOCOL, depth_metrics  # noqa: E402
-from pipeline.depth_stage import load_depth_model  # noqa: E402
-from pipeline.geometry import lidar_depth, scale_intrinsics  # noqa: E402
+from pipeline.evaluation.depth_metrics import KITTI_PROTOCOL  # noqa: E402
+from pipeline.evaluation.depth_metrics import depth_metrics
+from pipeline.mapping.depth_export import SequenceDepthExport  # noqa: E402
+from pipeline.mapping.depth_stage import load_depth_model  # noqa: E402
 
 RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0000_sync"
 
 
 def open_bench_sequence(work: Path):
-    from pipeline.sequence_spec import open_sequence
-    from pipeline.synth import generate_sequence
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.data.synth import generate_sequence
 
     if RAW.is_dir():
         return open_sequence(str(RAW), progress=False), "kiss-icp", f"KITTI raw excerpt {RAW.name}"
@@ -91,8 +92,8 @@ def net_res_eval_seconds(seq, cam: int, size: tuple[int, int], frames: int, dept
 def eval_cpu_seconds(seq, cam: int, size: tuple[int, int], frames: int, work: Path) -> dict:
     """CPU seconds per frame (process time: single-threaded numpy, no waiting counted) of the
     full-resolution path after the network, and of the old network-size scoring."""
-    from pipeline import kitti_io
-    from pipeline.depth_export import FrameScorer
+    from afmap_core import kitti_io
+    from pipeline.mapping.depth_export import FrameScorer
 
     W, H = seq.image_size(cam)
     K, T = seq.calib.K(cam), seq.calib.T_cam_velo(cam)
@@ -101,7 +102,7 @@ def eval_cpu_seconds(seq, cam: int, size: tuple[int, int], frames: int, work: Pa
     out = {"upsample_write": 0.0, "evaluation": 0.0}
     for t in range(frames):
         c0 = time.process_time()
-        from pipeline.depth_metrics import to_image_size
+        from pipeline.evaluation.depth_metrics import to_image_size
 
         full = to_image_size(pred, (W, H))
         kitti_io.write_depth_png(work / "eval.png", full)

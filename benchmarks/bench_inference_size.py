@@ -4,7 +4,7 @@
 
 The shipped checkpoint (trained at 320x96) is run at each size on
 - the held-back real KITTI raw frames 40-55 (kiss-icp poses; KITTI protocol at the
-  image's full resolution: pipeline.real_frames), and
+  image's full resolution: pipeline.experiments.real_frames), and
 - held-out synthetic worlds 4000/4001 rendered at 640x192 (40 frames, ground-truth
   poses; each size's depth upsampled to 640x192 and scored with the AFNet protocol
   against the dense depth there), so both sizes see the same images and ground truth.
@@ -40,9 +40,10 @@ def fp32_peak(seconds: float = 1.0) -> float:
 
 def synthetic(model, size: tuple[int, int]) -> tuple[dict, float]:
     """-> (AbsRel per branch over both worlds, seconds per frame)."""
-    from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics, to_image_size
-    from pipeline.depth_stage import DepthStage
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, depth_metrics, mean_metrics,
+                                                   to_image_size)
+    from pipeline.mapping.depth_stage import DepthStage
     from pipeline.training.samples import camera_poses
 
     rows = {b: [] for b in ("fuse", "single", "multi")}
@@ -68,7 +69,7 @@ def main() -> int:
     import torch
 
     from afnet.checkpoint import load_checkpoint
-    from pipeline.real_frames import DEFAULT_DRIVE, score_real
+    from pipeline.experiments.real_frames import DEFAULT_DRIVE, score_real
 
     torch.set_num_threads(2)
     peak = fp32_peak()

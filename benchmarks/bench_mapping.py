@@ -41,7 +41,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from configs.synth import SynthConfig, parse_size
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     w, h = parse_size(args.size)
     out = Path(args.out)

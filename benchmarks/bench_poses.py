@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.kitti import KittiSequence  # noqa: E402
+from afmap_core.kitti import KittiSequence  # noqa: E402
 from slam_adapters.metrics import ate  # noqa: E402
 from slam_adapters.registry import get_pose_source  # noqa: E402
 from slam_adapters.trajectory import PoseStatus  # noqa: E402
@@ -44,7 +44,7 @@ SOURCES_VISUAL = [("orb-stereo", {}), ("orb-mono", {"scale_policy": "ground-heig
 
 def synthetic_street(cache: Path, frames: int) -> KittiSequence:
     from configs.synth import SynthConfig
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     cfg = SynthConfig(seed=3, frames=frames, cameras=(0, 1), dense_depth=False,
                       dynamic_masks=False)
@@ -75,7 +75,7 @@ def row(name: str, seq: KittiSequence, spec: str, opts: dict, r: dict) -> str:
 
 def scene(cache: Path, kind: str, seed: int) -> KittiSequence:
     from configs.synth import load_synth_config
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     cfg = load_synth_config(ROOT / "configs" / f"synth_{kind}.yaml", seed=seed)
     return generate_sequence(cfg, cache, f"{kind}_{seed}", progress=True)

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def one(size: str, frames: int, seed: int) -> dict:
     sys.path.insert(0, str(ROOT))
     from configs.synth import SynthConfig, parse_size
-    from pipeline.synth import Renderer, build_world, generate_sequence
+    from pipeline.data.synth import Renderer, build_world, generate_sequence
 
     width, height = parse_size(size)
     cfg = SynthConfig(seed=seed, frames=frames, width=width, height=height)

@@ -40,8 +40,8 @@ sys.path.insert(0, str(REPO / "tests"))
 def make_run(frames: int, seed: int, out: Path) -> Path:
     """A real mapping run of `frames` frames (made once; resumes when interrupted)."""
     from configs.run import RunConfig
-    from pipeline.mapping_run import MappingRun
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.mapping.mapping_run import MappingRun
 
     seq = open_sequence(f"synth:{seed}:{frames}:320x96", cache_dir=REPO / "cache" / "synth")
     run_dir = out / f"run_f{frames}"
@@ -57,11 +57,11 @@ def replay_recording(run_dir: Path, frames: int, path: Path) -> Path:
     import numpy as np
     import open3d as o3d
 
+    from afmap_core.geometry import resize_depth, resize_image, transform_points
+    from afmap_core.kitti import KittiSequence
     from configs.run import RecordConfig
-    from pipeline.geometry import resize_depth, resize_image, transform_points
-    from pipeline.kitti import KittiSequence
-    from pipeline.recording import RunRecording
-    from pipeline.run_outputs import RunFolder
+    from pipeline.mapping.recording import RunRecording
+    from pipeline.mapping.run_outputs import RunFolder
     from slam_adapters.trajectory import read_kitti, read_status, status_path
 
     manifest = json.loads((run_dir / "manifest.json").read_text())
@@ -114,7 +114,7 @@ def replay_recording(run_dir: Path, frames: int, path: Path) -> Path:
 def open_once(rrd: Path, shot: Path) -> dict:
     from test_review_browser import open_page, require_browser, viewer_ready, wait_drawn
 
-    from pipeline.commands.view import serve_web
+    from pipeline.cli.commands.view import serve_web
 
     sync_playwright, exe = require_browser()
     t0 = time.monotonic()

@@ -23,7 +23,7 @@ def run_parser(name: str, examples: int, budget_s: float | None
     """(examples run, unexpected exceptions, wall seconds, CPU seconds of this process)."""
     from hypothesis import HealthCheck, Phase, given, settings
 
-    from pipeline.errors import AfmapError
+    from afmap_core.errors import AfmapError
     from tests.test_fuzz_parsers import PARSERS
 
     strategy, check = PARSERS[name]

@@ -33,10 +33,10 @@ def main() -> int:
     from afnet.model import AFNet
     from configs.model import ModelConfig
     from configs.run import RunConfig
-    from pipeline.mapping_run import MappingRun
-    from pipeline.sequence_spec import open_sequence
-    from tests.test_kill_resume import FRAMES, draw_points, kill_and_resume, settings
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.mapping.mapping_run import MappingRun
     from tests.conftest import TINY_MODEL
+    from tests.test_kill_resume import FRAMES, draw_points, kill_and_resume, settings
 
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="afmap-kill-") as tmp:

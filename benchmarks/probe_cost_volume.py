@@ -120,13 +120,13 @@ def band_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]
 
 
 def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int, seed: int) -> dict:
+    from afmap_core.geometry import resize_image
     from afnet.checkpoint import load_checkpoint
     from afnet.model import normalize_image
     from afnet.pose_noise import apply_setting, noise_signs
     from afnet.sequence import select_sources
-    from pipeline.geometry import resize_image
-    from pipeline.noise_bench import ground_truth_depth
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.experiments.noise_bench import ground_truth_depth
     from pipeline.training.samples import camera_poses
 
     model, _ = load_checkpoint(checkpoint)

@@ -7,7 +7,7 @@ from typing import TypeVar
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from pipeline.errors import ConfigError
+from afmap_core.errors import ConfigError
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -17,8 +17,8 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
+from afmap_core.errors import ConfigError
 from configs.loading import read_yaml_mapping, validate
-from pipeline.errors import ConfigError
 
 PRESET_DIR = Path(__file__).resolve().parent
 

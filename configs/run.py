@@ -11,10 +11,10 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+from afmap_core.errors import ConfigError
 from configs.loading import read_yaml_mapping, validate
 from configs.mapping import TsdfConfig
 from configs.poses import PoseSourceOptions
-from pipeline.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_CHECKPOINT = REPO / "checkpoints" / "afnet_cpu.pt"

@@ -1,4 +1,4 @@
-"""Configuration of the synthetic KITTI-layout sequence generator (`pipeline.synth`).
+"""Configuration of the synthetic KITTI-layout sequence generator (`pipeline.data.synth`).
 
 Typed, with defaults in code, loaded from and dumped to YAML (see
 `configs/synth_*.yaml`). Every field that changes what is generated is recorded
@@ -16,8 +16,8 @@ import yaml
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
                       model_serializer, model_validator)
 
+from afmap_core.errors import ConfigError
 from configs.loading import read_yaml_mapping
-from pipeline.errors import ConfigError
 
 MIN_SIDE, MAX_SIDE = 16, 4096
 KITTI_SIZE = (1241, 376)

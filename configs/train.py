@@ -6,10 +6,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from afmap_core.errors import ConfigError
 from configs.loading import read_yaml_mapping, validate
 from configs.model import ModelConfig, load_preset
 from configs.synth import WorldConfig
-from pipeline.errors import ConfigError
 
 
 class SyntheticData(BaseModel):

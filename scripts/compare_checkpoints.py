@@ -40,13 +40,13 @@ def main() -> None:
     args = ap.parse_args()
 
     import torch
-
-    from configs.run import DepthStageConfig
-    from pipeline.atomic import write_json, write_text
-    from pipeline.noise_bench import run_noise_bench
-    from pipeline.depth_stage import load_depth_model
-    from pipeline.run_outputs import file_sha256
     from probe_common import heldout_sequences
+
+    from afmap_core.atomic import write_json, write_text
+    from afmap_core.provenance import file_sha256
+    from configs.run import DepthStageConfig
+    from pipeline.experiments.noise_bench import run_noise_bench
+    from pipeline.mapping.depth_stage import load_depth_model
 
     torch.set_num_threads(2)
     results = {}

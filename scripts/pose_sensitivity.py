@@ -4,7 +4,7 @@
 
 On held-out seed 4000 (40 frames at 320x96, camera 2), with the default drive
 (one full stop) and with a drive without the stop, prints the multi-view AbsRel
-(pipeline.depth_metrics' AFNet protocol: 1..60 m and its crop; every 4th
+(pipeline.evaluation.depth_metrics' AFNet protocol: 1..60 m and its crop; every 4th
 frame) with the true relative poses, with
 them scaled by 1.05, and with no motion at all (scaled by 0), next to the
 single-view AbsRel. Source frames follow the checkpoint's source_min_baseline.
@@ -33,7 +33,7 @@ def main() -> None:
     from afnet.model import normalize_image
     from afnet.pose_noise import perturb_extrinsics
     from configs.synth import WorldConfig
-    from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics
+    from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, depth_metrics
     from pipeline.training.samples import WindowDataset, load_sequence
     from pipeline.training.trainer import synthetic_sequence
 

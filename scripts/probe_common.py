@@ -38,7 +38,8 @@ def augmented_batch(data, cfg, model_cfg, step: int, seed: int, noise_step: int 
     augmentation (pose noise as at training step `noise_step`, default `step`).
     -> (normalised images (B, N, 3, H, W), K (B, 4, 4), extrinsics (B, N, 4, 4), depth (B, 1, H, W))."""
     from pipeline.training.augment import photometric
-    from pipeline.training.engine import augment_poses, global_batch_indices, normalise, prepare_batch
+    from pipeline.training.engine import (augment_poses, global_batch_indices, normalise,
+                                          prepare_batch)
 
     idx = global_batch_indices(len(data), cfg.optim.batch_size, step, seed)
     b = prepare_batch(torch.utils.data.default_collate([data[int(i)] for i in idx]), model_cfg,
@@ -55,7 +56,7 @@ def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40, cache_pre
     """Synthetic worlds `seeds` at the model's size (camera 2 only), cached under
     cache/synth/<cache_prefix><seed>_f<frames>."""
     from configs.synth import SynthConfig
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     return [generate_sequence(SynthConfig(seed=s, frames=frames, width=model_cfg.width,
                                           height=model_cfg.height, cameras=(2,), lidar=False),
@@ -66,7 +67,7 @@ def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40, cache_pre
 
 def scores(trainer, model, val, seqs) -> tuple[dict, dict]:
     """-> (validation AbsRel per branch, held-out AbsRel per branch), rounded to 1e-4."""
-    from pipeline.noise_bench import run_noise_bench
+    from pipeline.experiments.noise_bench import run_noise_bench
 
     trainer.model = model
     v = trainer._validate(val)

@@ -25,7 +25,7 @@ sys.path.insert(0, str(REPO))
 def main(argv=None) -> int:
     import torch
 
-    from pipeline.real_frames import DEFAULT_DRIVE, draw, score_real, table
+    from pipeline.experiments.real_frames import DEFAULT_DRIVE, draw, score_real, table
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(REPO / "checkpoints" / "afnet_cpu.pt"))

@@ -52,13 +52,14 @@ def main() -> None:
                          "first run first (their commands go first in the provenance)")
     args = ap.parse_args()
 
+    from probe_common import heldout_sequences
+
+    from afmap_core.atomic import atomic_path, write_json, write_text
+    from afmap_core.provenance import file_sha256
     from afnet.checkpoint import load_checkpoint
     from configs.train import TrainConfig
-    from pipeline.atomic import atomic_path, write_json, write_text
-    from pipeline.noise_bench import run_noise_bench
-    from pipeline.run_outputs import file_sha256
-    from probe_common import heldout_sequences
-    from pipeline.real_frames import score_real, table
+    from pipeline.experiments.noise_bench import run_noise_bench
+    from pipeline.experiments.real_frames import score_real, table
 
     run = Path(args.run or TrainConfig.from_yaml(args.config).out_dir)
     summary = json.loads((run / "summary.json").read_text())

@@ -14,7 +14,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from pipeline.kitti import KittiSequence
+from afmap_core.kitti import KittiSequence
 from slam_adapters.trajectory import PoseStatus, Trajectory
 
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from typing import Iterator
 
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
-from pipeline.kitti_raw import ground_truth_hint
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
+from afmap_core.kitti_raw import ground_truth_hint
 from slam_adapters.base import PoseEstimate, PoseSource
 from slam_adapters.trajectory import PoseStatus
 

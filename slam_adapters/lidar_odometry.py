@@ -12,10 +12,10 @@ from typing import Iterator
 
 import numpy as np
 
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
+from afmap_core.kitti_raw import KittiRawDrive, lidar_folder
 from configs.poses import KissIcpSourceConfig
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
-from pipeline.kitti_raw import KittiRawDrive, lidar_folder
 from slam_adapters.base import PoseEstimate, PoseSource
 from slam_adapters.rotations import invert
 from slam_adapters.trajectory import PoseStatus

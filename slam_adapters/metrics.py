@@ -40,7 +40,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from pipeline.errors import PoseError
+from afmap_core.errors import PoseError
 from slam_adapters.rotations import invert, rotation_angle
 from slam_adapters.trajectory import Trajectory
 

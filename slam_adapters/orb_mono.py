@@ -37,17 +37,17 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
+from afmap_core.kitti_raw import ground_truth_hint
 from configs.poses import MonoOrbConfig
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
-from pipeline.kitti_raw import ground_truth_hint
 from slam_adapters.base import PoseEstimate, PoseSource, grey_image, to_cam0
 from slam_adapters.features import Features, OrbExtractor, unoccupied
 from slam_adapters.ground_plane import road_height
 from slam_adapters.local_map import LocalMap
 from slam_adapters.metrics import align_poses
-from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState, follow,
-                                        project, track_frame)
+from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState, follow, project,
+                                        track_frame)
 from slam_adapters.rotations import interpolate_pose, invert, make_pose
 from slam_adapters.trajectory import PoseStatus
 

@@ -21,14 +21,14 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
 from configs.poses import StereoOrbConfig
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
 from slam_adapters.base import PoseEstimate, PoseSource, grey_image, to_cam0
 from slam_adapters.features import (Features, OrbExtractor, match_stereo, refine_disparity,
                                     unoccupied)
-from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState,
-                                        step_is_plausible, track_frame)
+from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState, step_is_plausible,
+                                        track_frame)
 from slam_adapters.rotations import invert, rotation_angle
 from slam_adapters.trajectory import PoseStatus
 

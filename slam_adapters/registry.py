@@ -11,34 +11,33 @@ from typing import Callable
 
 from pydantic import BaseModel, ValidationError
 
-from configs.poses import (FileSourceConfig, KissIcpSourceConfig, MonoOrbConfig,
-                           StereoOrbConfig)
-from pipeline.errors import ConfigError
+from afmap_core.errors import ConfigError
+from configs.poses import FileSourceConfig, KissIcpSourceConfig, MonoOrbConfig, StereoOrbConfig
 from slam_adapters.base import PoseSource
+from slam_adapters.ground_truth import GroundTruthSource
+from slam_adapters.lidar_odometry import KissIcpSource
+from slam_adapters.orb_mono import MonoOrbSource
+from slam_adapters.orb_stereo import StereoOrbSource
+from slam_adapters.trajectory_file import TrajectoryFileSource
 
 
 def _gt(cfg):
-    from slam_adapters.ground_truth import GroundTruthSource
     return GroundTruthSource()
 
 
 def _stereo(cfg):
-    from slam_adapters.orb_stereo import StereoOrbSource
     return StereoOrbSource(cfg)
 
 
 def _mono(cfg):
-    from slam_adapters.orb_mono import MonoOrbSource
     return MonoOrbSource(cfg)
 
 
 def _kiss(cfg):
-    from slam_adapters.lidar_odometry import KissIcpSource
     return KissIcpSource(cfg)
 
 
 def _file(cfg):
-    from slam_adapters.trajectory_file import TrajectoryFileSource
     return TrajectoryFileSource(cfg)
 
 

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import kitti_io
-from pipeline.atomic import write_text
-from pipeline.errors import DataError, PoseError
+from afmap_core import kitti_io
+from afmap_core.atomic import write_text
+from afmap_core.errors import DataError, PoseError
 from slam_adapters.rotations import matrix_from_quat, quat_from_matrix
 
 

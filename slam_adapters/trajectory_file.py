@@ -26,9 +26,9 @@ from typing import Iterator
 
 import numpy as np
 
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
 from configs.poses import FileSourceConfig
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
 from slam_adapters.base import PoseEstimate, PoseSource, from_trajectory
 from slam_adapters.rotations import interpolate_pose
 from slam_adapters.trajectory import (PoseStatus, Trajectory, declared_metric, read_pose_file,

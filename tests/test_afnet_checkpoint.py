@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from afnet.checkpoint import (UNUSED_OFFICIAL_TENSORS, load_checkpoint, load_official_checkpoint, official_key,
-                              save_checkpoint, unused_reason)
+from afmap_core.errors import CheckpointError
+from afnet.checkpoint import (UNUSED_OFFICIAL_TENSORS, load_checkpoint, load_official_checkpoint,
+                              official_key, save_checkpoint, unused_reason)
 from afnet.model import AFNet
 from configs.model import ModelConfig
-from pipeline.errors import CheckpointError
 
 REFERENCE = Path(__file__).resolve().parents[1] / ".." / "shared" / "reference" / "afnet_official"
 RELEASED_PARAMETERS = 46_081_877

@@ -4,8 +4,8 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
+from afmap_core.errors import ConfigError
 from configs.model import ModelConfig, load_preset
-from pipeline.errors import ConfigError
 
 
 def test_defaults_are_the_released_model():

@@ -5,13 +5,12 @@ import numpy as np
 import pytest
 import torch
 
+from afmap_core.errors import AfmapError, PoseError
 from afnet.loss import afnet_loss
 from afnet.model import AFNet, DepthResult, normalize_image
+from afnet.synthetic import forward_motion_extrinsics, pinhole_intrinsics, tiny_config
 from afnet.validation import InputShapeError
 from configs.model import ModelConfig
-from pipeline.errors import AfmapError, PoseError
-
-from afnet.synthetic import forward_motion_extrinsics, pinhole_intrinsics, tiny_config
 
 H, W = 64, 128
 

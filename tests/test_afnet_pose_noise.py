@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from afnet.pose_noise import (BENCHMARK_SETTINGS, apply_setting, euler_to_rotation, noise_signs, perturb_extrinsics,
-                              rotation_to_euler, scale_relative_pose)
-from pipeline.errors import ConfigError
+from afmap_core.errors import ConfigError
+from afnet.pose_noise import (BENCHMARK_SETTINGS, apply_setting, euler_to_rotation, noise_signs,
+                              perturb_extrinsics, rotation_to_euler, scale_relative_pose)
 
 
 def _extrinsics(seed=0):

@@ -6,10 +6,9 @@ import math
 import pytest
 import torch
 
+from afmap_core.errors import AfmapError
 from afnet.model import AFNet
 from afnet.sequence import SequenceDepthEstimator, run_per_window, window_indices
-from pipeline.errors import AfmapError
-
 from afnet.synthetic import forward_motion_extrinsics, pinhole_intrinsics, tiny_config
 
 H, W = 64, 128

@@ -29,7 +29,7 @@ WORKER_PIDS: set[int] = set()  # every worker process seen, checked gone at the 
 
 @pytest.fixture(scope="module")
 def sequences(tmp_path_factory):
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     root = tmp_path_factory.mktemp("batch_synth")
     return [(f"synth{s}", generate_sequence(SynthConfig(seed=s, frames=6, width=160, height=48),
@@ -40,7 +40,7 @@ def sequences(tmp_path_factory):
 @pytest.fixture(scope="module")
 def local_ray():
     """A local Ray of 2 CPUs, no dashboard; shut down (and its workers gone) at the end."""
-    from pipeline.batch import RayOptions, ray_session
+    from pipeline.mapping.batch import RayOptions, ray_session
 
     with ray_session(RayOptions(workers=2)) as (r, _):
         yield r
@@ -106,9 +106,9 @@ def _kill_one_running_run(out: Path, stop: threading.Event) -> dict:
 
 def test_batch_equals_sequential_and_a_killed_worker_is_resumed(
         sequences, tiny_checkpoint, local_ray, tmp_path):
-    from pipeline.batch import RayOptions, open_sequences
-    from pipeline.commands.table import write_table_report
-    from pipeline.slam_table import run_slam_table
+    from pipeline.experiments.slam_table import run_slam_table
+    from pipeline.mapping.batch import RayOptions, open_sequences
+    from pipeline.reports.slam_table import write_table_report
 
     base = _base(tiny_checkpoint)
     labels = [label for label, _ in sequences]
@@ -196,8 +196,8 @@ def test_noise_bench_on_ray_equals_sequential(sequences, tiny_checkpoint, local_
 
     from afnet.checkpoint import load_checkpoint
     from configs.run import DepthStageConfig
-    from pipeline.batch import RayOptions, run_noise_bench_on_ray
-    from pipeline.noise_bench import run_noise_bench
+    from pipeline.experiments.noise_bench import run_noise_bench, run_noise_bench_on_ray
+    from pipeline.mapping.batch import RayOptions
 
     seqs = [seq for _, seq in sequences[:2]]
     threads = torch.get_num_threads()

@@ -24,7 +24,7 @@ RAW_DRIVE = ("data", "kitti_raw", "2011_09_26", "2011_09_26_drive_0000_sync")
 
 @pytest.fixture(scope="module")
 def synth_seq(tmp_path_factory):
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     root = tmp_path_factory.mktemp("synth")
     return generate_sequence(SynthConfig(seed=31, frames=8, width=416, height=128), root, "00",
@@ -111,7 +111,7 @@ def test_raw_drive_depth_pngs_and_abs_rel_match_an_independent_evaluation(tiny_c
 
 def test_orb_mono_takes_the_camera_the_raw_drive_has():
     from configs.poses import MonoOrbConfig
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
     from slam_adapters.orb_mono import MonoOrbSource
 
     drive = open_sequence(str(require_shared(*RAW_DRIVE)))
@@ -178,7 +178,7 @@ def test_bad_intrinsics_one_line_error_nothing_written(synth_seq, tiny_checkpoin
 
 
 def test_intrinsics_from_a_kitti_calib_file_pick_the_camera():
-    from pipeline.depth_export import read_intrinsics
+    from pipeline.mapping.depth_export import read_intrinsics
 
     c2c = require_shared("data", "kitti_raw", "2011_09_26", "calib_cam_to_cam.txt")
     K = read_intrinsics(c2c, camera=2)
@@ -208,8 +208,9 @@ def test_pose_option_from_set_reaches_orb_mono_on_camera_2(synth_seq, tiny_check
 
 
 def test_pose_options_reach_run_and_table_configs(tmp_path, capsys):
-    from pipeline.commands.run import config_with_pose_options, parse_settings, split_pose_settings
-    from pipeline.errors import ConfigError
+    from afmap_core.errors import ConfigError
+    from pipeline.cli.commands.run import (config_with_pose_options, parse_settings,
+                                           split_pose_settings)
 
     # afmap run: --set poses.KEY and a --poses-config file, the file first, --set over it.
     yml = tmp_path / "poses.yaml"

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.depth_metrics import (AFNET_PROTOCOL, KITTI_PROTOCOL, DepthProtocol, depth_metrics,
-                                    mean_metrics)
+from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, KITTI_PROTOCOL, DepthProtocol,
+                                               depth_metrics, mean_metrics)
 
 NOCROP = DepthProtocol("nocrop", 1.0, 60.0, None)
 

@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.kitti import KittiSequence
+from afmap_core.kitti import KittiSequence
 
 
 def test_moving_car_is_dynamic_and_static_scene_is_not(tmp_path):
     from configs.synth import SynthConfig
-    from pipeline.dynamic_regions import dynamic_region_mask
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
+    from pipeline.mapping.dynamic_regions import dynamic_region_mask
 
     seq = generate_sequence(SynthConfig(seed=5, frames=12, width=416, height=128, lidar=False,
                                         cameras=(2,), moving_cars=12), tmp_path, "00",
@@ -38,17 +38,17 @@ def test_moving_car_is_dynamic_and_static_scene_is_not(tmp_path):
 def test_mapping_run_uses_instance_masks_on_sequences_without_true_masks(tmp_path):
     import json
 
-    from configs.run import RunConfig
-    from configs.synth import SynthConfig
-    from pipeline import kitti_io
-    from pipeline.mapping_run import MappingRun
-    from pipeline.synth import generate_sequence
-    from tests.conftest import TINY_MODEL
-
     import torch
+
+    from afmap_core import kitti_io
     from afnet.checkpoint import save_checkpoint
     from afnet.model import AFNet
     from configs.model import ModelConfig
+    from configs.run import RunConfig
+    from configs.synth import SynthConfig
+    from pipeline.data.synth import generate_sequence
+    from pipeline.mapping.mapping_run import MappingRun
+    from tests.conftest import TINY_MODEL
 
     seq = generate_sequence(SynthConfig(seed=6, frames=5, width=416, height=128, lidar=False,
                                         cameras=(2,), dynamic_masks=False), tmp_path / "d",

@@ -23,7 +23,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from pipeline.errors import AfmapError  # noqa: E402
+from afmap_core.errors import AfmapError  # noqa: E402
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "2000"))
 SETTINGS = dict(deadline=None, database=None, derandomize=True,
@@ -112,13 +112,13 @@ _DIR = tempfile.TemporaryDirectory(prefix="afmap-fuzz-")
 
 
 def check_calib(data: bytes) -> None:
-    from pipeline.calibration import read_calib
+    from afmap_core.calibration import read_calib
     read_calib(_write(data, "calib.txt"))
 
 
 def check_poses(data: bytes) -> None:
     """The ground-truth reader, and the same text as a `file:PATH` KITTI trajectory."""
-    from pipeline.kitti_io import read_poses
+    from afmap_core.kitti_io import read_poses
     from slam_adapters.trajectory import read_kitti, sniff_format
     path = _write(data, "poses.txt")
     try:
@@ -144,28 +144,28 @@ def check_status(data: bytes) -> None:
 
 
 def check_times(data: bytes) -> None:
-    from pipeline.kitti_io import read_times
+    from afmap_core.kitti_io import read_times
     read_times(_write(data, "times.txt"))
 
 
 def check_velodyne(data: bytes) -> None:
-    from pipeline.kitti_io import read_scan
+    from afmap_core.kitti_io import read_scan
     read_scan(_write(data, "000000.bin"))
 
 
 def check_oxts(data: bytes) -> None:
-    kitti_raw = pytest.importorskip("pipeline.kitti_raw")
+    kitti_raw = pytest.importorskip("afmap_core.kitti_raw")
     kitti_raw.read_oxts_file(_write(data, "0000000000.txt"))
 
 
 def check_synth_spec(spec: str) -> None:
-    from pipeline.sequence_spec import parse_synth_spec
+    from pipeline.data.sequence_spec import parse_synth_spec
     parse_synth_spec(spec)
 
 
 def check_set_overrides(pairs: list[str]) -> None:
     from pipeline.cli import build_parser
-    from pipeline.commands.run import effective_config
+    from pipeline.cli.commands.run import effective_config
     args = build_parser("run").parse_args(["run", "--sequence", "s", "--out", "o"])
     args.set = pairs  # as argparse hands them over (it has no say in their text)
     effective_config(args)

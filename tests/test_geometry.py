@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.geometry import (crop_image, lidar_depth, project_points_to_depth, resize_image,
-                               scale_intrinsics)
+from afmap_core.geometry import (crop_image, lidar_depth, project_points_to_depth, resize_image,
+                                 scale_intrinsics)
 
 K = np.array([[700.0, 0, 600.5], [0, 700.0, 180.25], [0, 0, 1]])
 

@@ -32,8 +32,8 @@ POINTS = [
     ("poses", "replace", "poses.status.txt", (1, 1)),
     ("depth", "replace", "/depth/", (1, 3 * FRAMES)),
     ("depth", "replace", "/confidence/", (1, FRAMES)),
-    ("fusion", "call", "pipeline.tsdf:TsdfMap.integrate", (1, FRAMES)),
-    ("recording", "call", "pipeline.recording:RunRecording.log_frame", (1, FRAMES)),
+    ("fusion", "call", "pipeline.mapping.tsdf:TsdfMap.integrate", (1, FRAMES)),
+    ("recording", "call", "pipeline.mapping.recording:RunRecording.log_frame", (1, FRAMES)),
     ("recording", "replace", "run.rrd", (1, 1)),
     ("export", "replace", "metrics.json", (1, 1)),
     ("export", "replace", "map.ply", (1, 1)),
@@ -98,7 +98,7 @@ def compare(ref: Path, out: Path) -> list[str]:
     """What differs between two run folders (empty: the same run)."""
     import open3d as o3d
 
-    from pipeline.recording import check_recording, entities_per_frame
+    from pipeline.mapping.recording import check_recording, entities_per_frame
 
     problems = []
     left = sorted(str(p.relative_to(out)) for p in out.rglob("*")
@@ -131,7 +131,7 @@ def compare(ref: Path, out: Path) -> list[str]:
 def kill_and_resume(seq, ckpt: Path, ref: Path, out: Path, point) -> list[str]:
     """Kill a run at `point`, run it again in this process; what differs from `ref`."""
     from configs.run import RunConfig
-    from pipeline.mapping_run import MappingRun
+    from pipeline.mapping.mapping_run import MappingRun
 
     r = killed_run(seq.path, out, ckpt, point)
     if r.returncode != -9:
@@ -149,8 +149,8 @@ def setup(tmp_path_factory):
     from afnet.model import AFNet
     from configs.model import ModelConfig
     from configs.run import RunConfig
-    from pipeline.mapping_run import MappingRun
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.mapping.mapping_run import MappingRun
     from tests.conftest import TINY_MODEL
 
     root = tmp_path_factory.mktemp("kill")

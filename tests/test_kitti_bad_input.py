@@ -6,11 +6,11 @@ import shutil
 import numpy as np
 import pytest
 
-from pipeline import kitti_io
-from pipeline.calibration import Calibration, read_calib
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
-from pipeline.kitti_writer import SequenceWriter
+from afmap_core import kitti_io
+from afmap_core.calibration import Calibration, read_calib
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
+from pipeline.data.kitti_writer import SequenceWriter
 
 K = np.array([[100.0, 0, 32], [0, 100.0, 16], [0, 0, 1]])
 

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.depth_metrics import (KITTI_EIGEN_PROTOCOL, KITTI_PROTOCOL, DepthProtocol,
-                                    depth_metrics, scale_ratio_summary, to_image_size)
+from pipeline.evaluation.depth_metrics import (KITTI_EIGEN_PROTOCOL, KITTI_PROTOCOL, DepthProtocol,
+                                               depth_metrics, scale_ratio_summary, to_image_size)
 
 
 def test_eigen_crop_bounds_at_full_kitti_resolution():

@@ -8,10 +8,10 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline.errors import DataError
-from pipeline.geometry import lidar_depth
-from pipeline.kitti_raw import KittiRawDrive, MissingDataWarning
-from pipeline.sequence_spec import open_sequence
+from afmap_core.errors import DataError
+from afmap_core.geometry import lidar_depth
+from afmap_core.kitti_raw import KittiRawDrive, MissingDataWarning
+from pipeline.data.sequence_spec import open_sequence
 from tests.conftest import require_shared
 
 DRIVE = ("data", "kitti_raw", "2011_09_26", "2011_09_26_drive_0000_sync")
@@ -107,8 +107,8 @@ def test_excerpt_opens_through_open_sequence_and_asks_clearly():
 def twins(tmp_path_factory):
     """(odometry-layout sequence, the same written as a raw drive): 5 frames of 160x48."""
     from configs.synth import make_synth_config
-    from pipeline.kitti_raw_writer import write_raw_drive
-    from pipeline.synth import generate_sequence
+    from pipeline.data.kitti_raw_writer import write_raw_drive
+    from pipeline.data.synth import generate_sequence
 
     root = tmp_path_factory.mktemp("raw_twins")
     cfg = make_synth_config({"seed": 11, "frames": 5, "width": 160, "height": 48})
@@ -177,7 +177,7 @@ def test_synthetic_drive_through_open_sequence_and_pose_sources(twins):
 
 
 def test_writer_refuses_to_overwrite_a_drive(twins, tmp_path):
-    from pipeline.kitti_raw_writer import write_raw_drive
+    from pipeline.data.kitti_raw_writer import write_raw_drive
 
     seq, drive = twins
     with pytest.raises(DataError, match=r"drive_0007_sync: drive folder already holds files; "

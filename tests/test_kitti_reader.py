@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
 
 
 def _numbers(path, key=None):

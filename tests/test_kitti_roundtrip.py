@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import kitti_io
-from pipeline.calibration import Calibration, format_calib, read_calib
-from pipeline.kitti import KittiSequence
-from pipeline.kitti_writer import SequenceWriter
+from afmap_core import kitti_io
+from afmap_core.calibration import Calibration, format_calib, read_calib
+from afmap_core.kitti import KittiSequence
+from pipeline.data.kitti_writer import SequenceWriter
 
 
 def _random_pose(rng):

@@ -19,9 +19,9 @@ from configs.synth import SynthConfig
 def test_network_depth_map_is_near_the_true_surfaces(tmp_path):
     import open3d as o3d
 
-    from pipeline.mapping_run import MappingRun
-    from pipeline.synth import build_world, generate_sequence
-    from pipeline.tsdf import distance_to_surface
+    from pipeline.data.synth import build_world, generate_sequence
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.mapping.tsdf import distance_to_surface
 
     if not SHIPPED_CHECKPOINT.is_file():
         pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")

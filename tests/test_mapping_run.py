@@ -7,17 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from afmap_core.errors import CheckpointError, DataError
+from afmap_core.kitti import KittiSequence
 from configs.run import RunConfig
 from configs.synth import SynthConfig
-from pipeline.errors import CheckpointError, DataError
-from pipeline.kitti import KittiSequence
 from tests.conftest import TINY_MODEL, require_shared
-
 
 
 @pytest.fixture(scope="module")
 def synth_seq(tmp_path_factory) -> KittiSequence:
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     root = tmp_path_factory.mktemp("synth")
     cfg = SynthConfig(seed=21, frames=10, width=416, height=128)
@@ -42,10 +41,10 @@ def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
     """The fusion itself is right: true depth and poses give a mesh on the true surfaces."""
     import open3d as o3d
 
-    from pipeline.mapping_run import MappingRun
-    from pipeline.synth import build_world
-    from pipeline.synth.generate import RECORD_NAME
-    from pipeline.tsdf import distance_to_surface
+    from pipeline.data.synth import build_world
+    from pipeline.data.synth.generate import RECORD_NAME
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.mapping.tsdf import distance_to_surface
 
     cfg = _cfg("unused", **{"depth.source": "ground-truth", "tsdf.voxel_size": 0.1,
                             "record.enabled": False})
@@ -63,8 +62,8 @@ def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
 
 
 def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
-    from pipeline.mapping_run import MappingRun
-    from pipeline.recording import check_recording, entities_per_frame, verify_with_cli
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.mapping.recording import check_recording, entities_per_frame, verify_with_cli
 
     cfg = _cfg(tiny_checkpoint)
     full = MappingRun(cfg, synth_seq, tmp_path / "full", progress=False).run()
@@ -113,7 +112,7 @@ def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
 
 
 def test_output_folder_of_another_run_is_refused(synth_seq, tiny_checkpoint, tmp_path):
-    from pipeline.mapping_run import MappingRun
+    from pipeline.mapping.mapping_run import MappingRun
 
     cfg = _cfg(tiny_checkpoint, **{"record.enabled": False})
     MappingRun(cfg, synth_seq, tmp_path / "a", progress=False, stop_after=1).run()
@@ -129,7 +128,7 @@ def test_output_folder_of_another_run_is_refused(synth_seq, tiny_checkpoint, tmp
 
 
 def test_checkpoint_that_does_not_fit(synth_seq, tmp_path):
-    from pipeline.mapping_run import MappingRun
+    from pipeline.mapping.mapping_run import MappingRun
 
     bad = tmp_path / "bad.pt"
     import torch
@@ -144,7 +143,7 @@ def test_checkpoint_that_does_not_fit(synth_seq, tmp_path):
 def test_fusion_switch_keeps_the_branches_and_refuses_an_untrained_module(tiny_checkpoint):
     import torch
 
-    from pipeline.depth_stage import load_depth_model
+    from pipeline.mapping.depth_stage import load_depth_model
 
     own = load_depth_model(_cfg(tiny_checkpoint).depth, torch.device("cpu"))
     rule = load_depth_model(_cfg(tiny_checkpoint, **{"depth.fusion": "rule"}).depth,
@@ -160,7 +159,7 @@ def test_fusion_switch_keeps_the_branches_and_refuses_an_untrained_module(tiny_c
 
 
 def test_real_sequence_06_grey_with_orb_stereo(tiny_checkpoint, tmp_path):
-    from pipeline.mapping_run import MappingRun
+    from pipeline.mapping.mapping_run import MappingRun
 
     root = require_shared("data", "kitti_odometry")
     seq = KittiSequence.from_root(root, "06")
@@ -178,8 +177,8 @@ def test_real_sequence_06_grey_with_orb_stereo(tiny_checkpoint, tmp_path):
 def test_logged_map_is_thinned_but_map_ply_keeps_every_point(synth_seq, tiny_checkpoint, tmp_path):
     import open3d as o3d
 
-    from pipeline.mapping_run import MappingRun
-    from pipeline.recording import read_point_counts
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.mapping.recording import read_point_counts
 
     cfg = _cfg(tiny_checkpoint, **{"depth.source": "ground-truth", "record.map_max_points": 1000})
     MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()

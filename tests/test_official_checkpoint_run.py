@@ -24,9 +24,9 @@ def test_run_with_released_checkpoint_uses_rule_fusion(tmp_path):
     ckpt = tmp_path / "model_kitti.pth"
     torch.save(fill.official_state_dict(), ckpt)
 
-    from pipeline.depth_stage import load_depth_model
-    from pipeline.mapping_run import MappingRun
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
+    from pipeline.mapping.depth_stage import load_depth_model
+    from pipeline.mapping.mapping_run import MappingRun
 
     cfg = RunConfig.model_validate({"depth": {"checkpoint": str(ckpt)},
                                     "record": {"enabled": False}})
@@ -38,6 +38,6 @@ def test_run_with_released_checkpoint_uses_rule_fusion(tmp_path):
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["depth"]["fuse"]["frames"] == 3
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
-    from pipeline.run_outputs import file_sha256
+    from afmap_core.provenance import file_sha256
     assert manifest["checkpoint_sha256"] == file_sha256(ckpt)
     assert out.mesh_triangles >= 0

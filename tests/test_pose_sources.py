@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from afmap_core.errors import ConfigError, DataError
+from afmap_core.kitti import KittiSequence
 from pipeline.cli import main as afmap
-from pipeline.errors import ConfigError, DataError
-from pipeline.kitti import KittiSequence
-from pipeline.kitti_writer import SequenceWriter
+from pipeline.data.kitti_writer import SequenceWriter
 from slam_adapters.metrics import ate, drift
 from slam_adapters.registry import available_sources, get_pose_source
 from slam_adapters.rotations import invert
@@ -283,7 +283,7 @@ def test_afmap_poses_reports_bad_input(tmp_path, seq06, capsys):
 def street(tmp_path_factory) -> KittiSequence:
     """Seed 3 of the generator: 120 frames (62 m), a 50 deg turn, a 9-frame stop at frame 54,
     moving cars; half KITTI resolution (620 x 188) to keep the render under a minute."""
-    synth = pytest.importorskip("pipeline.synth")
+    synth = pytest.importorskip("pipeline.data.synth")
     from configs.synth import SynthConfig
 
     cfg = SynthConfig(seed=3, frames=120, width=620, height=188, cameras=(0, 1),

@@ -5,7 +5,7 @@ by configs/train_cpu_real.yaml: frames 0-39 are trained on, frames 40-55 are hel
 back. Here the held-back frames are scored as the field scores KITTI depth: the
 network's depth upsampled to 1242x375 against the LiDAR projected at that size,
 1e-3..80 m, Garg crop, no median scaling, kiss-icp poses for the multi-view branch
-(pipeline.real_frames). Bounds (issue 17): fused AbsRel <= 0.15 and delta < 1.25 >=
+(pipeline.experiments.real_frames). Bounds (issue 17): fused AbsRel <= 0.15 and delta < 1.25 >=
 0.80; a constant per image (its LiDAR median) is what any depth network must beat.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ DRIVE = ("data", "kitti_raw", "2011_09_26", "2011_09_26_drive_0000_sync")
 def held_back():
     drive = require_shared(*DRIVE)
     from afnet.checkpoint import load_checkpoint
-    from pipeline.real_frames import score_real
+    from pipeline.experiments.real_frames import score_real
 
     real = TrainConfig.from_yaml(REPO / "configs" / "train_cpu_real.yaml").data.real[0]
     model, _ = load_checkpoint(SHIPPED_CHECKPOINT)

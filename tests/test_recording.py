@@ -1,4 +1,4 @@
-"""The run recording (pipeline/recording.py): written, read back, verified, checked."""
+"""The run recording (pipeline/mapping/recording.py): written, read back, verified, checked."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import recording as R
+from pipeline.mapping import recording as R
 
 H, W = 32, 64
 N = 5

@@ -13,7 +13,7 @@ from configs.synth import SynthConfig
 
 @pytest.fixture(scope="module")
 def seq_no_lidar(tmp_path_factory):
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
 
     cfg = SynthConfig(seed=31, frames=8, width=416, height=128, lidar=False)
     return generate_sequence(cfg, tmp_path_factory.mktemp("s31"), "00", progress=False)
@@ -21,9 +21,9 @@ def seq_no_lidar(tmp_path_factory):
 
 def test_noise_bench_settings_r_rel_and_consistency(seq_no_lidar, tiny_checkpoint, tmp_path):
     from afnet.checkpoint import load_checkpoint
-    from pipeline.commands.noise_bench import write_noise_report
-    from pipeline.mapping_run import MappingRun
-    from pipeline.noise_bench import run_noise_bench
+    from pipeline.experiments.noise_bench import run_noise_bench
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.reports.noise_bench import write_noise_report
 
     model, _ = load_checkpoint(tiny_checkpoint)
     res = run_noise_bench(model, [seq_no_lidar], 2, progress=False)
@@ -53,8 +53,8 @@ def test_noise_bench_settings_r_rel_and_consistency(seq_no_lidar, tiny_checkpoin
 
 
 def test_slam_table_failed_source_and_consistency(seq_no_lidar, tiny_checkpoint, tmp_path):
-    from pipeline.commands.table import write_table_report
-    from pipeline.slam_table import run_slam_table
+    from pipeline.experiments.slam_table import run_slam_table
+    from pipeline.reports.slam_table import write_table_report
 
     base = RunConfig.model_validate({"depth": {"checkpoint": str(tiny_checkpoint)},
                                      "record": {"enabled": False}})

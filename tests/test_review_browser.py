@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import REPO
 
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader",
@@ -142,8 +141,8 @@ def open_page(playwright, exe: str):
 def _map(cfg, seq, run_dir: Path) -> None:
     """Run (or resume, or reuse) the mapping run; a folder left by another code version,
     config or checkpoint is that run's, so it is made again from scratch."""
-    from pipeline.errors import DataError
-    from pipeline.mapping_run import MappingRun
+    from afmap_core.errors import DataError
+    from pipeline.mapping.mapping_run import MappingRun
 
     try:
         MappingRun(cfg, seq, run_dir, progress=False).run()
@@ -162,8 +161,8 @@ def _out_root() -> Path:
 def review_run() -> Path:
     """A complete small run with its recording, report.md and report.html."""
     from configs.run import RunConfig
-    from pipeline.report_html import write_run_report
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.reports.report_html import write_run_report
 
     root = _out_root()
     run_dir = root / "run"
@@ -178,7 +177,7 @@ def second_run(review_run) -> Path:
     """The same sequence under another pose source (orb-stereo); its depth is the ground
     truth's, so the run costs no network time: it is here for the side-by-side view."""
     from configs.run import RunConfig
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
 
     root = _out_root()
     seq = open_sequence(SEQUENCE, cache_dir=root / "cache", progress=False)
@@ -191,7 +190,7 @@ def second_run(review_run) -> Path:
 def test_blueprint_views_and_pose_status_in_the_recording(review_run):
     from rerun.chunk import RrdReader
 
-    from pipeline import recording as R
+    from pipeline.mapping import recording as R
     from slam_adapters.trajectory import read_status
 
     rrd = review_run / "run.rrd"
@@ -213,8 +212,9 @@ def test_blueprint_views_and_pose_status_in_the_recording(review_run):
 
 
 def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):
-    from pipeline import recording as R
-    from pipeline.commands.view import find_recordings, read_final_geometry, recordings_to_open
+    from pipeline.cli.commands.view import find_recordings, recordings_to_open
+    from pipeline.mapping import recording as R
+    from pipeline.mapping.recording import read_final_geometry
 
     runs = find_recordings([review_run, second_run])
     assert [r.label for r in runs] == ["run", "run_orb-stereo"]
@@ -237,7 +237,7 @@ def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):
 
 def test_web_viewer_draws_the_run(review_run):
     sync_playwright, exe = require_browser()
-    from pipeline.commands.view import serve_web
+    from pipeline.cli.commands.view import serve_web
 
     shots = review_run / "screenshots"
     shots.mkdir(exist_ok=True)
@@ -288,8 +288,8 @@ def test_report_html_of_a_table_folder(review_run, second_run, tmp_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.commands.view import find_recordings
-    from pipeline.report_html import write_report_html
+    from pipeline.cli.commands.view import find_recordings
+    from pipeline.reports.report_html import write_report_html
 
     (tmp_path / "runs").mkdir()
     for run in (review_run, second_run):

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from afmap_core.errors import AfmapError, CheckpointError, ConfigError, DataError
+from afmap_core.kitti import KittiSequence
 from configs.run import RunConfig
-from pipeline.errors import AfmapError, CheckpointError, ConfigError, DataError
-from pipeline.kitti import KittiSequence
 
 REPO = Path(__file__).resolve().parents[1]
 SPEC = "synth:11:8:160x48"
@@ -33,7 +33,7 @@ def cache(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def seq(cache) -> KittiSequence:
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
 
     return open_sequence(SPEC, cache_dir=cache, progress=False)
 
@@ -74,7 +74,7 @@ def one_line(stderr: str) -> str:
 
 # ---------------------------------------------------------------- 1. pose source first
 def test_pose_source_error_is_found_before_the_output_folder_is_claimed(seq, ckpt, tmp_path):
-    from pipeline.mapping_run import MappingRun
+    from pipeline.mapping.mapping_run import MappingRun
 
     path = copy_seq(seq, tmp_path / "kitti")
     (path.parent.parent / "poses" / "00.txt").unlink()
@@ -107,7 +107,7 @@ def test_pose_source_error_is_found_before_the_output_folder_is_claimed(seq, ckp
 def test_image_of_another_size_is_refused_before_work(seq, ckpt, tmp_path):
     import cv2
 
-    from pipeline.mapping_run import MappingRun
+    from pipeline.mapping.mapping_run import MappingRun
     from slam_adapters.registry import get_pose_source
 
     path = copy_seq(seq, tmp_path / "kitti")
@@ -135,7 +135,7 @@ def test_files_that_are_not_checkpoints_give_one_clear_error(seq, tmp_path):
 
     import torch
 
-    from pipeline.depth_stage import load_depth_model
+    from pipeline.mapping.depth_stage import load_depth_model
 
     marker = tmp_path / "code_ran"
 
@@ -177,7 +177,7 @@ def test_files_that_are_not_checkpoints_give_one_clear_error(seq, tmp_path):
 
 # ---------------------------------------------------------------- 4. damaged stored frames
 def test_stored_frame_that_does_not_read_back_is_recomputed_with_a_warning(seq, ckpt, tmp_path):
-    from pipeline.mapping_run import MappingRun, StoredDataWarning
+    from pipeline.mapping.mapping_run import MappingRun, StoredDataWarning
 
     cfg = cfg_of(ckpt, **{"record.enabled": False})
     out = tmp_path / "run"
@@ -206,7 +206,7 @@ def test_stored_frame_that_does_not_read_back_is_recomputed_with_a_warning(seq, 
                                         ("synth:x", "whole non-negative"),
                                         ("synth:1:2:3:4", "does not parse")])
 def test_bad_synthetic_spec_is_one_config_error(spec, text, tmp_path):
-    from pipeline.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import open_sequence
 
     with pytest.raises(ConfigError, match=text):
         open_sequence(spec, cache_dir=tmp_path, progress=False)
@@ -222,8 +222,8 @@ def test_bad_synthetic_spec_on_the_command_line_is_one_line(tmp_path):
 # ---------------------------------------------------------------- 6. --out not writable
 def test_out_that_is_a_file_or_read_only_is_refused_before_work(seq, ckpt, tmp_path,
                                                                  monkeypatch):
-    import pipeline.locks
-    from pipeline.mapping_run import MappingRun
+    import afmap_core.locks
+    from pipeline.mapping.mapping_run import MappingRun
 
     cfg = cfg_of(ckpt, **{"record.enabled": False})
     (tmp_path / "afile").write_text("x")
@@ -233,15 +233,15 @@ def test_out_that_is_a_file_or_read_only_is_refused_before_work(seq, ckpt, tmp_p
     done = tmp_path / "done"
     MappingRun(cfg, seq, done, progress=False).run()
     calls = []
-    import pipeline.depth_stage
-    monkeypatch.setattr(pipeline.depth_stage.DepthStage, "estimate",
+    import pipeline.mapping.depth_stage
+    monkeypatch.setattr(pipeline.mapping.depth_stage.DepthStage, "estimate",
                         lambda *a, **k: calls.append(1))
     os.chmod(done, 0o555)
     try:
         if os.geteuid() == 0:  # root writes anyway: make the lock file fail as for a user
             def refuse(path):
                 raise PermissionError(13, "Permission denied", str(path))
-            monkeypatch.setattr(pipeline.locks, "_open_lock_file", refuse)
+            monkeypatch.setattr(afmap_core.locks, "_open_lock_file", refuse)
         with pytest.raises(DataError, match=r"\.afmap\.lock: cannot create the lock file "
                                             r"of the output folder \(Permission denied\)"):
             MappingRun(cfg, seq, done, progress=False).run()
@@ -253,7 +253,7 @@ def test_out_that_is_a_file_or_read_only_is_refused_before_work(seq, ckpt, tmp_p
 # ---------------------------------------------------------------- 7. locks
 HOLD = """
 import sys, time
-from pipeline.locks import FolderLock
+from afmap_core.locks import FolderLock
 lock = FolderLock(sys.argv[1], "x").acquire()
 print("held", flush=True)
 time.sleep(float(sys.argv[2]))
@@ -269,8 +269,8 @@ def _holder(path: Path, seconds: float) -> subprocess.Popen:
 
 
 def test_second_process_is_told_who_holds_the_run_folder_or_waits(seq, ckpt, tmp_path):
-    from pipeline.locks import LockedError
-    from pipeline.mapping_run import MappingRun
+    from afmap_core.locks import LockedError
+    from pipeline.mapping.mapping_run import MappingRun
 
     cfg = cfg_of(ckpt, **{"record.enabled": False})
     out = tmp_path / "run"
@@ -291,15 +291,15 @@ def test_second_process_is_told_who_holds_the_run_folder_or_waits(seq, ckpt, tmp
 
 GENERATE = """
 import sys
-from pipeline.sequence_spec import open_sequence
+from pipeline.data.sequence_spec import open_sequence
 seq = open_sequence(sys.argv[1], cache_dir=sys.argv[2], progress=False, wait=True)
 print(len(seq))
 """
 
 
 def test_two_processes_generating_one_synthetic_sequence(tmp_path):
-    from pipeline.locks import FolderLock, LockedError
-    from pipeline.sequence_spec import open_sequence
+    from afmap_core.locks import FolderLock, LockedError
+    from pipeline.data.sequence_spec import open_sequence
 
     spec = "synth:12:4:96x32"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -321,7 +321,7 @@ def test_two_processes_generating_one_synthetic_sequence(tmp_path):
 
 # ---------------------------------------------------------------- 8. partial files, Ctrl-C, manifest
 def test_resume_removes_partial_files_and_the_manifest_lists_every_process(seq, ckpt, tmp_path):
-    from pipeline.mapping_run import MappingRun, code_sha256
+    from pipeline.mapping.mapping_run import MappingRun, code_sha256
 
     cfg = cfg_of(ckpt)
     out = tmp_path / "run"
@@ -349,7 +349,7 @@ def test_resume_removes_partial_files_and_the_manifest_lists_every_process(seq, 
 
 CTRL_C = """
 import sys
-import pipeline.depth_stage as ds
+import pipeline.mapping.depth_stage as ds
 from pipeline.cli import main
 calls = []
 real = ds.DepthStage.estimate

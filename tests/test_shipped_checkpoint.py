@@ -25,8 +25,8 @@ def bench():
     if not SHIPPED_CHECKPOINT.is_file():
         pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
     from afnet.checkpoint import load_checkpoint
-    from pipeline.noise_bench import run_noise_bench
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
+    from pipeline.experiments.noise_bench import run_noise_bench
 
     model, extra = load_checkpoint(SHIPPED_CHECKPOINT)
     seqs = []

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 import torch
 
+from afmap_core.errors import ConfigError
 from afnet.model import AFNet, normalize_image
 from afnet.sequence import (SequenceDepthEstimator, camera_centre, run_per_window, select_sources,
                             window_indices)
 from afnet.synthetic import pinhole_intrinsics, tiny_config
 from configs.model import ModelConfig
-from pipeline.errors import ConfigError
 
 H, W = 64, 128
 
@@ -82,7 +82,7 @@ def _frames(n_frames: int, seed: int = 0):
 
 
 def test_streaming_and_depth_stage_equal_per_window_with_a_baseline():
-    from pipeline.depth_stage import DepthStage
+    from pipeline.mapping.depth_stage import DepthStage
 
     torch.manual_seed(0)
     cfg = tiny_config(source_min_baseline=0.7)

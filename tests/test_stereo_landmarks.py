@@ -65,7 +65,7 @@ def test_orb_stereo_on_a_held_out_synthetic_scene(tmp_path, kind):
     while the landmark rule was chosen). Measured 0.48 % (highway, 186 m at 114 km/h; 2.10 %
     before the rule) and 0.13 % (traffic)."""
     from configs.synth import load_synth_config
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
     from slam_adapters.metrics import drift
     from slam_adapters.registry import get_pose_source
     from slam_adapters.trajectory import PoseStatus

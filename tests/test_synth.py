@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from afmap_core.errors import ConfigError, DataError
+from afmap_core.geometry import lidar_depth, scale_intrinsics
+from afmap_core.kitti import KittiSequence
 from configs.synth import SynthConfig, load_synth_config, make_synth_config
 from pipeline.cli import main
-from pipeline.errors import ConfigError, DataError
-from pipeline.geometry import lidar_depth, scale_intrinsics
-from pipeline.kitti import KittiSequence
-from pipeline.synth import build_world, generate_sequence, synth_record
-from pipeline.synth.world import ego_heights
+from pipeline.data.synth import build_world, generate_sequence, synth_record
+from pipeline.data.synth.world import ego_heights
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = dict(frames=4, width=160, height=64)

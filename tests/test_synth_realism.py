@@ -10,9 +10,9 @@ import shutil
 import numpy as np
 import pytest
 
+from afmap_core.kitti import KittiSequence
 from configs.synth import SynthConfig
-from pipeline.kitti import KittiSequence
-from pipeline.synth import Renderer, build_world, generate_sequence
+from pipeline.data.synth import Renderer, build_world, generate_sequence
 
 
 def umeyama_se3(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from configs.synth import SynthConfig, WorldConfig, load_synth_config
-from pipeline.synth import build_world
-from pipeline.synth.generate import synth_record
+from pipeline.data.synth import build_world
+from pipeline.data.synth.generate import synth_record
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_WORLD_SHA256 = "c21e7c4058df1cfafd0c2bfe59c7779dca28ad870d9fcab560631e8b2289e65b"
@@ -75,7 +75,7 @@ def test_traffic_keeps_cars_in_view():
 @pytest.mark.parametrize("bad", [{"curve_radius_m": [90.0, 30.0]}, {"cruise_min": 0.0},
                                  {"pace_cars": 99}])
 def test_bad_world_options(bad):
-    from pipeline.errors import ConfigError
+    from afmap_core.errors import ConfigError
     from configs.synth import make_synth_config
     with pytest.raises(ConfigError, match=next(iter(bad))):
         make_synth_config({"world": bad})

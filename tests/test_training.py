@@ -12,8 +12,8 @@ import pytest
 import torch
 import yaml
 
+from afmap_core.errors import CheckpointError, ConfigError, DataError
 from configs.train import TrainConfig
-from pipeline.errors import CheckpointError, ConfigError, DataError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -140,7 +140,7 @@ def test_kitti_layout_data_with_lidar_ground_truth(tmp_path):
     """The real-data path: a KITTI-layout folder, LiDAR projected as ground truth,
     poses from a pose source (here the ground truth)."""
     from configs.synth import SynthConfig
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
     from pipeline.training.samples import load_sequence
     from pipeline.training.trainer import Trainer
 
@@ -148,7 +148,7 @@ def test_kitti_layout_data_with_lidar_ground_truth(tmp_path):
     seq = generate_sequence(SynthConfig(seed=13, frames=5, width=192, height=64,
                                         cameras=(2,), dense_depth=False, dynamic_masks=False),
                             root, "04", progress=False)
-    from pipeline.geometry import lidar_depth
+    from afmap_core.geometry import lidar_depth
 
     loaded = load_sequence(seq, 2, (192, 64))
     expected = lidar_depth(seq.scan(3), seq.calib.T_cam_velo(2), loaded.K, (192, 64))
@@ -402,7 +402,7 @@ def test_real_drive_frames_train_and_held_back_frames_only_score(tmp_path):
     """data.real: the train frames are windows of the training data (repeated), the
     held-back frames are scored as real_* and never reach a training window."""
     from configs.synth import SynthConfig
-    from pipeline.synth import generate_sequence
+    from pipeline.data.synth import generate_sequence
     from pipeline.training.trainer import Trainer
 
     seq = generate_sequence(SynthConfig(seed=13, frames=8, width=192, height=64, cameras=(2,),

@@ -19,12 +19,12 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import require_shared
-from pipeline import kitti_io
+
+from afmap_core import kitti_io
+from afmap_core.errors import DataError
+from afmap_core.kitti import KittiSequence
 from pipeline.cli import main as afmap
-from pipeline.errors import DataError
-from pipeline.kitti import KittiSequence
 from slam_adapters.metrics import evaluate, kitti_segment_errors, rpe
 from slam_adapters.registry import get_pose_source
 from slam_adapters.rotations import so3_exp

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import kitti_io
-from pipeline.errors import DataError, PoseError
-from slam_adapters.metrics import (align_poses, ate, drift, evaluate, kitti_segment_errors,
-                                   rpe, umeyama)
-from slam_adapters.rotations import (interpolate_pose, invert, matrix_from_quat,
-                                     quat_from_matrix, so3_exp)
-from slam_adapters.trajectory import (PoseStatus, Trajectory, read_kitti, read_status,
-                                      read_tum, status_path)
+from afmap_core import kitti_io
+from afmap_core.errors import DataError, PoseError
+from slam_adapters.metrics import (align_poses, ate, drift, evaluate, kitti_segment_errors, rpe,
+                                   umeyama)
+from slam_adapters.rotations import (interpolate_pose, invert, matrix_from_quat, quat_from_matrix,
+                                     so3_exp)
+from slam_adapters.trajectory import (PoseStatus, Trajectory, read_kitti, read_status, read_tum,
+                                      status_path)
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 TRAJ = SHARED / "data" / "trajectories"

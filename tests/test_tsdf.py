@@ -6,7 +6,7 @@ import open3d as o3d
 import pytest
 
 from configs.mapping import TsdfConfig
-from pipeline.tsdf import TsdfMap, distance_to_surface
+from pipeline.mapping.tsdf import TsdfMap, distance_to_surface
 
 
 def _box_scene():

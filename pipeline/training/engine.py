@@ -13,11 +13,7 @@ optimiser state.
 """
 from __future__ import annotations
 
-import csv
-import math
 import os
-import subprocess
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,22 +21,9 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from configs.train import TrainConfig
-from pipeline.atomic import atomic_path, write_json
-from pipeline.errors import CheckpointError, ConfigError
-from pipeline.training.augment import photometric
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def code_version() -> str:
-    """`git describe` of the checkout (with -dirty), or 'unknown' outside git."""
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=REPO,
-                             capture_output=True, text=True, timeout=10)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+from afmap_core.atomic import atomic_path
+from afmap_core.errors import CheckpointError
+from afnet.pose_noise import perturb_extrinsics
 
 
 @dataclass
@@ -87,14 +70,6 @@ def global_batch_indices(n: int, batch: int, step: int, seed: int) -> np.ndarray
     return perm[k * batch:(k + 1) * batch]
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device 'cuda' was asked for but torch sees no CUDA device")
-    return torch.device(name)
-
-
 def prepare_batch(batch: dict, model_cfg, device: torch.device) -> dict:
     """uint8 images -> float [0, 1]; everything on `device`."""
     out = {k: v.to(device) for k, v in batch.items()}
@@ -115,7 +90,6 @@ def augment_poses(images01: torch.Tensor, extrinsics: torch.Tensor, aug, rng: np
     relative poses scaled by 1 +- U(0, max_delta) (the benchmark's perturbation).
     Before step aug.pose_noise_from_step every sample keeps its true poses.
     -> (images01, extrinsics, true_poses (B,) bool: the samples left unperturbed)."""
-    from afnet.pose_noise import perturb_extrinsics
 
     images01 = images01.clone()
     extrinsics = extrinsics.clone()

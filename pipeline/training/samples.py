@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.errors import DataError
-from pipeline.geometry import lidar_depth, resize_depth, resize_image
-from pipeline.kitti import KittiSequence
+from afmap_core.errors import DataError
+from afmap_core.geometry import lidar_depth, resize_depth, resize_image
+from afmap_core.kitti import KittiSequence
+from afnet.sequence import select_sources
 
 
 def camera_poses(seq: KittiSequence, cam: int, poses_w_cam0: np.ndarray) -> np.ndarray:
@@ -152,7 +153,6 @@ class WindowDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         s, t = self.index[i]
         seq = self.sequences[s]
-        from afnet.sequence import select_sources
 
         sources, _ = select_sources(t, seq.T_w_cam[:, :3, 3], self.num_sources, self.min_baseline)
         views = [t] + sources

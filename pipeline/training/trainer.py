@@ -24,17 +24,25 @@ import numpy as np
 import torch
 import yaml
 
+from afmap_core.atomic import atomic_path, write_json, write_text
+from afmap_core.device import resolve_device
+from afmap_core.errors import CheckpointError, ConfigError
+from afmap_core.kitti import KittiSequence
+from afmap_core.provenance import code_version, file_sha256
+from afnet.checkpoint import load_checkpoint, save_checkpoint
+from afnet.loss import afnet_loss
+from afnet.model import AFNet, use_channels_last
 from configs.synth import SynthConfig, WorldConfig
 from configs.train import TrainConfig
-from pipeline.atomic import atomic_path, write_json, write_text
-from pipeline.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
-from pipeline.errors import CheckpointError, ConfigError, DataError
-from pipeline.kitti import KittiSequence
+from pipeline.data.sequence_spec import open_sequence
+from pipeline.data.synth import generate_sequence
+from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
 from pipeline.training.augment import photometric
-from pipeline.training.engine import (augment_poses, code_version, global_batch_indices,
-                                      init_distributed, load_training_checkpoint, normalise,
-                                      prepare_batch, resolve_device, save_training_checkpoint)
+from pipeline.training.engine import (augment_poses, global_batch_indices, init_distributed,
+                                      load_training_checkpoint, normalise, prepare_batch,
+                                      save_training_checkpoint)
 from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence, mirror
+from slam_adapters import get_pose_source
 
 
 def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
@@ -44,7 +52,6 @@ def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir:
 
     A world other than the default gets its own cache folder (suffix: a hash of it).
     """
-    from pipeline.synth import generate_sequence
 
     w, h = size
     world = world or WorldConfig()
@@ -133,7 +140,6 @@ class Trainer:
                     seq = KittiSequence.from_root(k.root, name)
                     poses = None
                     if k.poses != "gt":
-                        from slam_adapters import get_pose_source
                         poses = get_pose_source(k.poses).estimate(seq).poses
                     out.append(load_sequence(seq, d.camera, size, poses, ground_truth="lidar"))
         repeats = [1] * len(train)
@@ -149,18 +155,14 @@ class Trainer:
 
     def _load_real(self, drive, size: tuple[int, int]) -> LoadedSequence:
         """A real drive at the training size with LiDAR ground truth and its pose source's poses."""
-        from pipeline.sequence_spec import open_sequence
 
         seq = open_sequence(drive.path, progress=False)
         poses = None
         if drive.poses != "gt":
-            from slam_adapters import get_pose_source
             poses = get_pose_source(drive.poses).estimate(seq).poses
         return load_sequence(seq, drive.camera, size, poses, ground_truth="lidar")
 
     def _build(self, n_train: int) -> None:
-        from afnet.model import AFNet, use_channels_last
-
         torch.manual_seed(self.cfg.seed)
         self.model = AFNet(self.model_cfg).to(self.device)
         self.init_info = self._init_from() if self.cfg.init_from else None
@@ -193,8 +195,6 @@ class Trainer:
 
     def _init_from(self) -> dict:
         """Start from the weights of cfg.init_from -> what the summary records of it."""
-        from afnet.checkpoint import load_checkpoint
-        from pipeline.run_outputs import file_sha256
 
         path = Path(self.cfg.init_from)
         if not path.is_file():
@@ -256,7 +256,6 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def _train(self, data: WindowDataset, val: list[LoadedSequence], start: int) -> dict:
-        from afnet.loss import afnet_loss
         from tqdm import tqdm
 
         cfg, o = self.cfg, self.cfg.optim
@@ -460,8 +459,6 @@ class Trainer:
                 torch.distributed.broadcast(buf, src=0)
 
     def _finish(self, val: dict, wall: float, start: int) -> dict:
-        from afnet.checkpoint import save_checkpoint
-
         steps_run = len(self.step_times)
         params = self._checksums(self.model.parameters())
         self._sync_buffers()

@@ -1,0 +1,146 @@
+"""`afmap depth`: AFNet depth per frame as KITTI depth PNGs, scored against LiDAR where there is some."""
+from __future__ import annotations
+
+import argparse
+
+from afmap_core.errors import ConfigError
+from configs.synth import parse_size
+from pipeline.cli.commands.run import add_pose_options, effective_config
+from pipeline.data.sequence_spec import open_sequence
+
+DESCRIPTION = """\
+Run AFNet on every frame and write one KITTI depth PNG per frame at the input image's full
+resolution (16-bit, metres x 256, 0 = no depth; the network's depth upsampled bilinearly).
+
+Two inputs:
+  --sequence SEQ [--poses SOURCE]   a sequence (KITTI odometry <root>/sequences/NN, a KITTI raw
+                                    drive <date>/<date>_drive_NNNN_sync, or synth:SEED:FRAMES:WxH)
+                                    with a pose source as in 'afmap run'; multi-view, no fusion
+                                    into a map. Writes OUT/poses.txt too.
+  --images DIR --intrinsics FILE    a folder of unordered images (.png/.jpg, one size) and their
+                                    intrinsics (a 3x3 K, or a KITTI line 'P2: 12 numbers'):
+                                    single-view depth, since the images have no poses.
+
+Where the sequence has LiDAR, OUT/metrics.json and metrics.csv score the written depth per
+frame and on average against the LiDAR projected at full resolution: the standard KITTI
+protocol (1e-3..80 m, Garg crop, or --crop eigen) raw and with per-image median scaling (with
+the scale ratios), and the AFNet protocol (1..60 m, its crop). OUT/manifest.json says what made
+the files. Inputs are checked before anything is written.
+"""
+
+EPILOG = """\
+Examples:
+  afmap depth --sequence ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync \
+--poses kiss-icp --camera 2 --out runs/raw_depth
+  afmap depth --sequence ../shared/data/kitti_odometry/sequences/06 --poses gt --camera 0 \
+--out runs/06_depth
+  afmap depth --images photos/ --intrinsics photos/K.txt --out runs/photos_depth --size 640x192
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("depth", help="AFNet depth per frame as KITTI depth PNGs at full "
+                                     "resolution, scored against LiDAR",
+                       description=DESCRIPTION, epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sequence", metavar="SEQ",
+                     help="sequence folder, KITTI raw drive folder, or synth:SEED[:FRAMES[:WxH]]")
+    src.add_argument("--images", metavar="DIR", help="folder of unordered images (single-view)")
+    p.add_argument("--intrinsics", metavar="FILE",
+                   help="with --images: 3x3 K (3 lines of 3 numbers, or 9 numbers) or a KITTI "
+                        "calib file / 'P2: ...' line (--camera picks the line among several)")
+    p.add_argument("--out", required=True, help="output folder (depth/, metrics.*, manifest.json)")
+    p.add_argument("--poses", default=None,
+                   help="pose source: gt | orb-stereo | orb-mono | kiss-icp | file:PATH "
+                        "(default: the config's, gt)")
+    add_pose_options(p)
+    p.add_argument("--config", default=None,
+                   help="run config YAML (its poses, pose_options, depth and frame range are used)")
+    p.add_argument("--checkpoint", default=None, help="AFNet checkpoint (default: the shipped one)")
+    p.add_argument("--fusion", choices=["checkpoint", "af", "guided", "rule", "none"], default=None,
+                   help="fusion of the two branches (default: the checkpoint's own)")
+    p.add_argument("--camera", type=int, default=None,
+                   help="camera fed to the network (default 2; KITTI odometry 06 has 0 and 1 only)")
+    p.add_argument("--size", default=None, metavar="WxH",
+                   help="inference size, multiples of 32 (default: the model's, 320x96 for the "
+                        "shipped one; 640x192 is finer and about 4x slower)")
+    p.add_argument("--branch", choices=["fuse", "single", "multi"], default="fuse",
+                   help="--sequence: which depth is written and scored (default fuse)")
+    p.add_argument("--crop", choices=["garg", "eigen"], default="garg",
+                   help="crop of the KITTI protocol (default garg)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="any run config value, e.g. first_frame=10 depth.device=cpu, or a "
+                        "pose-source option: poses.deskew=true poses.camera=2")
+    p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = effective_config(args)
+    if args.print_config:
+        print(cfg.to_yaml())
+        return 0
+    if args.images and not args.intrinsics:
+        raise ConfigError("--images needs --intrinsics FILE (a 3x3 K or a KITTI 'P2: ...' line)")
+    if args.sequence and args.intrinsics:
+        raise ConfigError("--intrinsics goes with --images; a sequence has its own calibration")
+    if args.images and (args.poses or args.poses_config
+                        or any(s.startswith("poses") for s in args.set)):
+        raise ConfigError("--images is single-view: unordered images have no poses, so "
+                          "--poses / pose options do not apply")
+
+    import torch
+
+    from afmap_core.device import resolve_device
+    from pipeline.mapping.depth_export import (ImageFolderDepthExport, SequenceDepthExport,
+                                               check_size)
+    from pipeline.mapping.depth_stage import load_depth_model
+
+    if cfg.depth.threads:
+        torch.set_num_threads(cfg.depth.threads)
+    model = load_depth_model(cfg.depth, resolve_device(cfg.depth.device))
+    size = (model.config.width, model.config.height) if args.size is None \
+        else check_size(parse_size(args.size), model.config.size_multiple)
+    progress = not args.quiet
+    if args.images:
+        export = ImageFolderDepthExport(args.images, args.intrinsics, model, args.out, size,
+                                        camera=args.camera, checkpoint=cfg.depth.checkpoint,
+                                        progress=progress)
+    else:
+        seq = open_sequence(args.sequence, progress=progress)
+        protocol = "kitti" if args.crop == "garg" else "kitti-eigen"
+        export = SequenceDepthExport(cfg, seq, model, args.out, size, args.branch, protocol,
+                                     progress)
+    print_summary(export.run())
+    return 0
+
+
+def print_summary(s) -> None:
+    per = s.seconds.get("network", 0.0) / max(s.frames, 1)
+    print(f"{s.mode}: {s.frames} frames, depth PNGs in {s.out_dir / 'depth'}")
+    if s.note:
+        print(f"  {s.note}")
+    print(f"  network {per * 1000:.0f} ms/frame; upsample + write "
+          f"{s.seconds.get('upsample_write', 0.0) / max(s.frames, 1) * 1000:.0f} ms/frame; "
+          f"evaluation {s.seconds.get('evaluation', 0.0) / max(s.frames, 1) * 1000:.0f} ms/frame"
+          + (f"; poses {s.seconds['poses']:.1f} s" if "poses" in s.seconds else ""))
+    m = s.metrics
+    if m is None:
+        print("  no LiDAR: no metrics")
+        return
+    p = m["protocol"]
+    print(f"  KITTI protocol ({p['min_depth']:g}..{p['max_depth']:g} m, {p['crop']} crop) over "
+          f"{m['kitti']['frames']} frames; model depth range {m['model_depth_range_m'][0]:g}.."
+          f"{m['model_depth_range_m'][1]:g} m")
+    print(f"  {'':16s} {'AbsRel':>7s} {'SqRel':>7s} {'RMSE':>7s} {'RMSElog':>7s} "
+          f"{'a1':>6s} {'a2':>6s} {'a3':>6s}")
+    for label, key in (("raw", "kitti"), ("median-scaled", "kitti_median"),
+                       ("AFNet protocol", "afnet")):
+        v = m[key]
+        print(f"  {label:16s} {v['abs_rel']:7.4f} {v['sq_rel']:7.4f} {v['rmse']:7.3f} "
+              f"{v['rmse_log']:7.4f} {v['a1']:6.3f} {v['a2']:6.3f} {v['a3']:6.3f}")
+    r = m["scale_ratio"]
+    print(f"  median scale ratio {r['median']:.3f} (std of ratio / median {r['std_over_median']:.3f})")
+    print(f"  metrics in {s.out_dir / 'metrics.json'} and metrics.csv")

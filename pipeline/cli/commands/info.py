@@ -1,0 +1,38 @@
+"""`afmap info`: what a KITTI-layout sequence folder or a KITTI raw drive holds."""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from pipeline.data.sequence_spec import open_sequence
+
+
+def register(sub) -> None:
+    p = sub.add_parser("info", help="describe a KITTI-layout sequence folder or raw drive",
+                       description="Print frames, cameras, image sizes, LiDAR, ground truth and "
+                                   "stereo baselines of a sequence folder <root>/sequences/NN, "
+                                   "a KITTI raw drive <date>/<date>_drive_NNNN_sync (calibration "
+                                   "in the date folder) or a synthetic spec synth:SEED:FRAMES:WxH.")
+    p.add_argument("sequence", help="a sequence folder, e.g. data/sequences/00, or a raw drive "
+                                    "folder, e.g. raw/2011_09_26/2011_09_26_drive_0001_sync")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    seq = open_sequence(args.sequence)
+    print(f"sequence   {seq.path}")
+    for missing in getattr(seq, "missing", ()):
+        print(f"missing    {missing}")
+    print(f"frames     {len(seq)}  ({seq.times[0]:.3f} .. {seq.times[-1]:.3f} s)")
+    for cam in seq.cameras:
+        w, h = seq.image_size(cam)
+        print(f"camera {cam}   {w}x{h}  fx={seq.calib.K(cam)[0, 0]:.3f}  "
+              f"baseline to cam0 {seq.calib.baseline(cam):.4f} m")
+    print(f"lidar      {'yes' if seq.has_lidar else 'no'}")
+    if seq.gt_poses is not None:
+        steps = np.linalg.norm(np.diff(seq.gt_poses[:, :3, 3], axis=0), axis=1)
+        print(f"poses      {seq.poses_path} (path length {steps.sum():.1f} m)")
+    else:
+        print("poses      none")
+    return 0

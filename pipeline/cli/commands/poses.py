@@ -1,0 +1,170 @@
+"""`afmap poses`: estimate the camera poses of a sequence with one pose source and score them.
+
+Writes the trajectory in KITTI format (`--out`), its per-frame status beside it
+(`<stem>.status.txt`), optionally TUM format (`--tum`), and, where the sequence
+has ground truth, prints the trajectory metrics and writes them to
+`<stem>.metrics.json`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from afmap_core.atomic import write_json
+from afmap_core.errors import ConfigError
+from configs.poses import dump_yaml
+from pipeline.data.sequence_spec import open_sequence
+from slam_adapters.metrics import evaluate
+from slam_adapters.registry import get_pose_source
+from slam_adapters.trajectory import status_path
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "poses", help="estimate camera poses with a pose source and score them",
+        description="Estimate T_w_cam0 for every frame of a KITTI-layout sequence with one pose "
+                    "source, write it in KITTI format with a per-frame status file, and print "
+                    "ATE / RPE / drift / KITTI segment errors against the ground truth when the "
+                    "sequence has poses/NN.txt.",
+        epilog="Sources: gt (ground truth), orb-stereo (cams 0+1, metric), orb-mono (cam 0; "
+               "scale from --scale-policy), kiss-icp (velodyne/ scans and a Tr calib line), "
+               "file:PATH (KITTI: 12 numbers a line, one pose per frame; indexed KITTI as "
+               "kitti-odom-eval writes it: frame number then the 12, any frames; TUM: 'time "
+               "tx ty tz qx qy qz qw'; spaces or commas, '#' lines are comments; frames the "
+               "file lacks are interpolated, and only the frames it holds are scored). A file: "
+               "trajectory is metric (scored with SE(3)) unless --not-metric or its header "
+               "line '# metric: false' (or its status file's) says it is monocular. "
+               "Example: afmap poses --source orb-stereo --sequence data/sequences/06 "
+               "--out runs/06_orb2.txt")
+    p.add_argument("--source", required=True, metavar="NAME",
+                   help="gt, orb-stereo, orb-mono, kiss-icp or file:PATH")
+    p.add_argument("--sequence", required=True, metavar="DIR",
+                   help="sequence folder <root>/sequences/NN, KITTI raw drive folder "
+                        "<date>/<date>_drive_NNNN_sync (ground truth from its oxts/) or "
+                        "synth:SEED:FRAMES:WxH")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="output trajectory (KITTI format); the status goes to FILE's "
+                        "<stem>.status.txt, the metrics to <stem>.metrics.json")
+    p.add_argument("--scale-policy", choices=["ground-height", "sim3-to-gt", "none"],
+                   help="orb-mono only: metres from the camera height above the road "
+                        "(default), from a Sim(3) fit to the ground truth (evaluation only), "
+                        "or the map's own unit")
+    p.add_argument("--config", metavar="YAML",
+                   help="options of the source (the fields of its model in configs/poses.py)")
+    p.add_argument("--not-metric", action="store_true",
+                   help="file: sources only: the trajectory is monocular (scored with Sim(3)). "
+                        "Default: the file's '# metric: true|false' header line, else its "
+                        "<stem>.status.txt header, else metric (SE(3))")
+    p.add_argument("--orthonormalize", action="store_true",
+                   help="file: sources only: a pose whose rotation is not a rotation "
+                        "(|R^T R - I| or |det R - 1| above 1e-3) is projected onto the nearest "
+                        "rotation with a warning; default: refused, naming its line")
+    p.add_argument("--devkit", action="store_true",
+                   help="score as the KITTI devkit (and kitti-odom-eval) does: rotation errors "
+                        "acos((trace - 1) / 2), segments starting at frame numbers divisible by "
+                        "10; default: atan2 angles, segments from every 10th scored pose "
+                        "(docs/conventions.md)")
+    p.add_argument("--tum", metavar="FILE", help="also write the trajectory in TUM format")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the source's effective options as YAML and exit")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _options(args) -> dict:
+    import yaml
+
+    opts = {}
+    if args.config:
+        path = Path(args.config)
+        if not path.is_file():
+            raise ConfigError(f"{path}: config file is missing")
+        opts = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(opts, dict):
+            raise ConfigError(f"{path}: expected a mapping of option names")
+    name = args.source.partition(":")[0]
+    if args.scale_policy:
+        if name != "orb-mono":
+            raise ConfigError(f"--scale-policy is an option of orb-mono, not of {args.source}")
+        opts["scale_policy"] = args.scale_policy
+    if args.not_metric:
+        if name != "file":
+            raise ConfigError(f"--not-metric is an option of file: sources, not of {args.source}")
+        opts["metric"] = False
+    if args.orthonormalize:
+        if name != "file":
+            raise ConfigError(f"--orthonormalize is an option of file: sources, not of "
+                              f"{args.source}")
+        opts["orthonormalize"] = True
+    return opts
+
+
+def _print_metrics(m: dict) -> None:
+    a = m["ate"]
+    scale = f", scale {a['scale']:.4f}" if a["align"] == "sim3" else ""
+    scored = f"{a['count']} frames" + (f" of {m['frames']}: those the file holds"
+                                       if m["scored_frames"] < m["frames"] else "")
+    print(f"ATE ({a['align']}{scale})  "
+          f"rmse {a['rmse']:.4f} m  mean {a['mean']:.4f}  median {a['median']:.4f}  "
+          f"max {a['max']:.4f}  ({scored})")
+    if "scale_error" in m:
+        s = m["scale_error"]
+        print(f"scale error (no alignment)  path x{s['path_ratio']:.4f} the ground truth's "
+              f"({s['percent']:+.2f} %): what the Sim(3) figures hide")
+    if "ate_se3" in m:
+        print(f"ATE (se3, no scale fit)  rmse {m['ate_se3']['rmse']:.4f} m")
+    rot = "acos of the trace, as the devkit" if m.get("convention") == "devkit" else "atan2"
+    if m.get("rpe"):
+        t, r = m["rpe"]["translation"], m["rpe"]["rotation_deg"]
+        print(f"RPE (1 frame)  translation mean {t['mean']:.4f} m  rmse {t['rmse']:.4f} m  "
+              f"rotation mean {r['mean']:.4f} deg  rmse {r['rmse']:.4f} deg  ({rot}; "
+              f"{t['count']} pairs)")
+    else:
+        print("RPE (1 frame)  n/a (no two consecutive frames scored)")
+    d = m["drift"]
+    print(f"drift (end point)  {d['translation_m']:.3f} m = {d['translation_percent']:.2f} % of "
+          f"{d['path_length_m']:.1f} m, rotation {d['rotation_deg']:.3f} deg")
+    if m["kitti"]:
+        k = m["kitti"]
+        starts = ("frame numbers divisible by 10" if m.get("convention") == "devkit"
+                  else "every 10th scored pose")
+        print(f"KITTI segment errors  {k['translation_percent']:.3f} %  "
+              f"{k['rotation_deg_per_100m']:.4f} deg/100 m  ({k['count']} segments, starts at "
+              f"{starts})")
+    else:
+        print("KITTI segment errors  n/a (the path is shorter than 100 m)")
+
+
+def run(args: argparse.Namespace) -> int:
+    source = get_pose_source(args.source, **_options(args))
+    if args.print_config:
+        cfg = getattr(source, "cfg", None)
+        print(dump_yaml(cfg) if cfg is not None else "{}  # this source has no options")
+        return 0
+    seq = open_sequence(args.sequence, progress=not args.no_progress)
+    t0 = time.perf_counter()
+    traj = source.estimate(seq, progress=not args.no_progress)
+    seconds = time.perf_counter() - t0
+    out = Path(args.out)
+    traj.write_kitti(out)
+    if args.tum:
+        traj.write_tum(args.tum)
+    counts = ", ".join(f"{k.lower()} {v}" for k, v in traj.status_counts().items() if v)
+    print(f"{source.name}: {len(traj)} frames in {seconds:.1f} s ({len(traj) / seconds:.1f} "
+          f"frames/s); {counts}")
+    if traj.info:
+        print("  " + ", ".join(f"{k} {v}" for k, v in traj.info.items()))
+    print(f"wrote {out} and {status_path(out)}")
+    if seq.gt_poses is None:
+        print("no ground truth for this sequence: no metrics", file=sys.stderr)
+        return 0
+    metrics = evaluate(traj, seq.gt_poses, convention="devkit" if args.devkit else "afmap")
+    metrics.update({"sequence": str(seq.path), "seconds": seconds, "info": traj.info})
+    _print_metrics(metrics)
+    mpath = out.with_name(out.stem + ".metrics.json")
+    write_json(mpath, json.loads(json.dumps(metrics, default=float)))
+    print(f"wrote {mpath}")
+    return 0

@@ -1,0 +1,452 @@
+"""Depth export: AFNet depth per frame as KITTI depth PNGs at the image's size, scored on LiDAR.
+
+The engine of `afmap depth`. Two inputs:
+
+- a sequence (an odometry sequence, a KITTI raw drive or a synthetic spec) with
+  a pose source: every frame is the reference of its window, as in a mapping
+  run (`pipeline.mapping.depth_stage.DepthStage`, each frame encoded once), without
+  fusion into a map;
+- a folder of unordered images with one intrinsics file: single-view. Images
+  without poses have no multi-view geometry, so each image is its own window
+  (the reference repeated with its own pose, the "ID" setting of
+  afnet.pose_noise) and the network's single-view depth is written.
+
+Outputs in OUT/: `depth/<frame>.png` (16-bit, metres x 256, 0 = no depth) at the
+input image's full resolution (the network's depth upsampled bilinearly,
+`depth_metrics.to_image_size`), `poses.txt` (+ status) for a sequence,
+`metrics.json` / `metrics.csv` where the sequence has LiDAR, and `manifest.json`
+(what made them). The metrics score the depth as written (read back from the
+PNG, 1/256 m steps) against the LiDAR projected at full resolution: the
+standard KITTI protocol (1e-3..80 m, Garg or Eigen crop) raw and with per-image
+median scaling, and the AFNet protocol. Every file is written atomically, and
+every input is checked before the first one is.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from afmap_core import kitti_io
+from afmap_core.atomic import write_json, write_text
+from afmap_core.errors import ConfigError, DataError
+from afmap_core.geometry import lidar_depth, resize_image
+from afmap_core.kitti import frame_name
+from afmap_core.kitti_raw import KittiRawDrive, raw_frame_name
+from afmap_core.provenance import package_versions
+from afnet.model import normalize_image
+from afnet.sequence import FeatureCache
+from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS,
+                                               DepthProtocol, depth_metrics, mean_metrics,
+                                               scale_ratio_summary, to_image_size)
+from pipeline.mapping.depth_stage import DepthStage
+from slam_adapters.registry import get_pose_source
+
+BRANCHES = ("fuse", "single", "multi")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+SINGLE_VIEW_NOTE = ("single-view depth: the images have no poses, so each image is its own "
+                    "window and the network's single-view branch is written (no multi-view "
+                    "matching, no fusion)")
+
+
+# ---------------------------------------------------------------------- inputs
+_MATRIX_KEY = re.compile(r"(P|K|P_rect|K_rect)(_?\d+)?")
+
+
+def read_intrinsics(path: str | Path, camera: int | None = None) -> np.ndarray:
+    """(3, 3) float64 K from an intrinsics file.
+
+    Accepted: a 3x3 matrix (three lines of three numbers, or one line of nine),
+    or KITTI lines `KEY: numbers` (`P2: 12 numbers`, `P_rect_02: ...`, `K_02: 9
+    numbers`, `K: 9 numbers`). With several projection lines, `camera` picks
+    P{camera} / P_rect_0{camera}; with one, it is used. Anything that is not a
+    finite number, or a K that is not [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with
+    fx, fy > 0, is a DataError naming the file and line.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("intrinsics file is missing; expected a 3x3 K or a KITTI 'P2: ...' line",
+                        path)
+    keyed: dict[str, tuple[np.ndarray, int]] = {}
+    rows: list[tuple[np.ndarray, int]] = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        key = None
+        if ":" in text:
+            key, text = (s.strip() for s in text.split(":", 1))
+            if not _MATRIX_KEY.fullmatch(key):
+                continue  # KITTI calib files carry other keys (calib_time, S_02, R_02, ...)
+        try:
+            values = np.array([float(v) for v in text.replace(",", " ").split()], np.float64)
+        except ValueError:
+            raise DataError(f"intrinsics line holds a value that is not a number: "
+                            f"{line.strip()[:80]!r}; expected numbers", path, lineno) from None
+        if not np.all(np.isfinite(values)):
+            raise DataError(f"intrinsics line holds NaN or infinite values: "
+                            f"{line.strip()[:80]!r}; expected finite numbers", path, lineno)
+        if key is None:
+            rows.append((values, lineno))
+        else:
+            keyed[key] = (values, lineno)
+    if keyed:
+        K, lineno = _pick_keyed(keyed, camera, path)
+    elif len(rows) == 1 and rows[0][0].size == 9:
+        K, lineno = rows[0][0].reshape(3, 3), rows[0][1]
+    elif len(rows) == 3 and all(r.size == 3 for r, _ in rows):
+        K, lineno = np.stack([r for r, _ in rows]), rows[0][1]
+    else:
+        raise DataError("intrinsics do not parse; expected a 3x3 K (three lines of three "
+                        "numbers, or nine numbers) or a KITTI line 'P2: 12 numbers'", path)
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and abs(K[1, 0]) < 1e-9 and np.allclose(K[2], [0, 0, 1])):
+        raise DataError(f"intrinsics are not a camera matrix: {K.round(4).tolist()}; expected "
+                        "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", path, lineno)
+    return K
+
+
+def _pick_keyed(keyed: dict, camera: int | None, path: Path) -> tuple[np.ndarray, int]:
+    if len(keyed) == 1:
+        key = next(iter(keyed))
+    else:
+        want = [f"P{camera}", f"P_rect_0{camera}", f"K_0{camera}", f"K{camera}"] \
+            if camera is not None else []
+        key = next((k for k in want if k in keyed), None)
+        if key is None:
+            raise DataError(f"intrinsics file has several matrices ({', '.join(keyed)}); pick "
+                            f"one with --camera N (P{{N}} / P_rect_0{{N}})", path)
+    values, lineno = keyed[key]
+    if values.size == 12:
+        return values.reshape(3, 4)[:, :3].copy(), lineno
+    if values.size == 9:
+        return values.reshape(3, 3), lineno
+    raise DataError(f"intrinsics line '{key}' has {values.size} numbers; expected 12 (a KITTI "
+                    "3x4 P) or 9 (a 3x3 K)", path, lineno)
+
+
+def list_images(folder: str | Path) -> list[Path]:
+    """The images (.png, .jpg) of `folder`, sorted by name; DataError when there are none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataError("image folder is missing", folder)
+    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise DataError(f"image folder has no {', '.join(IMAGE_SUFFIXES)} files", folder)
+    return paths
+
+
+def check_size(size: tuple[int, int], multiple: int) -> tuple[int, int]:
+    w, h = size
+    if w < multiple or h < multiple or w % multiple or h % multiple:
+        raise ConfigError(f"--size {w}x{h}: the network takes sizes that are multiples of "
+                          f"{multiple}, e.g. 320x96, 640x192, 1216x352")
+    return size
+
+
+# ---------------------------------------------------------------------- scoring
+@dataclass
+class FrameScorer:
+    """Per-frame metrics of written depth against projected LiDAR, and their means.
+
+    protocol: the KITTI protocol (Garg or Eigen crop), scored raw and median-scaled;
+    the AFNet protocol is scored raw beside it.
+    """
+
+    protocol: DepthProtocol
+    rows: list[dict] = field(default_factory=list)
+
+    def score(self, frame: int, name: str, depth: np.ndarray, gt: np.ndarray) -> dict:
+        row = {"frame": frame, "name": name,
+               "kitti": depth_metrics(depth, gt, self.protocol),
+               "kitti_median": depth_metrics(depth, gt, self.protocol, median_scaling=True),
+               "afnet": depth_metrics(depth, gt, AFNET_PROTOCOL)}
+        self.rows.append(row)
+        return row
+
+    def summary(self) -> dict:
+        return {"kitti": mean_metrics([r["kitti"] for r in self.rows]),
+                "kitti_median": mean_metrics([r["kitti_median"] for r in self.rows]),
+                "scale_ratio": scale_ratio_summary([r["kitti_median"] for r in self.rows]),
+                "afnet": mean_metrics([r["afnet"] for r in self.rows])}
+
+    def csv_text(self) -> str:
+        cols = ["frame", "name", "valid_pixels"]
+        for group in ("kitti", "kitti_median", "afnet"):
+            cols += [f"{group}_{m}" for m in METRIC_NAMES]
+        cols.append("scale_ratio")
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(cols)
+        for r in self.rows:
+            k = r["kitti"] or {}
+            line = [r["frame"], r["name"], k.get("valid_pixels", 0)]
+            for group in ("kitti", "kitti_median", "afnet"):
+                m = r[group] or {}
+                line += [_num(m.get(n)) for n in METRIC_NAMES]
+            line.append(_num((r["kitti_median"] or {}).get("scale_ratio")))
+            w.writerow(line)
+        s = self.summary()
+        line = ["mean", f"{s['kitti']['frames']} frames", ""]
+        for group in ("kitti", "kitti_median", "afnet"):
+            line += [_num(s[group][n]) for n in METRIC_NAMES]
+        line.append(_num(s["scale_ratio"]["median"]))
+        w.writerow(line)
+        return buf.getvalue()
+
+
+def _num(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return repr(float(v))
+
+
+# ---------------------------------------------------------------------- export
+@dataclass
+class ExportSummary:
+    out_dir: Path
+    frames: int
+    mode: str
+    seconds: dict[str, float]
+    metrics: dict | None
+    note: str = ""
+
+
+class DepthExport:
+    """Writes depth PNGs (and metrics) for frames given by `frames()`.
+
+    Subclasses give `frames()` -> iterator of (frame index, name, image size (W, H),
+    network depth (h, w) float32, LiDAR depth at image size or None) and `describe()`.
+    """
+
+    mode = "abstract"
+    note = ""
+
+    def __init__(self, out_dir: str | Path, protocol: str = "kitti", progress: bool = True):
+        if protocol not in PROTOCOLS or not protocol.startswith("kitti"):
+            raise ConfigError(f"protocol {protocol!r}: expected 'kitti' (Garg crop) or "
+                              "'kitti-eigen'")
+        self.out = Path(out_dir)
+        self.protocol = PROTOCOLS[protocol]
+        self.progress = progress
+        self.seconds: dict[str, float] = {"network": 0.0, "upsample_write": 0.0,
+                                          "evaluation": 0.0}
+
+    def _add(self, key: str, t0: float) -> float:
+        now = time.perf_counter()
+        self.seconds[key] = self.seconds.get(key, 0.0) + now - t0
+        return now
+
+    def check(self) -> None:
+        """Fail on what the inputs cannot give, before anything is written."""
+
+    def frames(self) -> Iterator[tuple[int, str, tuple[int, int], np.ndarray, np.ndarray | None]]:
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {}
+
+    def run(self) -> ExportSummary:
+        self.check()
+        t_start = time.perf_counter()
+        scorer = FrameScorer(self.protocol)
+        n = 0
+        has_gt = False
+        for t, name, size, depth_net, gt in self.frames():
+            t0 = time.perf_counter()
+            full = to_image_size(depth_net, size)
+            path = self.out / "depth" / f"{name}.png"
+            kitti_io.write_depth_png(path, full)
+            t0 = self._add("upsample_write", t0)
+            if gt is not None:
+                has_gt = True
+                written = kitti_io.read_depth_png(path)  # score what is stored
+                scorer.score(t, name, written, gt)
+                self._add("evaluation", t0)
+            n += 1
+        self.seconds["total"] = time.perf_counter() - t_start
+        metrics = self._write_metrics(scorer) if has_gt else None
+        self._write_manifest(n, metrics)
+        return ExportSummary(self.out, n, self.mode, dict(self.seconds), metrics, self.note)
+
+    def _write_metrics(self, scorer: FrameScorer) -> dict:
+        import json
+
+        out = {"ground_truth": "lidar (projected at the image's full resolution)",
+               "protocol": self.protocol.describe(),
+               "protocol_afnet": AFNET_PROTOCOL.describe(),
+               **self.describe(), **scorer.summary(), "per_frame": scorer.rows}
+        out = json.loads(json.dumps(out, default=float))
+        write_json(self.out / "metrics.json", out)
+        write_text(self.out / "metrics.csv", scorer.csv_text())
+        return out
+
+    def _write_manifest(self, frames: int, metrics: dict | None) -> None:
+        write_json(self.out / "manifest.json", {
+            "command": sys.argv, "mode": self.mode, "note": self.note, "frames": frames,
+            "depth_png": "depth/<name>.png: uint16 metres x 256 at the input image's size, "
+                         "0 = no depth", "metrics": "metrics.json" if metrics else None,
+            "timings_s": self.seconds, "versions": package_versions(), **self.describe()})
+
+
+def _network_info(model, size: tuple[int, int], checkpoint: str) -> dict:
+    return {"checkpoint": str(checkpoint), "inference_size": list(size),
+            "model_depth_range_m": [model.config.min_depth, model.config.max_depth]}
+
+
+class SequenceDepthExport(DepthExport):
+    """Depth of every frame of a sequence, with the poses of a pose source.
+
+    cfg: the run config (poses, pose_options, depth, first/last frame); model: AFNet in
+    eval mode; size: the network's (width, height); branch: which depth is written.
+    """
+
+    mode = "sequence"
+
+    def __init__(self, cfg, sequence, model, out_dir, size: tuple[int, int],
+                 branch: str = "fuse", protocol: str = "kitti", progress: bool = True):
+        super().__init__(out_dir, protocol, progress)
+        if branch not in BRANCHES:
+            raise ConfigError(f"branch {branch!r}: expected one of {', '.join(BRANCHES)}")
+        self.cfg, self.seq, self.model = cfg, sequence, model
+        self.size, self.branch = size, branch
+        self.cam = cfg.depth.camera
+        last = len(sequence) - 1 if cfg.last_frame is None else cfg.last_frame
+        if not 0 <= cfg.first_frame <= last < len(sequence):
+            raise DataError(f"frames {cfg.first_frame}..{last} are not inside the sequence "
+                            f"(0..{len(sequence) - 1})", sequence.path)
+        self.frame_ids = list(range(cfg.first_frame, last + 1))
+        self.note = f"{branch} depth with poses from {cfg.poses}"
+
+    def check(self) -> None:
+        self.seq.require_camera(self.cam)
+        if len(self.frame_ids) < self.model.config.num_views:
+            raise DataError(f"{len(self.frame_ids)} frames are too few for windows of "
+                            f"{self.model.config.num_views} frames", self.seq.path)
+        self.source = get_pose_source(self.cfg.poses,
+                                      **self.cfg.pose_options.options_for(self.cfg.poses))
+        self.source.check(self.seq)
+
+    def describe(self) -> dict:
+        return {"sequence": str(self.seq.path), "camera": self.cam, "branch": self.branch,
+                "pose_source": self.cfg.poses,
+                "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
+                "pose_source_info": getattr(self, "pose_info", {}),
+                "image_size": list(self.seq.image_size(self.cam)),
+                **_network_info(self.model, self.size, self.cfg.depth.checkpoint)}
+
+    def frames(self):
+        from tqdm import tqdm
+
+        # PNGs are named like the input images (KITTI raw: 10 digits, odometry: 6).
+        name_of = raw_frame_name if isinstance(self.seq, KittiRawDrive) else frame_name
+
+        t0 = time.perf_counter()
+        traj = self.source.estimate(self.seq, progress=self.progress)
+        traj.write_kitti(self.out / "poses.txt")
+        self.pose_info = traj.info
+        self.seconds["poses"] = time.perf_counter() - t0
+        T_cam0_cam = np.linalg.inv(self.seq.calib.T_cam_cam0(self.cam))
+        K_img = self.seq.calib.K(self.cam)
+        ids = self.frame_ids
+        stage = DepthStage(self.model, len(ids), lambda i: self.seq.image(ids[i], self.cam),
+                           K_img, lambda i: np.linalg.inv(traj.poses[ids[i]] @ T_cam0_cam))
+        stage.size = self.size  # the inference size asked for, not the model's training size
+        size = self.seq.image_size(self.cam)
+        lidar = self.seq.has_lidar
+        T_cam_velo = self.seq.calib.T_cam_velo(self.cam) if lidar else None
+        for i in tqdm(range(len(ids)), desc=f"depth ({self.branch})", unit="frame",
+                      disable=not self.progress, dynamic_ncols=True):
+            t0 = time.perf_counter()
+            d = getattr(stage.estimate(i), f"d_{self.branch}")
+            t0 = self._add("network", t0)
+            gt = lidar_depth(self.seq.scan(ids[i]), T_cam_velo, K_img, size) if lidar else None
+            self._add("evaluation", t0)
+            yield ids[i], name_of(ids[i]), size, d, gt
+
+
+class ImageFolderDepthExport(DepthExport):
+    """Single-view depth of each image of a folder, with one intrinsics file for all."""
+
+    mode = "images (single-view)"
+    note = SINGLE_VIEW_NOTE
+
+    def __init__(self, images: str | Path, intrinsics: str | Path, model, out_dir,
+                 size: tuple[int, int], camera: int | None = None, checkpoint: str = "",
+                 progress: bool = True):
+        super().__init__(out_dir, "kitti", progress)
+        self.folder, self.intrinsics_path = Path(images), Path(intrinsics)
+        self.model, self.size, self.camera, self.checkpoint = model, size, camera, checkpoint
+
+    def check(self) -> None:
+        self.K = read_intrinsics(self.intrinsics_path, self.camera)
+        self.paths = list_images(self.folder)
+        self.image_size = None
+        for p in self.paths:
+            wh = _image_size(p)
+            if self.image_size is None:
+                self.image_size = wh
+            elif wh != self.image_size:
+                raise DataError(f"image is {wh[0]}x{wh[1]} but {self.paths[0].name} is "
+                                f"{self.image_size[0]}x{self.image_size[1]}; one intrinsics "
+                                "file needs every image at one size", p)
+
+    def describe(self) -> dict:
+        return {"images": str(self.folder), "intrinsics": str(self.intrinsics_path),
+                "K": self.K.tolist(), "branch": "single", "single_view": True,
+                "image_size": list(self.image_size),
+                **_network_info(self.model, self.size, self.checkpoint)}
+
+    def frames(self):
+        from tqdm import tqdm
+
+        for i, p in enumerate(tqdm(self.paths, desc="depth (single-view)", unit="image",
+                                   disable=not self.progress, dynamic_ncols=True)):
+            t0 = time.perf_counter()
+            image = kitti_io.read_image(p, colour=True)
+            d = single_view_depth(self.model, image, self.K, self.size)
+            self._add("network", t0)
+            yield i, p.stem, self.image_size, d, None
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    wh = kitti_io.png_size(path) if path.suffix.lower() == ".png" else None
+    if wh is None:
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(path) as im:
+                wh = im.size
+        except (OSError, UnidentifiedImageError):
+            raise DataError("image cannot be read; expected a PNG or JPEG file", path) from None
+    return tuple(int(v) for v in wh)
+
+
+def single_view_depth(model, image: np.ndarray, K_image: np.ndarray,
+                      size: tuple[int, int]) -> np.ndarray:
+    """(h, w) float32 single-view depth of one uint8 image at the network size `size`.
+
+    The window is the image alone, repeated as its own sources with its own pose (the
+    ID setting), so nothing but this image reaches the network; its one encoding is
+    shared by the window's views (afnet.sequence.FeatureCache).
+    """
+    import torch
+
+    img, K = resize_image(image, K_image, size)
+    cfg = model.config
+    with torch.inference_mode():
+        cache = FeatureCache(model)
+        cache.add(0, normalize_image(img, cfg.image_mean, cfg.image_std), np.eye(4))
+        images, E, features = cache.window([0] * cfg.num_views)
+        K4 = torch.eye(4, device=cache.device)
+        K4[:3, :3] = torch.as_tensor(K, dtype=torch.float32)
+        r = model.forward_with_features(images, K4[None], E, features)
+        return r.d_single[0, 0].float().cpu().numpy()
+

@@ -1,0 +1,821 @@
+"""One rerun recording per mapping run (`run.rrd`), and a checker for it.
+
+`RunRecording` writes, per frame of a run, everything a reviewer needs to see
+in the rerun viewer: the camera (pose and intrinsics), its image, the three
+depth maps of AFNet (fused, single-view, multi-view), the three confidence
+maps, the depth error against ground truth, the LiDAR scan, the per-frame
+AbsRel, the pose status, the trajectories and the growing TSDF map. The file
+carries a blueprint, so it opens laid out for review (`rerun run.rrd`).
+
+Entity layout (entity paths are written without the leading "/"; the viewer
+and the chunk reader show them with one):
+
+    world                              ViewCoordinates RDF (static; KITTI cam0 world)
+    world/camera                       Transform3D = T_w_cam (camera to world) + Pinhole
+    world/camera/image                 Image (H, W) or (H, W, 3) uint8
+    world/camera/depth/{fuse,single,multi}
+                                       DepthImage float32 metres, meter=1, 0 invalid
+    world/camera/confidence/{single,multi,warp}
+                                       Image (H, W) uint8, confidence in [0, 1] x 255 (grey)
+    world/camera/depth_error           DepthImage (H, W) float32 |d_fuse - gt| metres,
+                                       0 where there is no ground truth (colour-mapped)
+    world/lidar                        Points3D (N, 3), world frame
+    world/map                          Points3D (M, 3) (+ colours), world frame
+    world/trajectory/<name>            LineStrips3D of the estimated camera centres
+    world/trajectory/ground_truth      LineStrips3D of the ground-truth camera centres
+    metrics/abs_rel                    Scalars, per-frame AbsRel of d_fuse
+    metrics/pose_status                Scalars, pose status code (PoseStatus values:
+                                       0 tracked, 1 recovered, 2 interpolated, 3 lost)
+    status/pose                        TextLog, pose status text
+    summary                            TextDocument (Markdown), static
+
+Every per-frame entity is logged on two timelines: `frame` (sequence, the
+frame index of the sequence) and `time` (duration, seconds of the sequence's
+times.txt).
+
+Conventions (the design notes, DESIGN.md): T_w_cam is a 4x4 float64 camera-to-world
+matrix; the camera frame is x right, y down, z forward (rerun's RDF); depth
+maps are float32 metres with 0 for invalid.
+
+The file is written atomically: the stream goes to a temporary file beside the
+target, and `close()` finishes it (footer included) and moves it onto the
+target with `os.replace`. Until then there is no file at the target path (or
+the previous run's file, untouched). If the `with` block raises, the partial
+recording is still finished, but is moved to `<stem>.incomplete.rrd` instead,
+so `run.rrd` only ever holds a complete run.
+
+Reading back: `read_recording(path)` maps each entity path to the set of
+`frame` values at which it holds data (via `rerun.chunk.RrdReader`);
+`check_recording(path, frames)` lists what is missing; `verify_with_cli(path)`
+runs `rerun rrd verify`.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from afmap_core.errors import DataError
+from slam_adapters.trajectory import PoseStatus
+
+#: log_frame waits for the file to catch up every this many frames (bounds the queue).
+FLUSH_EVERY_FRAMES = 10
+
+# --------------------------------------------------------------------------------------
+# Entity paths
+# --------------------------------------------------------------------------------------
+
+WORLD = "world"
+CAMERA = "world/camera"
+IMAGE = "world/camera/image"
+DEPTH_FUSE = "world/camera/depth/fuse"
+DEPTH_SINGLE = "world/camera/depth/single"
+DEPTH_MULTI = "world/camera/depth/multi"
+CONF_SINGLE = "world/camera/confidence/single"
+CONF_MULTI = "world/camera/confidence/multi"
+CONF_WARP = "world/camera/confidence/warp"
+DEPTH_ERROR = "world/camera/depth_error"
+LIDAR = "world/lidar"
+MAP = "world/map"
+TRAJECTORY_ROOT = "world/trajectory"
+GROUND_TRUTH_TRAJECTORY = "world/trajectory/ground_truth"
+ABS_REL = "metrics/abs_rel"
+POSE_STATUS_CODE = "metrics/pose_status"
+POSE_STATUS = "status/pose"
+SUMMARY = "summary"
+
+DEFAULT_TRAJECTORY_NAME = "estimated"
+
+#: Pose status name -> the code logged at `metrics/pose_status`: `PoseStatus`'s values, so
+#: the plot reads as poses.status.txt does ("ok" is an alias of tracked); anything else is -1.
+POSE_STATUS_CODES: dict[str, int] = {"ok": int(PoseStatus.TRACKED),
+                                     **{s.name.lower(): int(s) for s in PoseStatus}}
+_STATUS_LEVEL = {PoseStatus.TRACKED: "INFO", PoseStatus.RECOVERED: "WARN",
+                 PoseStatus.INTERPOLATED: "WARN", PoseStatus.LOST: "ERROR"}
+POSE_STATUS_LEGEND = ", ".join(f"{int(s)} {s.name.lower()}" for s in PoseStatus)
+
+#: Every depth view (the three depth maps, in 2D and as the 3D cloud) uses this colour
+#: map over this range (metres), so one colour is one depth in every view: AFNet's
+#: depth range (configs/model.py min_depth..max_depth).
+DEPTH_COLORMAP = "Turbo"
+DEPTH_RANGE = (1.0, 60.0)
+#: The error map |d_fuse - gt| (metres), in its own colour map and fixed range.
+ERROR_COLORMAP = "Inferno"
+ERROR_RANGE = (0.0, 5.0)
+
+
+def status_code(status) -> int:
+    """`PoseStatus` value of `status`: a `PoseStatus`, its int, or its name ("ok" = tracked)."""
+    if isinstance(status, (int, np.integer)):
+        return int(status) if int(status) in PoseStatus._value2member_map_ else -1
+    return POSE_STATUS_CODES.get(str(status).strip().lower(), -1)
+
+
+def trajectory_entity(name: str) -> str:
+    """Entity path of the trajectory of pose source `name`: `world/trajectory/<name>`."""
+    name = str(name).strip("/")
+    if not name or name == "ground_truth":
+        raise ValueError(f"trajectory name {name!r} is empty or reserved for the ground truth")
+    return f"{TRAJECTORY_ROOT}/{name}"
+
+
+def entities_per_frame(trajectory_name: str = DEFAULT_TRAJECTORY_NAME, *,
+                       depth_error: bool = False, lidar: bool = False,
+                       abs_rel: bool = False) -> tuple[str, ...]:
+    """Every entity path that must hold data at every frame of a run.
+
+    `log_frame` always logs the camera, image, depth, confidence and pose status
+    entities; the error map, the LiDAR points and AbsRel only where they are
+    given (pass True when the run has ground truth / LiDAR at every frame).
+    The estimated trajectory holds data at every frame when it is logged per
+    frame (or once, statically: static data counts for every frame).
+    """
+    paths = [CAMERA, IMAGE, DEPTH_FUSE, DEPTH_SINGLE, DEPTH_MULTI,
+             CONF_SINGLE, CONF_MULTI, CONF_WARP, POSE_STATUS, POSE_STATUS_CODE,
+             trajectory_entity(trajectory_name)]
+    if depth_error:
+        paths.append(DEPTH_ERROR)
+    if lidar:
+        paths.append(LIDAR)
+    if abs_rel:
+        paths.append(ABS_REL)
+    return tuple(paths)
+
+
+#: The entities that hold data at every frame of every run (default trajectory name).
+ENTITIES_PER_FRAME: tuple[str, ...] = entities_per_frame()
+
+#: Components that must be present, per entity, at every frame (finer than entity paths).
+#: "A|B" means either component will do.
+COMPONENTS_PER_FRAME: dict[str, tuple[str, ...]] = {
+    CAMERA: ("Transform3D:translation", "Transform3D:mat3x3",
+             "Pinhole:image_from_camera", "Pinhole:resolution"),
+    IMAGE: ("Image:buffer|EncodedImage:blob",),     # raw, or JPEG (jpeg_quality)
+    DEPTH_FUSE: ("DepthImage:buffer",),
+    DEPTH_SINGLE: ("DepthImage:buffer",),
+    DEPTH_MULTI: ("DepthImage:buffer",),
+    CONF_SINGLE: ("Image:buffer",),
+    CONF_MULTI: ("Image:buffer",),
+    CONF_WARP: ("Image:buffer",),
+}
+
+
+def _norm(entity_path: str) -> str:
+    return "/".join(p for p in str(entity_path).split("/") if p)
+
+
+# --------------------------------------------------------------------------------------
+# Blueprint
+# --------------------------------------------------------------------------------------
+
+#: The review layout's views by name, in reading order: what a reviewer looks for.
+VIEW_MAP = "Map and trajectories"
+VIEW_IMAGE = "Image"
+VIEW_DEPTH_FUSE = "Depth fused (m)"
+VIEW_DEPTH_SINGLE = "Depth single-view (m)"
+VIEW_DEPTH_MULTI = "Depth multi-view (m)"
+VIEW_CONF_SINGLE = "Confidence single-view"
+VIEW_CONF_MULTI = "Confidence multi-view"
+VIEW_CONF_WARP = "Fusion warp confidence"
+VIEW_ERROR = "Depth error |d_fuse - gt| (m)"
+VIEW_ABS_REL = "AbsRel (fused) per frame"
+VIEW_POSE_STATUS = f"Pose status ({POSE_STATUS_LEGEND})"
+VIEW_SUMMARY = "Run summary"
+VIEW_STATUS_LOG = "Pose status log"
+VIEW_NAMES: tuple[str, ...] = (
+    VIEW_MAP, VIEW_IMAGE, VIEW_DEPTH_FUSE, VIEW_DEPTH_SINGLE, VIEW_DEPTH_MULTI,
+    VIEW_CONF_SINGLE, VIEW_CONF_MULTI, VIEW_CONF_WARP, VIEW_ERROR, VIEW_ABS_REL,
+    VIEW_POSE_STATUS, VIEW_SUMMARY, VIEW_STATUS_LOG)
+
+
+def make_blueprint() -> rrb.Blueprint:
+    """The review layout (`VIEW_NAMES`), usable without touching it.
+
+    Top left, the 3D map: the growing TSDF map, the estimated and ground-truth
+    trajectories, the LiDAR scan and the current camera (frustum, image, fused
+    depth cloud). Top right, the current frame's 2D maps: image, the three depth
+    maps (one colour map, one range: `DEPTH_COLORMAP` over `DEPTH_RANGE`), the
+    three confidences (grey, 0..1) and the depth error (`ERROR_RANGE`). Bottom:
+    AbsRel and the pose status over the frames, the run's summary (shown first)
+    and the pose-status log.
+    """
+
+    def view2d(name: str, entity: str) -> rrb.Spatial2DView:
+        # Origin at the pinhole so every 2D view lives in the camera's image space.
+        return rrb.Spatial2DView(name=name, origin=CAMERA, contents=f"/{entity}")
+
+    world = rrb.Spatial3DView(
+        name=VIEW_MAP,
+        origin=WORLD,
+        contents=[
+            "+ $origin/**",
+            # One depth cloud in 3D (the fused one); the other 2D maps stay out of
+            # the frustum so it shows only the image.
+            f"- /{DEPTH_SINGLE}",
+            f"- /{DEPTH_MULTI}",
+            f"- /{CAMERA}/confidence/**",
+            f"- /{DEPTH_ERROR}",
+        ],
+    )
+    frame = rrb.Grid(
+        view2d(VIEW_IMAGE, IMAGE),
+        view2d(VIEW_DEPTH_FUSE, DEPTH_FUSE),
+        view2d(VIEW_DEPTH_SINGLE, DEPTH_SINGLE),
+        view2d(VIEW_DEPTH_MULTI, DEPTH_MULTI),
+        view2d(VIEW_CONF_SINGLE, CONF_SINGLE),
+        view2d(VIEW_CONF_MULTI, CONF_MULTI),
+        view2d(VIEW_CONF_WARP, CONF_WARP),
+        view2d(VIEW_ERROR, DEPTH_ERROR),
+        grid_columns=2,
+        name="Current frame",
+    )
+    codes = [int(s) for s in PoseStatus]
+    plots = rrb.Horizontal(
+        rrb.TimeSeriesView(name=VIEW_ABS_REL, origin=f"/{ABS_REL}",
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.TimeSeriesView(name=VIEW_POSE_STATUS, origin=f"/{POSE_STATUS_CODE}",
+                           axis_y=rrb.ScalarAxis(range=(min(codes) - 0.5, max(codes) + 0.5)),
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.Tabs(
+            rrb.TextDocumentView(name=VIEW_SUMMARY, origin=f"/{SUMMARY}"),
+            rrb.TextLogView(name=VIEW_STATUS_LOG, origin=f"/{POSE_STATUS}"),
+            active_tab=0,
+        ),
+        column_shares=[2, 2, 2],
+    )
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(world, frame, column_shares=[3, 2]),
+            plots,
+            row_shares=[3, 1],
+        ),
+        # The recordings list stays open (several runs are compared by switching
+        # there); the selection panel would only take room from the views.
+        rrb.BlueprintPanel(state="expanded"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Validation helpers
+# --------------------------------------------------------------------------------------
+
+def _pose(T, what: str) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{what}: expected a (4, 4) camera-to-world matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{what}: pose has non-finite values")
+    return T
+
+
+def _poses(T, what: str) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"{what}: expected (N, 4, 4) poses, got shape {T.shape}")
+    return T
+
+
+def _map2d(a, shape: tuple[int, int], what: str) -> np.ndarray:
+    a = np.asarray(a)
+    if a.shape != shape:
+        raise ValueError(f"{what}: expected shape {shape} (the image's H, W), got {a.shape}")
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def _points(p, what: str) -> np.ndarray:
+    p = np.asarray(p)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"{what}: expected (N, 3) points, got shape {p.shape}")
+    return np.ascontiguousarray(p, dtype=np.float32)
+
+
+# --------------------------------------------------------------------------------------
+# Writer
+# --------------------------------------------------------------------------------------
+
+class RunRecording:
+    """A rerun recording of one mapping run, written atomically to `path`.
+
+    Use as a context manager, or call `close()`; nothing is at `path` before.
+
+    path            target `.rrd` file (its folder is created)
+    application_id  rerun application id ("afmap")
+    recording_id    rerun recording id; None for a random one
+    blueprint       True: the default review layout (`make_blueprint()`);
+                    a `rerun.blueprint.Blueprint`: that one; False/None: none
+    jpeg_quality    None stores images losslessly; 1..100 stores them as JPEG
+                    (much smaller for long runs)
+    """
+
+    def __init__(self, path: str | Path, application_id: str = "afmap",
+                 recording_id: str | None = None, blueprint: bool | rrb.Blueprint | None = True,
+                 *, jpeg_quality: int | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial.rrd",
+                                   dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._closed = False
+        self._jpeg_quality = jpeg_quality
+        self._times: dict[int, float] = {}
+        self._frames_logged = 0
+        self._gt_logged: np.ndarray | None = None
+        try:
+            self.rec = rr.RecordingStream(application_id=application_id,
+                                          recording_id=recording_id)
+            # The sink is set before anything is logged, so the file holds everything.
+            self.rec.save(self._tmp)
+            if blueprint is True:
+                blueprint = make_blueprint()
+            if blueprint:
+                self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
+            self.rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                self._tmp.unlink()
+            raise
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    @property
+    def recording_id(self) -> str:
+        return str(self.rec.get_recording_id())
+
+    def __enter__(self) -> "RunRecording":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._finish(self.path.with_name(self.path.stem + ".incomplete.rrd"))
+
+    def close(self) -> Path:
+        """Flush, finish the file (footer) and move it onto `path`. Idempotent."""
+        if not self._closed:
+            self._finish(self.path)
+        return self.path
+
+    def _finish(self, target: Path) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.rec.flush()
+            # Closes the file sink: writes the footer (chunk manifest) and the file.
+            self.rec.disconnect()
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                self._tmp.unlink()
+            raise
+        os.replace(self._tmp, target)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"recording {self.path} is already closed")
+
+    def _set_time(self, index: int, time: float | None) -> None:
+        index = int(index)
+        self.rec.set_time("frame", sequence=index)
+        if time is None:
+            time = self._times.get(index)
+        if time is None:
+            self.rec.disable_timeline("time")
+        else:
+            self.rec.set_time("time", duration=float(time))
+
+    # -- per frame ---------------------------------------------------------------------
+
+    def log_frame(self, index: int, time: float, *, image: np.ndarray, K: np.ndarray,
+                  T_w_cam: np.ndarray, d_fuse: np.ndarray, d_single: np.ndarray,
+                  d_multi: np.ndarray, m_single: np.ndarray, m_multi: np.ndarray,
+                  m_warp: np.ndarray, depth_error: np.ndarray | None = None,
+                  lidar_points: np.ndarray | None = None, abs_rel: float | None = None,
+                  status: str | int = "ok") -> None:
+        """Log one frame at `frame=index`, `time=time` (seconds).
+
+        image        (H, W) or (H, W, 3) uint8, the camera's image
+        K            (3, 3) intrinsics of that image (pixels)
+        T_w_cam      (4, 4) float64 camera-to-world pose
+        d_fuse, d_single, d_multi
+                     (H, W) float32 depth, metres, 0 invalid
+        m_single, m_multi, m_warp
+                     (H, W) float32 confidences in [0, 1]
+        depth_error  (H, W) float32 |d_fuse - gt| where gt exists, 0 elsewhere; or None
+        lidar_points (N, 3) LiDAR points in the world frame; or None
+        abs_rel      AbsRel of d_fuse for this frame; None (or NaN) when there is no gt
+        status       pose status: a `PoseStatus` (or its value), or its name ("tracked"
+                     or "ok", "recovered", "interpolated", "lost")
+        """
+        self._check_open()
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+            raise ValueError(f"frame {index}: image must be (H, W) or (H, W, 3) uint8, "
+                             f"got {image.dtype} {image.shape}")
+        H, W = image.shape[:2]
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise ValueError(f"frame {index}: K must be (3, 3), got {K.shape}")
+        T = _pose(T_w_cam, f"frame {index}: T_w_cam")
+        depths = {e: _map2d(d, (H, W), f"frame {index}: {n}") for e, n, d in (
+            (DEPTH_FUSE, "d_fuse", d_fuse), (DEPTH_SINGLE, "d_single", d_single),
+            (DEPTH_MULTI, "d_multi", d_multi))}
+        confs = {e: _map2d(m, (H, W), f"frame {index}: {n}") for e, n, m in (
+            (CONF_SINGLE, "m_single", m_single), (CONF_MULTI, "m_multi", m_multi),
+            (CONF_WARP, "m_warp", m_warp))}
+        err = None if depth_error is None else _map2d(depth_error, (H, W), f"frame {index}: depth_error")
+        lidar = None if lidar_points is None else _points(lidar_points, f"frame {index}: lidar_points")
+
+        self._times[int(index)] = float(time)
+        self._set_time(index, time)
+        rec = self.rec
+        rec.log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        rec.log(CAMERA, rr.Pinhole(image_from_camera=K, resolution=[W, H],
+                                   camera_xyz=rr.ViewCoordinates.RDF))
+        img = rr.Image(image, color_model="L" if image.ndim == 2 else "RGB")
+        if self._jpeg_quality is not None:
+            img = img.compress(jpeg_quality=int(self._jpeg_quality))
+        rec.log(IMAGE, img)
+        for entity, d in depths.items():
+            rec.log(entity, rr.DepthImage(d, meter=1.0, colormap=DEPTH_COLORMAP,
+                                          depth_range=DEPTH_RANGE))
+        for entity, m in confs.items():
+            # 8 bits are all a grey view can show, and a quarter of float32's bytes.
+            grey = np.round(np.clip(np.nan_to_num(m), 0.0, 1.0) * 255).astype(np.uint8)
+            rec.log(entity, rr.Image(grey, color_model="L"))
+        if err is not None:
+            # A DepthImage only for its colour map; it is kept out of the 3D view.
+            rec.log(DEPTH_ERROR, rr.DepthImage(err, meter=1.0, colormap=ERROR_COLORMAP,
+                                               depth_range=ERROR_RANGE))
+        if lidar is not None:
+            rec.log(LIDAR, rr.Points3D(lidar, radii=rr.Radius.ui_points(1.0)))
+        if abs_rel is not None and math.isfinite(float(abs_rel)):
+            rec.log(ABS_REL, rr.Scalars(float(abs_rel)))
+        code = status_code(status)
+        name = PoseStatus(code).name.lower() if code >= 0 else str(status)
+        rec.log(POSE_STATUS, rr.TextLog(name, level=_STATUS_LEVEL.get(code, "WARN")))
+        rec.log(POSE_STATUS_CODE, rr.Scalars(float(code)))
+        self._frames_logged += 1
+        if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
+            # Wait for the file sink to catch up: on busy cores its encoder falls
+            # behind and the queued chunks would pile up in memory.
+            rec.flush()
+
+    def log_trajectories(self, estimated: np.ndarray, ground_truth: np.ndarray | None = None,
+                         name: str = DEFAULT_TRAJECTORY_NAME, *, index: int | None = None,
+                         time: float | None = None) -> None:
+        """Log trajectories as line strips of camera centres (T[:3, 3] of each pose).
+
+        estimated     (N, 4, 4) T_w_cam poses of source `name`, under
+                      `world/trajectory/<name>`.
+                      With `index`: the growing prefix up to this frame, logged at
+                      `frame=index` (call it every frame; each frame then shows the
+                      trajectory so far). Without `index`: the whole trajectory,
+                      logged once, statically (visible at every frame).
+        ground_truth  (N, 4, 4) or None, under `world/trajectory/ground_truth`;
+                      logged statically, and again only when it changes (so it can
+                      be passed in full at every call at no cost).
+        time          seconds for the `time` timeline; defaults to the time given to
+                      `log_frame` for this index.
+        """
+        self._check_open()
+        entity = trajectory_entity(name)
+        est = _poses(estimated, f"trajectory {name!r}")
+        if index is None:
+            self.rec.log(entity, self._strip(est, [230, 90, 30]), static=True)
+        else:
+            self._set_time(index, time)
+            self.rec.log(entity, self._strip(est, [230, 90, 30]))
+        if ground_truth is not None:
+            gt = _poses(ground_truth, "ground-truth trajectory")
+            if self._gt_logged is None or self._gt_logged.shape != gt.shape \
+                    or not np.array_equal(self._gt_logged, gt):
+                self.rec.log(GROUND_TRUTH_TRAJECTORY, self._strip(gt, [40, 200, 80]), static=True)
+                self._gt_logged = gt.copy()
+
+    @staticmethod
+    def _strip(T: np.ndarray, colour) -> rr.LineStrips3D:
+        centres = np.ascontiguousarray(T[:, :3, 3], dtype=np.float32)
+        return rr.LineStrips3D([centres], colors=[colour], radii=rr.Radius.ui_points(2.0))
+
+    def log_map(self, index: int, points: np.ndarray, colours: np.ndarray | None = None,
+                *, time: float | None = None) -> None:
+        """Log the fused map so far, (M, 3) world points and (M, 3) uint8 colours, at `frame=index`."""
+        self._check_open()
+        pts = _points(points, "map points")
+        cols = None
+        if colours is not None:
+            cols = np.asarray(colours)
+            if cols.shape != pts.shape or cols.dtype != np.uint8:
+                raise ValueError(f"map colours: expected {pts.shape} uint8, got {cols.dtype} {cols.shape}")
+        self._set_time(index, time)
+        self.rec.log(MAP, rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
+
+    def log_summary(self, text: str) -> None:
+        """Log the run's summary as a Markdown document (static: shown at every frame)."""
+        self._check_open()
+        self.rec.log(SUMMARY, rr.TextDocument(str(text), media_type=rr.MediaType.MARKDOWN),
+                     static=True)
+
+
+# --------------------------------------------------------------------------------------
+# Reading back and checking
+# --------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class RecordingIndex:
+    """What a recording holds, per entity path (normalised: no leading "/").
+
+    frames      entity -> `frame` values of its rows on the `frame` timeline
+    components  (entity, component) -> `frame` values where that component is non-null
+    static      entities with static data (visible at every frame)
+    static_components  (entity, component) pairs with static data
+    """
+    frames: dict[str, set[int]]
+    components: dict[tuple[str, str], set[int]]
+    static: set[str]
+    static_components: set[tuple[str, str]]
+
+
+_ROW_ID = "rerun.controls.RowId"
+
+
+def read_recording_index(path: str | Path, timeline: str = "frame") -> RecordingIndex:
+    """Read every chunk of the first recording store in `path` (not the blueprint)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(Path(path))
+    frames: dict[str, set[int]] = {}
+    components: dict[tuple[str, str], set[int]] = {}
+    static: set[str] = set()
+    static_components: set[tuple[str, str]] = set()
+    for chunk in reader.stream():
+        entity = _norm(chunk.entity_path)
+        if entity.startswith("__"):          # /__properties (recording properties)
+            continue
+        if chunk.is_empty:
+            continue
+        batch = chunk.to_record_batch()
+        timelines = set(chunk.timeline_names)
+        comp_names = [n for n in batch.schema.names if n != _ROW_ID and n not in timelines]
+        if chunk.is_static:
+            static.add(entity)
+            for name in comp_names:
+                if batch.column(name).null_count < batch.num_rows:
+                    static_components.add((entity, name))
+            continue
+        if timeline not in timelines:
+            continue
+        values = batch.column(timeline).to_numpy(zero_copy_only=False)
+        frames.setdefault(entity, set()).update(int(v) for v in values)
+        for name in comp_names:
+            col = batch.column(name)
+            valid = values if col.null_count == 0 else \
+                values[~col.is_null().to_numpy(zero_copy_only=False)]
+            components.setdefault((entity, name), set()).update(int(v) for v in valid)
+    return RecordingIndex(frames, components, static, static_components)
+
+
+def read_recording(path: str | Path) -> dict[str, set[int]]:
+    """Entity path (no leading "/") -> set of `frame` indices at which it holds data.
+
+    Static entities (summary, a once-logged trajectory, ...) are not listed here;
+    see `read_recording_index(path).static`.
+    """
+    return read_recording_index(path).frames
+
+
+def check_recording(path: str | Path, frames: Iterable[int],
+                    required: Iterable[str] = ENTITIES_PER_FRAME, *,
+                    components: Mapping[str, Sequence[str]] | None = COMPONENTS_PER_FRAME,
+                    require_blueprint: bool = True) -> list[str]:
+    """Human-readable problems: required entities (and components) missing at frames.
+
+    An entity with static data counts as present at every frame. `components`
+    maps entity -> component names (e.g. "Transform3D:translation"; "A|B" for
+    either of two) that must also be present at every frame; entities of it not in `required` are ignored.
+    `require_blueprint`: the file must carry a blueprint store (the layout).
+    An empty list means the recording is complete.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return [f"{path}: no such file"]
+    try:
+        idx = read_recording_index(path)
+    except Exception as exc:  # an unreadable file is a problem to report, not a crash
+        return [f"{path}: cannot be read: {exc}"]
+    frames = sorted({int(f) for f in frames})
+    required = [_norm(e) for e in required]
+    problems: list[str] = []
+
+    def missing_msg(what: str, missing: list[int]) -> str:
+        shown = ", ".join(str(f) for f in missing[:10]) + (" ..." if len(missing) > 10 else "")
+        return f"{what} missing at {len(missing)} of {len(frames)} frames: {shown}"
+
+    for entity in required:
+        if entity in idx.static:
+            continue
+        have = idx.frames.get(entity)
+        if not have:
+            problems.append(f"entity {entity} never logged on the frame timeline")
+            continue
+        missing = [f for f in frames if f not in have]
+        if missing:
+            problems.append(missing_msg(f"entity {entity}", missing))
+    for entity, comps in (components or {}).items():
+        entity = _norm(entity)
+        if entity not in required or entity not in idx.frames:
+            continue
+        for comp in comps:
+            alternatives = comp.split("|")
+            if any((entity, c) in idx.static_components for c in alternatives):
+                continue
+            have = set().union(*(idx.components.get((entity, c), set()) for c in alternatives))
+            # Only where the entity has rows: missing rows are reported above.
+            missing = [f for f in frames if f in idx.frames[entity] and f not in have]
+            if missing:
+                problems.append(missing_msg(f"component {comp} of {entity}", missing))
+    if require_blueprint and not has_blueprint(path):
+        problems.append(f"{path}: no blueprint in the file (it would open without the review layout)")
+    return problems
+
+
+def has_blueprint(path: str | Path) -> bool:
+    """Whether the file holds a non-empty blueprint store."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(Path(path))
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            if not chunk.is_empty:
+                return True
+    return False
+
+
+def read_blueprint_view_names(path: str | Path) -> set[str]:
+    """The display names of the views of the blueprint(s) the file carries (`VIEW_NAMES`)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(Path(path))
+    names: set[str] = set()
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            if not _norm(chunk.entity_path).startswith("view/"):
+                continue
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:display_name" in batch.schema.names:
+                for value in batch.column("ViewBlueprint:display_name").to_pylist():
+                    names.update(v for v in (value or []) if v)
+    return names
+
+
+def read_camera_poses(path: str | Path, entity: str = CAMERA) -> dict[int, np.ndarray]:
+    """frame -> (4, 4) float64 T_w_cam as logged at `entity` (float32 precision)."""
+    trans: dict[int, np.ndarray] = {}
+    rots: dict[int, np.ndarray] = {}
+    for batch in _frame_batches(path, entity):
+        names = batch.schema.names
+        if "Transform3D:translation" not in names and "Transform3D:mat3x3" not in names:
+            continue
+        fr = batch.column("frame").to_pylist()
+        t_col = batch.column("Transform3D:translation").to_pylist() if "Transform3D:translation" in names else None
+        r_col = batch.column("Transform3D:mat3x3").to_pylist() if "Transform3D:mat3x3" in names else None
+        for i, f in enumerate(fr):
+            if t_col is not None and t_col[i]:
+                trans[int(f)] = np.asarray(t_col[i][0], dtype=np.float64)
+            if r_col is not None and r_col[i]:
+                # rerun stores Mat3x3 column-major.
+                rots[int(f)] = np.asarray(r_col[i][0], dtype=np.float64).reshape(3, 3).T
+    poses = {}
+    for f in sorted(set(trans) | set(rots)):
+        T = np.eye(4)
+        T[:3, :3] = rots.get(f, np.eye(3))
+        T[:3, 3] = trans.get(f, np.zeros(3))
+        poses[f] = T
+    return poses
+
+
+def rerun_executable() -> str | None:
+    """The `rerun` CLI of this Python environment, else the one on PATH, else None."""
+    beside = Path(sys.executable).parent / "rerun"
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return str(beside)
+    return shutil.which("rerun")
+
+
+def verify_with_cli(path: str | Path, timeout: float = 120.0) -> tuple[bool, str]:
+    """Run `rerun rrd verify path`; (ok, combined output)."""
+    exe = rerun_executable()
+    if exe is None:
+        return False, "rerun executable not found (next to python or on PATH)"
+    try:
+        proc = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, text=True,
+                              timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        return False, f"rerun rrd verify timed out after {timeout} s: {exc}"
+    output = (proc.stdout or "") + (proc.stderr or "")
+    return proc.returncode == 0, output.strip()
+
+
+def read_point_counts(path: str | Path, entity: str = MAP) -> dict[int, int]:
+    """Points logged under `entity` (a Points3D) at each frame of the recording at `path`."""
+    counts: dict[int, int] = {}
+    for batch in _frame_batches(path, entity):
+        if "Points3D:positions" not in batch.schema.names:
+            continue
+        frames = batch.column("frame").to_pylist()
+        positions = batch.column("Points3D:positions").to_pylist()
+        for f, p in zip(frames, positions):
+            if p is not None:
+                counts[int(f)] = len(p)
+    return counts
+
+
+def _frame_batches(path: str | Path, entity: str):
+    """Record batches of the non-static chunks of `entity` on the `frame` timeline."""
+    from rerun.chunk import RrdReader
+
+    entity = _norm(entity)
+    for chunk in RrdReader(Path(path)).stream():
+        if _norm(chunk.entity_path) == entity and not chunk.is_static and "frame" in chunk.timeline_names:
+            yield chunk.to_record_batch()
+
+
+# --------------------------------------------------------------------------------------
+# Reading a run's final geometry back (afmap view's comparison, report.html's top view)
+@dataclasses.dataclass
+class FinalGeometry:
+    """What a run's recording ends with (world frame, metres)."""
+
+    trajectories: dict[str, np.ndarray]      # source name -> (N, 3) camera centres
+    ground_truth: np.ndarray | None          # (N, 3)
+    map_points: np.ndarray | None            # (M, 3)
+    map_colours: np.ndarray | None           # (M, 3) uint8
+
+
+def read_final_geometry(rrd: Path) -> FinalGeometry:
+    """The last trajectory, ground truth and map logged in the recording `rrd`."""
+    from rerun.chunk import RrdReader
+
+    last: dict[str, tuple[int, object]] = {}     # entity -> (frame, row batch, row index)
+    trajectories: dict[str, np.ndarray] = {}
+    gt = None
+    try:
+        chunks = list(RrdReader(rrd).stream())
+    except Exception as exc:  # a damaged file is the user's to know about, in one line
+        raise DataError(f"cannot be read as a rerun recording: {exc}", rrd) from None
+    for chunk in chunks:
+        entity = chunk.entity_path.strip("/")
+        is_traj = entity.startswith(TRAJECTORY_ROOT + "/")
+        if not (is_traj or entity == MAP):
+            continue
+        batch = chunk.to_record_batch()
+        column = "LineStrips3D:strips" if is_traj else "Points3D:positions"
+        if column not in batch.schema.names:
+            continue
+        if chunk.is_static:
+            frames = [np.iinfo(np.int64).max] * batch.num_rows
+        elif "frame" in chunk.timeline_names:
+            frames = batch.column("frame").to_pylist()
+        else:
+            continue
+        values = batch.column(column).to_pylist()
+        for row, (f, v) in enumerate(zip(frames, values)):
+            if v is None:
+                continue
+            if entity not in last or f >= last[entity][0]:
+                last[entity] = (f, batch, row)
+    for entity, (_, batch, row) in last.items():
+        if entity == MAP:
+            continue
+        strips = batch.column("LineStrips3D:strips").to_pylist()[row]
+        centres = np.asarray(strips[0], dtype=np.float64).reshape(-1, 3)
+        if entity == GROUND_TRUTH_TRAJECTORY:
+            gt = centres
+        else:
+            trajectories[entity.removeprefix(TRAJECTORY_ROOT + "/")] = centres
+    pts = cols = None
+    if MAP in last:
+        _, batch, row = last[MAP]
+        pts = np.asarray(batch.column("Points3D:positions").to_pylist()[row], np.float32)
+        if "Points3D:colors" in batch.schema.names:
+            c = batch.column("Points3D:colors").to_pylist()[row]
+            if c:
+                rgba = np.asarray(c, dtype=np.uint32)
+                cols = np.stack([(rgba >> 24) & 255, (rgba >> 16) & 255, (rgba >> 8) & 255],
+                                axis=1).astype(np.uint8)
+    return FinalGeometry(trajectories, gt, pts, cols)
