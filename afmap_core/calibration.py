@@ -71,6 +71,11 @@ class Calibration:
         T[:3, 3] = np.linalg.solve(P[:, :3], P[:, 3])
         return T
 
+    def T_w_cam(self, T_w_cam0: np.ndarray, cam: int) -> np.ndarray:
+        """(..., 4, 4) `T_w_cam` of camera `cam` from (..., 4, 4) `T_w_cam0`: the rig is rigid,
+        `T_w_cam = T_w_cam0 @ inv(T_cam_cam0)`."""
+        return T_w_cam0 @ np.linalg.inv(self.T_cam_cam0(cam))
+
     def T_cam_velo(self, cam: int) -> np.ndarray:
         """(4, 4) float64 taking velodyne points into camera `cam`."""
         return self.T_cam_cam0(cam) @ self.require_lidar()

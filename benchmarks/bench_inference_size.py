@@ -44,13 +44,12 @@ def synthetic(model, size: tuple[int, int]) -> tuple[dict, float]:
     from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, depth_metrics, mean_metrics,
                                                    to_image_size)
     from pipeline.mapping.depth_stage import DepthStage
-    from pipeline.training.samples import camera_poses
 
     rows = {b: [] for b in ("fuse", "single", "multi")}
     frames, seconds = 0, 0.0
     for seed in (4000, 4001):
         seq = open_sequence(f"synth:{seed}:40:640x192", progress=False)
-        T = camera_poses(seq, 2, seq.gt_poses)
+        T = seq.calib.T_w_cam(seq.gt_poses, 2)
         stage = DepthStage(model, len(seq), lambda t, s=seq: s.image(t, 2), seq.calib.K(2),
                            lambda t, T=T: np.linalg.inv(T[t]))
         stage.size = size

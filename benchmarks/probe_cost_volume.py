@@ -126,8 +126,7 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
     from afnet.pose_noise import apply_setting, noise_signs
     from afnet.sequence import select_sources
     from pipeline.data.sequence_spec import open_sequence
-    from pipeline.experiments.noise_bench import ground_truth_depth
-    from pipeline.training.samples import camera_poses
+    from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 
     model, _ = load_checkpoint(checkpoint)
     model.eval()
@@ -143,7 +142,7 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
         else:
             from slam_adapters import get_pose_source
             T_w_cam0 = get_pose_source(poses).estimate(seq).poses
-        T_w_cam = camera_poses(seq, camera, T_w_cam0)
+        T_w_cam = seq.calib.T_w_cam(T_w_cam0, camera)
         centres = T_w_cam[:, :3, 3]
         frames = list(range(0, len(seq), every))
         signs = noise_signs(len(frames), seed)
@@ -158,7 +157,7 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
             E = torch.from_numpy(np.linalg.inv(T_w_cam[views])).float()
             K4 = torch.eye(4)
             K4[:3, :3] = torch.from_numpy(K).float()
-            gt = ground_truth_depth(seq, t, camera, K, size)
+            gt = ground_truth_depth(seq, ground_truth_kind(seq, camera), t, camera, K, size)
             for s in SETTINGS:
                 im_s, E_s = apply_setting(images, E, s, int(signs[i]))
                 with torch.inference_mode():

@@ -38,6 +38,23 @@ def read_yaml_mapping(path: str | Path, what: str) -> dict:
     return data
 
 
+def set_dotted(data: dict, key: str, value, where: str) -> None:
+    """data["a"]["b"]["c"] = value for the dotted `key` "a.b.c", making the sections on the way.
+
+    ConfigError, prefixed with `where`, for an empty part or a part that holds a value
+    rather than a section."""
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(f"{where}: expected a dotted key such as tsdf.voxel_size")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{where}: {'.'.join(parts[:i + 1])} is a value ({node!r}), "
+                              "not a section with keys")
+    node[parts[-1]] = value
+
+
 def validate(cls: type[M], data: dict, source: str, what: str) -> M:
     try:
         return cls.model_validate(data)

@@ -13,6 +13,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from afmap_core.errors import ConfigError
+from configs.loading import set_dotted
 
 
 class _Options(BaseModel):
@@ -238,14 +239,7 @@ def pose_option_overrides(sources: list[str], items: list[tuple[str, object, str
                                   f"{', '.join(sources)}; expected one of {have}")
         for name in targets:
             opts = current.setdefault(name, {})
-            node = opts
-            *parents, leaf = key.split(".")
-            for part in parents:
-                node = node.setdefault(part, {})
-                if not isinstance(node, dict):
-                    raise ConfigError(f"{origin}: {part!r} of pose source {name!r} is not a "
-                                      "group of options")
-            node[leaf] = value
+            set_dotted(opts, key, value, f"{origin}: option {key!r} of pose source {name!r}")
             model = OPTION_MODELS[name]
             try:
                 model.model_validate(opts)

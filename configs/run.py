@@ -11,8 +11,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from afmap_core.errors import ConfigError
-from configs.loading import read_yaml_mapping, validate
+from configs.loading import read_yaml_mapping, set_dotted, validate
 from configs.mapping import TsdfConfig
 from configs.poses import PoseSourceOptions
 
@@ -78,17 +77,7 @@ class RunConfig(BaseModel):
         """The config of YAML `path` (None: the defaults) with dotted-key `overrides`."""
         data = read_yaml_mapping(path, "run config") if path is not None else {}
         for key, value in (overrides or {}).items():
-            node = data
-            *parents, leaf = key.split(".")
-            if not all(key.split(".")):
-                raise ConfigError(f"setting {key!r}: expected a dotted key such as "
-                                  "tsdf.voxel_size")
-            for i, p in enumerate(parents):
-                node = node.setdefault(p, {})
-                if not isinstance(node, dict):
-                    raise ConfigError(f"setting {key!r}: {'.'.join(parents[:i + 1])} is a "
-                                      f"value ({node!r}), not a section with keys")
-            node[leaf] = value
+            set_dotted(data, key, value, f"setting {key!r}")
         return validate(cls, data, str(path or "run config"), "run config")
 
     def to_yaml(self) -> str:

@@ -19,6 +19,14 @@ def require_shared(*parts: str) -> Path:
     return path
 
 
+@pytest.fixture(scope="session")
+def synth_cache(request, tmp_path_factory) -> Path:
+    """Where tests keep generated synthetic sequences: pytest's cache folder (kept between
+    sessions, never the checkout's cache/), or a session tmp dir without the cache plugin."""
+    cache = getattr(request.config, "cache", None)
+    return cache.mkdir("synth") if cache is not None else tmp_path_factory.mktemp("synth")
+
+
 #: A small AFNet (random weights, seed 0) for the tests of the stages around the network:
 #: their plumbing does not depend on how good the depth is, and it keeps them to seconds.
 TINY_MODEL = {

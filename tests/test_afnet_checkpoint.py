@@ -9,7 +9,6 @@ the ones that reference states for a faithful import: depths 2e-3 m,
 from __future__ import annotations
 
 import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +19,9 @@ from afnet.checkpoint import (UNUSED_OFFICIAL_TENSORS, load_checkpoint, load_off
                               official_key, save_checkpoint, unused_reason)
 from afnet.model import AFNet
 from configs.model import ModelConfig
+from tests.conftest import SHARED
 
-REFERENCE = Path(__file__).resolve().parents[1] / ".." / "shared" / "reference" / "afnet_official"
+REFERENCE = SHARED / "reference" / "afnet_official"
 RELEASED_PARAMETERS = 46_081_877
 
 

@@ -98,7 +98,8 @@ def compare(ref: Path, out: Path) -> list[str]:
     """What differs between two run folders (empty: the same run)."""
     import open3d as o3d
 
-    from pipeline.mapping.recording import check_recording, entities_per_frame
+    from pipeline.mapping.recording import entities_per_frame
+    from tests.recording_checks import check_recording
 
     problems = []
     left = sorted(str(p.relative_to(out)) for p in out.rglob("*")

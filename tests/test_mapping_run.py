@@ -26,15 +26,8 @@ def synth_seq(tmp_path_factory) -> KittiSequence:
 
 
 def _cfg(ckpt, **over) -> RunConfig:
-    data = {"depth": {"checkpoint": str(ckpt), "threads": 1},
-            "record": {"map_every": 3}}
-    for k, v in over.items():
-        node = data
-        *ps, leaf = k.split(".")
-        for p in ps:
-            node = node.setdefault(p, {})
-        node[leaf] = v
-    return RunConfig.model_validate(data)
+    return RunConfig.from_yaml(None, {"depth.checkpoint": str(ckpt), "depth.threads": 1,
+                                      "record.map_every": 3, **over})
 
 
 def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
@@ -63,7 +56,8 @@ def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
 
 def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
     from pipeline.mapping.mapping_run import MappingRun
-    from pipeline.mapping.recording import check_recording, entities_per_frame, verify_with_cli
+    from pipeline.mapping.recording import entities_per_frame
+    from tests.recording_checks import check_recording, verify_with_cli
 
     cfg = _cfg(tiny_checkpoint)
     full = MappingRun(cfg, synth_seq, tmp_path / "full", progress=False).run()
@@ -178,7 +172,7 @@ def test_logged_map_is_thinned_but_map_ply_keeps_every_point(synth_seq, tiny_che
     import open3d as o3d
 
     from pipeline.mapping.mapping_run import MappingRun
-    from pipeline.mapping.recording import read_point_counts
+    from tests.recording_checks import read_point_counts
 
     cfg = _cfg(tiny_checkpoint, **{"depth.source": "ground-truth", "record.map_max_points": 1000})
     MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()

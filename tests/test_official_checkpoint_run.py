@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from pathlib import Path
 
-import pytest
 import torch
 
 from configs.run import RunConfig
@@ -40,4 +40,4 @@ def test_run_with_released_checkpoint_uses_rule_fusion(tmp_path):
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     from afmap_core.provenance import file_sha256
     assert manifest["checkpoint_sha256"] == file_sha256(ckpt)
-    assert out.mesh_triangles >= 0
+    assert out.frames == 3 and Path(out.paths["mesh"]).is_file() and Path(out.paths["map"]).is_file()

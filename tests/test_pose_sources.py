@@ -21,8 +21,8 @@ from slam_adapters.metrics import ate, drift
 from slam_adapters.registry import available_sources, get_pose_source
 from slam_adapters.rotations import invert
 from slam_adapters.trajectory import PoseStatus, Trajectory, format_tum, read_kitti
+from tests.conftest import SHARED
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 KITTI = SHARED / "data" / "kitti_odometry"
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.mapping import recording as R
+from tests import recording_checks as RC
 
 H, W = 32, 64
 N = 5
@@ -79,20 +80,20 @@ def run(tmp_path_factory) -> tuple[Path, list[dict]]:
 
 def test_every_entity_at_every_frame(run):
     path, _ = run
-    got = R.read_recording(path)
+    got = RC.read_recording(path)
     for entity in REQUIRED:
         assert got.get(entity) == set(range(N)), entity
     assert got[R.MAP] == {0, 2, 4}
-    assert R.check_recording(path, range(N), REQUIRED) == []
+    assert RC.check_recording(path, range(N), REQUIRED) == []
     # The default list is a subset of what is logged at every frame.
     assert set(R.ENTITIES_PER_FRAME) - {R.trajectory_entity("estimated")} <= set(REQUIRED)
-    idx = R.read_recording_index(path)
+    idx = RC.read_recording_index(path)
     assert {R.SUMMARY, R.GROUND_TRUTH_TRAJECTORY, R.WORLD} <= idx.static
 
 
 def test_camera_poses_read_back_equal(run):
     path, _ = run
-    poses = R.read_camera_poses(path)
+    poses = RC.read_camera_poses(path)
     assert sorted(poses) == list(range(N))
     for i in range(N):
         np.testing.assert_allclose(poses[i], _pose(i), atol=1e-6)   # float32 storage
@@ -134,34 +135,34 @@ def test_values_and_time_timeline_read_back(run):
 
 def test_cli_verify_accepts_file(run):
     path, _ = run
-    ok, out = R.verify_with_cli(path)
+    ok, out = RC.verify_with_cli(path)
     assert ok, out
 
 
 def test_blueprint_is_in_file(run, tmp_path):
     path, _ = run
-    assert R.has_blueprint(path)
+    assert RC.has_blueprint(path)
     bare = tmp_path / "bare.rrd"
     _write(bare, n=2, blueprint=False)
-    assert not R.has_blueprint(bare)
-    problems = R.check_recording(bare, range(2), REQUIRED)
+    assert not RC.has_blueprint(bare)
+    problems = RC.check_recording(bare, range(2), REQUIRED)
     assert len(problems) == 1 and "blueprint" in problems[0]
 
 
 def test_incomplete_recording_is_reported(tmp_path):
     path = tmp_path / "run.rrd"
     _write(path, skip={2: ("depth_error", "lidar_points"), 3: ("trajectory",)})
-    problems = R.check_recording(path, range(N), REQUIRED)
+    problems = RC.check_recording(path, range(N), REQUIRED)
     text = "\n".join(problems)
     assert len(problems) == 3, text
     assert any(R.DEPTH_ERROR in p and p.endswith(": 2") for p in problems), text
     assert any(R.LIDAR in p and p.endswith(": 2") for p in problems), text
     assert any(R.trajectory_entity("orb_stereo") in p and p.endswith(": 3") for p in problems), text
     # Frames the run never logged are reported too.
-    problems = R.check_recording(path, range(N + 1), R.entities_per_frame("orb_stereo"))
+    problems = RC.check_recording(path, range(N + 1), R.entities_per_frame("orb_stereo"))
     assert problems and all(p.endswith(f" {N}") for p in problems), problems
     # Finer: a component missing at a frame where the entity has rows.
-    problems = R.check_recording(path, range(N), [R.CAMERA],
+    problems = RC.check_recording(path, range(N), [R.CAMERA],
                                  components={R.CAMERA: ("Transform3D:scale",)})
     assert len(problems) == 1 and "Transform3D:scale" in problems[0]
 
@@ -174,8 +175,8 @@ def test_static_trajectory_counts_for_every_frame(tmp_path):
             rec.log_frame(i, 0.1 * i, **_frame(i, rng))
         rec.log_trajectories(np.stack([_pose(j) for j in range(3)]))
         rec.log_map(7, rng.normal(size=(10, 3)))          # no time known for frame 7
-    assert R.check_recording(path, range(3)) == []
-    assert R.read_recording(path)[R.MAP] == {7}
+    assert RC.check_recording(path, range(3)) == []
+    assert RC.read_recording(path)[R.MAP] == {7}
 
 
 def test_written_atomically(tmp_path):
@@ -191,7 +192,7 @@ def test_written_atomically(tmp_path):
     rec.close()
     assert sorted(tmp_path.iterdir()) == [path]
     rec.close()                                          # idempotent
-    assert R.check_recording(path, [0]) == []
+    assert RC.check_recording(path, [0]) == []
     with pytest.raises(RuntimeError):
         rec.log_summary("too late")
 
@@ -207,8 +208,8 @@ def test_failed_run_does_not_replace_target(tmp_path):
     assert path.read_bytes() == b"previous run"
     incomplete = tmp_path / "run.incomplete.rrd"
     assert sorted(tmp_path.iterdir()) == sorted([path, incomplete])
-    assert R.verify_with_cli(incomplete)[0]
-    assert R.read_recording(incomplete)[R.CAMERA] == {0}
+    assert RC.verify_with_cli(incomplete)[0]
+    assert RC.read_recording(incomplete)[R.CAMERA] == {0}
 
 
 def test_bad_input_and_bad_files(tmp_path):
@@ -223,11 +224,11 @@ def test_bad_input_and_bad_files(tmp_path):
             rec.log_frame(0, 0.0, **{**f, "image": f["image"].astype(np.float32)})
         with pytest.raises(ValueError, match="reserved"):
             rec.log_trajectories(_pose(0)[None], name="ground_truth", index=0)
-    assert "no such file" in R.check_recording(tmp_path / "nope.rrd", [0])[0]
+    assert "no such file" in RC.check_recording(tmp_path / "nope.rrd", [0])[0]
     junk = tmp_path / "junk.rrd"
     junk.write_bytes(b"not an rrd file at all")
-    assert R.check_recording(junk, [0])
-    assert not R.verify_with_cli(junk)[0]
+    assert RC.check_recording(junk, [0])
+    assert not RC.verify_with_cli(junk)[0]
 
 
 def test_greyscale_image_and_jpeg(tmp_path):
@@ -240,6 +241,6 @@ def test_greyscale_image_and_jpeg(tmp_path):
             f.update(depth_error=None, lidar_points=None, abs_rel=None, status="interpolated")
             rec.log_frame(i, 0.1 * i, **f)
             rec.log_trajectories(np.stack([_pose(j) for j in range(i + 1)]), index=i)
-    assert R.check_recording(path, range(2)) == []
-    assert R.ABS_REL not in R.read_recording(path)
-    assert R.verify_with_cli(path)[0]
+    assert RC.check_recording(path, range(2)) == []
+    assert R.ABS_REL not in RC.read_recording(path)
+    assert RC.verify_with_cli(path)[0]

@@ -192,11 +192,12 @@ def test_blueprint_views_and_pose_status_in_the_recording(review_run):
 
     from pipeline.mapping import recording as R
     from slam_adapters.trajectory import read_status
+    from tests import recording_checks as RC
 
     rrd = review_run / "run.rrd"
-    assert R.check_recording(rrd, range(6), R.entities_per_frame("gt", depth_error=True,
+    assert RC.check_recording(rrd, range(6), R.entities_per_frame("gt", depth_error=True,
                                                                   abs_rel=True)) == []
-    names = R.read_blueprint_view_names(rrd)
+    names = RC.read_blueprint_view_names(rrd)
     assert set(R.VIEW_NAMES) <= names, set(R.VIEW_NAMES) - names
     # The status plot reads as poses.status.txt: PoseStatus values, frame by frame.
     want = read_status(review_run / "poses.status.txt", 6)
@@ -213,17 +214,17 @@ def test_blueprint_views_and_pose_status_in_the_recording(review_run):
 
 def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):
     from pipeline.cli.commands.view import find_recordings, recordings_to_open
-    from pipeline.mapping import recording as R
     from pipeline.mapping.recording import read_final_geometry
+    from tests import recording_checks as RC
 
     runs = find_recordings([review_run, second_run])
     assert [r.label for r in runs] == ["run", "run_orb-stereo"]
     rrds = recordings_to_open(runs, compare=True, tmp=tmp_path)
     assert rrds[:-1] == [r.rrd for r in runs]
-    names = R.read_blueprint_view_names(rrds[-1])
+    names = RC.read_blueprint_view_names(rrds[-1])
     assert {"All runs: trajectories and maps", "run: map and trajectory",
             "run_orb-stereo: map and trajectory"} <= names
-    entities = R.read_recording_index(rrds[-1]).static
+    entities = RC.read_recording_index(rrds[-1]).static
     for label, source in (("run", "gt"), ("run_orb-stereo", "orb-stereo")):
         assert f"runs/{label}/trajectory/{source}" in entities
         assert f"runs/{label}/map" in entities

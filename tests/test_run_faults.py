@@ -44,14 +44,8 @@ def ckpt(tiny_checkpoint) -> Path:
 
 
 def cfg_of(ckpt, **over) -> RunConfig:
-    data = {"depth": {"checkpoint": str(ckpt), "threads": 1}, "record": {"map_every": 4}}
-    for k, v in over.items():
-        node = data
-        *ps, leaf = k.split(".")
-        for p in ps:
-            node = node.setdefault(p, {})
-        node[leaf] = v
-    return RunConfig.model_validate(data)
+    return RunConfig.from_yaml(None, {"depth.checkpoint": str(ckpt), "depth.threads": 1,
+                                      "record.map_every": 4, **over})
 
 
 def copy_seq(seq: KittiSequence, dst: Path) -> Path:

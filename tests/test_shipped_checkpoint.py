@@ -21,7 +21,7 @@ HELD_OUT_SEEDS = (4000, 4001)
 
 
 @pytest.fixture(scope="module")
-def bench():
+def bench(synth_cache):
     if not SHIPPED_CHECKPOINT.is_file():
         pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
     from afnet.checkpoint import load_checkpoint
@@ -33,7 +33,7 @@ def bench():
     for seed in HELD_OUT_SEEDS:
         cfg = SynthConfig(seed=seed, frames=40, width=model.config.width,
                           height=model.config.height, cameras=(2,), lidar=False)
-        root = SHIPPED_CHECKPOINT.parents[1] / "cache" / "synth" / f"heldout{seed}_f40"
+        root = synth_cache / f"heldout{seed}_f40"
         seqs.append(generate_sequence(cfg, root, "00", progress=False))
     return run_noise_bench(model, seqs, 2, progress=False), extra
 

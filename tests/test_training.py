@@ -416,8 +416,7 @@ def test_real_drive_frames_train_and_held_back_frames_only_score(tmp_path):
     data, _ = trainer._prepare_data()
     assert len(data) == 5 * 3 and len(data.sequences[0]) == 5
     assert len(trainer.real_val) == 1 and len(trainer.real_val[0]) == 3
-    from pipeline.training.samples import camera_poses
-    np.testing.assert_array_equal(trainer.real_val[0].T_w_cam, camera_poses(seq, 2, seq.gt_poses)[5:8])
+    np.testing.assert_array_equal(trainer.real_val[0].T_w_cam, seq.calib.T_w_cam(seq.gt_poses, 2)[5:8])
     summary = Trainer(cfg, progress=False).run()
     assert summary["finished"]
     assert summary["validation"]["real_fuse"]["frames"] == 3

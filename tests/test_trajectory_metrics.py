@@ -20,8 +20,8 @@ from slam_adapters.rotations import (interpolate_pose, invert, matrix_from_quat,
                                      so3_exp)
 from slam_adapters.trajectory import (PoseStatus, Trajectory, read_kitti, read_status, read_tum,
                                       status_path)
+from tests.conftest import SHARED
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 TRAJ = SHARED / "data" / "trajectories"
 
 # Tr (T_cam0_velo) of KITTI odometry sequences 00-02 (one calibration day, 2011-10-03), as in

@@ -22,18 +22,16 @@ import numpy as np
 
 from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError, DataError
-from afmap_core.geometry import lidar_depth, resize_depth, resize_image
+from afmap_core.geometry import resize_image
 from afmap_core.kitti import KittiSequence
 from afnet.pose_noise import BENCHMARK_SETTINGS, noise_signs
 from configs.run import DepthStageConfig
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.evaluation.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
+from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
+from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 from pipeline.mapping import depth_stage
 from pipeline.mapping.batch import RayOptions, ray_session, worker_model
 from pipeline.mapping.depth_stage import DepthStage
-from pipeline.training.samples import camera_poses
-
-BRANCHES = ("fuse", "single", "multi")
 
 
 @dataclass
@@ -56,16 +54,6 @@ class NoiseBenchResult:
                 "r_rel": {b: self.r_rel(b) for b in BRANCHES},
                 "r_rel_per_sequence": {n: {b: self.r_rel(b, v) for b in BRANCHES}
                                        for n, v in self.per_sequence.items()}}
-
-
-def ground_truth_depth(seq: KittiSequence, t: int, cam: int, K: np.ndarray, size) -> np.ndarray:
-    """Dense depth where the sequence has it (synthetic), else projected LiDAR."""
-    if seq.has_dense_depth(cam):
-        return resize_depth(seq.dense_depth(t, cam), size)
-    if seq.has_lidar:
-        return lidar_depth(seq.scan(t), seq.calib.T_cam_velo(cam), K, size)
-    raise DataError(f"the noise benchmark needs ground-truth depth: camera {cam} has no dense "
-                    "depth and the sequence has no LiDAR", seq.path)
 
 
 def run_noise_bench(model, sequences: list[KittiSequence], cam: int = 2,
@@ -92,7 +80,11 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
         raise DataError("the noise benchmark perturbs ground-truth poses; the sequence "
                         "has none", seq.path)
     seq.require_camera(cam)
-    T_w_cam = camera_poses(seq, cam, seq.gt_poses)
+    gt_kind = ground_truth_kind(seq, cam)
+    if gt_kind == "none":
+        raise DataError(f"the noise benchmark needs ground-truth depth: camera {cam} has no dense "
+                        "depth and the sequence has no LiDAR", seq.path)
+    T_w_cam = seq.calib.T_w_cam(seq.gt_poses, cam)
     K_img = seq.calib.K(cam)
     stage = DepthStage(model, len(seq), lambda t: seq.image(t, cam), K_img,
                        lambda t: np.linalg.inv(T_w_cam[t]))
@@ -102,7 +94,7 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
     for i, t in enumerate(tqdm(frames, desc=f"noise bench {seq.path.name}",
                                disable=not progress, unit="frame")):
         _, K = resize_image(seq.image(t, cam), K_img, size)
-        gt = ground_truth_depth(seq, t, cam, K, size)
+        gt = ground_truth_depth(seq, gt_kind, t, cam, K, size)
         for s in settings:
             d = stage.estimate(t, s, int(signs[i]))
             for b in BRANCHES:

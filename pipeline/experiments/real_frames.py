@@ -18,16 +18,14 @@ import numpy as np
 
 from afmap_core.geometry import lidar_depth
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.evaluation.depth_metrics import (PROTOCOLS, depth_metrics, mean_metrics,
+from pipeline.evaluation.depth_metrics import (BRANCHES, PROTOCOLS, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
 from pipeline.mapping.depth_stage import DepthStage
-from pipeline.training.samples import camera_poses
 from slam_adapters import get_pose_source
 
 #: The real KITTI raw excerpt beside the checkout (../shared; AFMAP_SHARED elsewhere).
 DEFAULT_DRIVE = (Path(os.environ.get("AFMAP_SHARED", Path(__file__).resolve().parents[3] / "shared"))
                  / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0000_sync")
-BRANCHES = ("fuse", "single", "multi")
 
 
 def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "kiss-icp", camera: int = 2,
@@ -37,7 +35,7 @@ def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "ki
 
     seq = open_sequence(str(drive), progress=False)
     T_w_cam0 = seq.gt_poses if poses == "gt" else get_pose_source(poses).estimate(seq).poses
-    T_w_cam = camera_poses(seq, camera, T_w_cam0)
+    T_w_cam = seq.calib.T_w_cam(T_w_cam0, camera)
     K_img = seq.calib.K(camera)
     stage = DepthStage(model, len(seq), lambda t: seq.image(t, camera), K_img,
                        lambda t: np.linalg.inv(T_w_cam[t]))

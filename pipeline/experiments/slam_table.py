@@ -18,8 +18,6 @@ from pipeline.mapping.batch import plan_runs, run_batch
 from pipeline.mapping.mapping_run import MappingRun
 from pipeline.mapping.run_outputs import safe_name
 
-BRANCHES = ("fuse", "single", "multi")
-
 
 @dataclass
 class Cell:

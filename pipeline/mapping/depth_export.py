@@ -44,13 +44,12 @@ from afmap_core.kitti_raw import KittiRawDrive, raw_frame_name
 from afmap_core.provenance import package_versions
 from afnet.model import normalize_image
 from afnet.sequence import FeatureCache
-from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS,
+from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
                                                DepthProtocol, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
 from pipeline.mapping.depth_stage import DepthStage
 from slam_adapters.registry import get_pose_source
 
-BRANCHES = ("fuse", "single", "multi")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SINGLE_VIEW_NOTE = ("single-view depth: the images have no poses, so each image is its own "
                     "window and the network's single-view branch is written (no multi-view "
@@ -353,11 +352,10 @@ class SequenceDepthExport(DepthExport):
         traj.write_kitti(self.out / "poses.txt")
         self.pose_info = traj.info
         self.seconds["poses"] = time.perf_counter() - t0
-        T_cam0_cam = np.linalg.inv(self.seq.calib.T_cam_cam0(self.cam))
         K_img = self.seq.calib.K(self.cam)
         ids = self.frame_ids
         stage = DepthStage(self.model, len(ids), lambda i: self.seq.image(ids[i], self.cam),
-                           K_img, lambda i: np.linalg.inv(traj.poses[ids[i]] @ T_cam0_cam))
+                           K_img, lambda i: np.linalg.inv(self.seq.calib.T_w_cam(traj.poses[ids[i]], self.cam)))
         stage.size = self.size  # the inference size asked for, not the model's training size
         size = self.seq.image_size(self.cam)
         lidar = self.seq.has_lidar

@@ -36,16 +36,17 @@ from afmap_core import kitti_io
 from afmap_core.atomic import write_json
 from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError, DataError
-from afmap_core.geometry import lidar_depth, resize_depth, resize_image, transform_points
+from afmap_core.geometry import resize_depth, resize_image, transform_points
 from afmap_core.kitti import KittiSequence, frame_name
 from afmap_core.provenance import file_sha256, package_versions
 from configs.run import RunConfig
-from pipeline.evaluation.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
-from pipeline.mapping.depth_stage import (DepthFrame, DepthStage, load_depth_model,
-                                          resolve_checkpoint)
+from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
+from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
+from pipeline.mapping import depth_stage
+from pipeline.mapping.depth_stage import DepthFrame, DepthStage, resolve_checkpoint
 from pipeline.mapping.dynamic_regions import dynamic_region_mask
 from pipeline.mapping.recording import RunRecording
-from pipeline.mapping.run_outputs import BRANCHES, RunFolder, run_key
+from pipeline.mapping.run_outputs import RunFolder, run_key
 from pipeline.mapping.tsdf import TsdfMap
 from slam_adapters.metrics import evaluate
 from slam_adapters.registry import get_pose_source
@@ -180,14 +181,15 @@ class MappingRun:
             # The thread count decides the float summation order (docs/conventions.md).
             self.process["torch_threads"] = torch.get_num_threads()
             self.device = resolve_device(self.cfg.depth.device)
-            self.model = load_depth_model(self.cfg.depth, self.device)
+            # Through the module: afmap batch's worker swaps in its model-keeping loader.
+            self.model = depth_stage.load_depth_model(self.cfg.depth, self.device)
             if len(self.frames) < self.model.config.num_views:
                 raise DataError(f"{len(self.frames)} frames are too few for windows of "
                                 f"{self.model.config.num_views} frames", self.seq.path)
         elif not self.seq.has_dense_depth(self.cam):
             raise DataError(f"depth source 'ground-truth' needs dense depth of camera {self.cam} "
                             f"(depth_{self.cam}/, synthetic sequences only)", self.seq.path)
-        self.gt_kind = self._ground_truth_kind()
+        self.gt_kind = ground_truth_kind(self.seq, self.cam, self.cfg.evaluation.ground_truth)
         self.seq.check_image_sizes(sorted({self.cam, *self.seq.cameras}))
         self._check_pose_source()
         self.folder.check_usable()
@@ -199,18 +201,6 @@ class MappingRun:
         self.pose_source.check(self.seq)
         if isinstance(self.pose_source, TrajectoryFileSource):
             self.pose_source.load(self.seq)  # a file that does not fit fails now, not later
-
-    def _ground_truth_kind(self) -> str:
-        kind = self.cfg.evaluation.ground_truth
-        if kind == "auto":
-            if self.seq.has_dense_depth(self.cam):
-                return "dense"
-            return "lidar" if self.seq.has_lidar else "none"
-        if kind == "dense" and not self.seq.has_dense_depth(self.cam):
-            raise DataError(f"ground truth 'dense' needs depth_{self.cam}/", self.seq.path)
-        if kind == "lidar":
-            self.seq.require_lidar()
-        return kind
 
     def identity(self) -> dict:
         """What makes two runs the same run (and so resumable into one folder)."""
@@ -257,14 +247,7 @@ class MappingRun:
     # ------------------------------------------------------------------ frames
     def _camera_pose(self, traj, t: int) -> np.ndarray:
         """T_w_cam of the depth camera at frame t."""
-        return traj.poses[t] @ np.linalg.inv(self.seq.calib.T_cam_cam0(self.cam))
-
-    def _ground_truth(self, t: int, K: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
-        if self.gt_kind == "dense":
-            return resize_depth(self.seq.dense_depth(t, self.cam), size)
-        if self.gt_kind == "lidar":
-            return lidar_depth(self.seq.scan(t), self.seq.calib.T_cam_velo(self.cam), K, size)
-        return None
+        return self.seq.calib.T_w_cam(traj.poses[t], self.cam)
 
     def _dynamic_mask(self, t: int, size) -> np.ndarray | None:
         if self.seq.has_dynamic_masks(self.cam):
@@ -335,7 +318,7 @@ class MappingRun:
                 T_w_cam = self._camera_pose(traj, t)
                 status = int(traj.status[t])
                 t0 = time.perf_counter()
-                gt = self._ground_truth(t, K, size)
+                gt = ground_truth_depth(self.seq, self.gt_kind, t, self.cam, K, size)
                 dyn = self._dynamic_mask(t, size)
                 if dyn is None:
                     dyn = self._instance_dynamic_mask(t, size, K, gt, depth, traj)

@@ -35,8 +35,8 @@ from afmap_core.atomic import atomic_path, write_json
 from afmap_core.errors import DataError
 from afmap_core.kitti import frame_name
 from afmap_core.locks import FolderLock
+from pipeline.evaluation.depth_metrics import BRANCHES
 
-BRANCHES = ("fuse", "single", "multi")
 LOCK_NAME = ".afmap.lock"
 
 
@@ -155,7 +155,8 @@ class RunFolder:
     def read_frame(self, t: int, size: tuple[int, int] | None = None):
         """The stored DepthFrame of frame t; DataError when a file does not read back
         (truncated, empty, another size than `size` = (width, height))."""
-        from pipeline.mapping.depth_stage import DepthFrame  # torch: `afmap batch` reads folders without it
+        from pipeline.mapping.depth_stage import \
+            DepthFrame  # torch: `afmap batch` reads folders without it
 
         d = {b: kitti_io.read_depth_png(self.depth_path(b, t)) for b in BRANCHES}
         try:

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from afmap_core.atomic import write_text
-from pipeline.experiments.slam_table import BRANCHES, safe_name
+from pipeline.evaluation.depth_metrics import BRANCHES
+from pipeline.mapping.run_outputs import safe_name
 from pipeline.reports.report_files import (fmt, markdown_table, provenance, save_figure, write_csv,
                                            write_json)
 from pipeline.reports.report_html import write_report_html

@@ -20,15 +20,10 @@ import numpy as np
 import torch
 
 from afmap_core.errors import DataError
-from afmap_core.geometry import lidar_depth, resize_depth, resize_image
+from afmap_core.geometry import resize_depth, resize_image
 from afmap_core.kitti import KittiSequence
 from afnet.sequence import select_sources
-
-
-def camera_poses(seq: KittiSequence, cam: int, poses_w_cam0: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) `T_w_cam` of camera `cam` from (N, 4, 4) `T_w_cam0`."""
-    T_cam0_cam = np.linalg.inv(seq.calib.T_cam_cam0(cam))
-    return poses_w_cam0 @ T_cam0_cam
+from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 
 
 @dataclass
@@ -90,12 +85,11 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
             raise DataError("training needs poses: the sequence has no ground truth and no "
                             "pose source was given", seq.path)
         poses_w_cam0 = seq.gt_poses
-    if ground_truth == "auto":
-        ground_truth = "dense" if seq.has_dense_depth(cam) else "lidar"
-    if ground_truth == "lidar":
-        seq.require_lidar()
-    elif ground_truth != "dense":
+    if ground_truth not in ("auto", "dense", "lidar"):
         raise ValueError(f"ground_truth must be 'dense', 'lidar' or 'auto', got {ground_truth!r}")
+    ground_truth = ground_truth_kind(seq, cam, ground_truth)
+    if ground_truth == "none":
+        seq.require_lidar()  # training needs some: the error names the LiDAR it would read
     w, h = size
     n = len(seq)
     images = np.empty((n, h, w, 3), np.uint8)
@@ -112,17 +106,14 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
             img = np.repeat(img[..., None], 3, axis=2)
         img_s, K = resize_image(img, seq.calib.K(cam), (w, h))
         images[i] = img_s
-        if ground_truth == "dense":
-            depth[i] = resize_depth(seq.dense_depth(i, cam), (w, h))
-        else:
-            depth[i] = lidar_depth(seq.scan(i), seq.calib.T_cam_velo(cam), K, (w, h))
+        depth[i] = ground_truth_depth(seq, ground_truth, i, cam, K, (w, h))
         if seq.has_dynamic_masks(cam):
             dynamic[i] = resize_depth(seq.dynamic_mask(i, cam).astype(np.uint8), (w, h)) > 0
     if int((depth > 0).sum()) == 0:
         raise DataError(f"no usable frames: no frame of camera {cam} has any valid "
                         "ground-truth depth", seq.path)
     return LoadedSequence(seq.path.name, images, depth, dynamic, K,
-                          camera_poses(seq, cam, poses_w_cam0))
+                          seq.calib.T_w_cam(poses_w_cam0, cam))
 
 
 class WindowDataset(torch.utils.data.Dataset):

@@ -36,7 +36,7 @@ from configs.synth import SynthConfig, WorldConfig
 from configs.train import TrainConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.data.synth import generate_sequence
-from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
+from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, BRANCHES, depth_metrics, mean_metrics
 from pipeline.training.augment import photometric
 from pipeline.training.engine import (augment_poses, global_batch_indices, init_distributed,
                                       load_training_checkpoint, normalise, prepare_batch,
@@ -409,7 +409,7 @@ class Trainer:
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
         axes[0].plot(steps, [r["loss"] for r in self.history])
         axes[0].set(xlabel="step", ylabel="training loss (running)", yscale="log")
-        for name in ("fuse", "single", "multi"):
+        for name in BRANCHES:
             key = f"abs_rel_{name}"
             if any(key in r for r in self.history):
                 axes[1].plot(steps, [r.get(key, math.nan) for r in self.history], label=name)

@@ -7,6 +7,7 @@ from afmap_core.errors import ConfigError
 from configs.synth import parse_size
 from pipeline.cli.commands.run import add_pose_options, effective_config
 from pipeline.data.sequence_spec import open_sequence
+from pipeline.evaluation.depth_metrics import BRANCHES
 
 DESCRIPTION = """\
 Run AFNet on every frame and write one KITTI depth PNG per frame at the input image's full
@@ -65,7 +66,7 @@ def register(sub) -> None:
     p.add_argument("--size", default=None, metavar="WxH",
                    help="inference size, multiples of 32 (default: the model's, 320x96 for the "
                         "shipped one; 640x192 is finer and about 4x slower)")
-    p.add_argument("--branch", choices=["fuse", "single", "multi"], default="fuse",
+    p.add_argument("--branch", choices=BRANCHES, default="fuse",
                    help="--sequence: which depth is written and scored (default fuse)")
     p.add_argument("--crop", choices=["garg", "eigen"], default="garg",
                    help="crop of the KITTI protocol (default garg)")
