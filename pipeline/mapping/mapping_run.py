@@ -45,7 +45,6 @@ from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_ki
 from pipeline.mapping import depth_stage
 from pipeline.mapping.depth_stage import DepthFrame, DepthStage, resolve_checkpoint
 from pipeline.mapping.dynamic_regions import dynamic_region_mask
-from pipeline.mapping.recording import RunRecording
 from pipeline.mapping.run_outputs import RunFolder, run_key
 from pipeline.mapping.tsdf import TsdfMap
 from slam_adapters.metrics import evaluate
@@ -372,6 +371,7 @@ class MappingRun:
     def _open_recording(self):
         if not self.cfg.record.enabled:
             return None
+        from pipeline.mapping.recording import RunRecording  # rerun: only runs that record load it
 
         rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key)
         return rec
