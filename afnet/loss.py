@@ -5,7 +5,14 @@ L_d = mean_valid |d_s - d*| + mean_valid |d_m - d*| + mean_valid |d_fuse - d*|
       trainer computes its two L1 terms)
 L_c = mean_{Omega_s} |M_s - (1 - |d_s - d*| / d*)| + mean_{Omega_m} |M_m - (1 - |d_m - d*| / d*)|
       with Omega_b = {valid pixels with |d_b - d*| < d*}
-L   = L_d + L_c
+L   = L_d + L_c (+ w_v L_v)
+
+L_v (optional, weight ``volume_weight``; not in the paper) supervises the cost
+volume itself: the soft-argmax over the D log-spaced planes of the reduced cost
+gives a log-depth per 1/4-resolution cell, L1 against log d*, plus 0.1 x the
+cross-entropy on the plane nearest d*. It teaches the matching to carry depth, so
+that the multi-view decoder is not left to take it from image cues
+(benchmarks/RESULTS_probe.md; scripts/matching_stage.py trains it alone).
 
 Ground truth outside the network's depth range (``depth_range``, the model's
 min_depth..max_depth) can be left out of every term: the soft-argmax over anchors
@@ -38,9 +45,10 @@ class LossTerms:
     depth_fuse: torch.Tensor
     conf_single: torch.Tensor
     conf_multi: torch.Tensor
+    volume: torch.Tensor | None = None
 
     def as_floats(self) -> dict[str, float]:
-        return {k: float(v.detach()) for k, v in self.__dict__.items()}
+        return {k: float(v.detach()) for k, v in self.__dict__.items() if v is not None}
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -57,9 +65,32 @@ def confidence_target(depth: torch.Tensor, depth_gt: torch.Tensor) -> tuple[torc
     return 1 - rel, valid & (err < depth_gt)
 
 
+def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: torch.Tensor,
+                     valid: torch.Tensor, ce_weight: float = 0.1) -> torch.Tensor:
+    """L_v: cost (B, D, h, w) logits over the planes plane_depths (D,) metres, log-spaced;
+    depth_gt and valid (B, 1, H, W) at input resolution (H = 4 h), sampled at each
+    cell's centre pixel. -> scalar L1(soft-argmax log-depth, log d*) + ce_weight x CE."""
+    gt = depth_gt[:, 0, 2::4, 2::4]
+    mask = valid[:, 0, 2::4, 2::4] > 0
+    if gt.shape[-2:] != cost.shape[-2:]:
+        raise InputShapeError(f"cost volume {tuple(cost.shape[-2:])} does not match the ground truth at 1/4 "
+                              f"resolution {tuple(gt.shape[-2:])}")
+    if not mask.any():
+        return cost.sum() * 0
+    log_bins = torch.log(plane_depths).to(cost.dtype)
+    log_gt = torch.log(gt.clamp(min=float(plane_depths[0])))
+    log_hat = (cost.softmax(1) * log_bins.view(1, -1, 1, 1)).sum(1)
+    l1 = (log_hat - log_gt).abs()[mask].mean()
+    step = float(log_bins[1] - log_bins[0])
+    target = ((log_gt - log_bins[0]) / step).round().clamp(0, len(log_bins) - 1).long()
+    ce = torch.nn.functional.cross_entropy(cost, target, reduction="none")[mask].mean()
+    return l1 + ce_weight * ce
+
+
 def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0,
                depth_range: tuple[float, float] | None = None,
-               multi_samples: torch.Tensor | None = None) -> LossTerms:
+               multi_samples: torch.Tensor | None = None, volume_weight: float = 0.0,
+               plane_depths: torch.Tensor | None = None) -> LossTerms:
     """The paper's loss for one batch.
 
     result: the model output; depth_gt (B, 1, H, W) metres, 0 (or negative /
@@ -92,4 +123,11 @@ def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float 
         raw = getattr(result, f"conf_{branch}_raw")
         conf[branch] = _masked_mean((raw - target).abs(), omega.float())
     total = l1["d_single"] + l1["d_multi"] + fused_weight * l1["d_fuse"] + conf["single"] + conf["multi"]
-    return LossTerms(total, l1["d_single"], l1["d_multi"], l1["d_fuse"], conf["single"], conf["multi"])
+    volume = None
+    if volume_weight > 0:
+        if result.cost is None or plane_depths is None:
+            raise InputShapeError("volume_weight > 0 needs the cost volume (the model in training "
+                                  "mode) and its plane depths")
+        volume = cost_volume_loss(result.cost, depth_gt, plane_depths, valid_multi)
+        total = total + volume_weight * volume
+    return LossTerms(total, l1["d_single"], l1["d_multi"], l1["d_fuse"], conf["single"], conf["multi"], volume)

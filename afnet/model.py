@@ -46,6 +46,8 @@ class DepthResult:
     [0, 1], the range the paper's confidence loss trains them to).
     conf_single_raw, conf_multi_raw: the unclipped confidence channels (what the
     release calls log_conf_pred_2 / log_conf_pred, and what the loss supervises).
+    cost: in training mode only, the reduced cost volume (B, D, H/4, W/4), logits over
+    the D depth planes (afnet.loss.cost_volume_loss supervises it); None otherwise.
     """
 
     d_fuse: torch.Tensor
@@ -56,10 +58,12 @@ class DepthResult:
     M_warp: torch.Tensor
     conf_single_raw: torch.Tensor
     conf_multi_raw: torch.Tensor
+    cost: torch.Tensor | None = None
 
     def map(self, fn) -> "DepthResult":
         """A DepthResult with ``fn`` applied to every tensor (e.g. ``lambda t: t[0:1].cpu()``)."""
-        return DepthResult(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+        return DepthResult(**{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name))
+                              for f in fields(self)})
 
 
 def normalize_image(image, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225)) -> torch.Tensor:
@@ -172,14 +176,16 @@ class AFNet(nn.Module):
         conf_single = F.interpolate(conf_single_q, scale_factor=4, mode="nearest")
         M_multi, M_single = conf_multi.clamp(0, 1), conf_single.clamp(0, 1)
 
+        kept_cost = cost if self.training else None
         if self.skip_fusion:
             return DepthResult(d_multi, d_single, d_multi, M_single, M_multi, torch.zeros_like(d_multi),
-                               conf_single, conf_multi)
+                               conf_single, conf_multi, kept_cost)
         K1 = scale_intrinsics(K, 1)
         warped, valid = warp_images(images[:, 1:], d_multi.detach(), K1, T_src_ref)
         d_fuse, M_warp = self.fusion(FusionInputs(images[:, 0], warped, valid, d_single, d_multi, M_single, M_multi,
                                                   K1, T_src_ref, feat_single, feat_multi))
-        return DepthResult(d_fuse, d_single, d_multi, M_single, M_multi, M_warp, conf_single, conf_multi)
+        return DepthResult(d_fuse, d_single, d_multi, M_single, M_multi, M_warp, conf_single, conf_multi,
+                           kept_cost)
 
 
 def use_channels_last(model: nn.Module) -> nn.Module:

@@ -7,7 +7,9 @@ depth is read off it with no decoder:
 - ``variance``: argmin over the D hypotheses of the feature variance averaged over
   channels (parameter-free: what matching alone says);
 - ``learned``: argmin / argmax of the volume after the learned 3D reduction (the
-  one-channel cost the decoder sees; its sign is learned, so both are printed);
+  one-channel cost the decoder sees; its sign is learned, so both are printed), and
+  its soft-argmax (softmax over the planes, expected log-depth: the read-out
+  scripts/matching_stage.py trains);
 - ``image``: the same plane sweep (same planes, poses and warping code) on the RGB
   images themselves instead of learned features, the variance box-filtered over 3x3
   pixels, at 1/4 of the input size (the network's cost-volume grid), 1/2 and full
@@ -99,6 +101,9 @@ def volume_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor)
         "volume variance argmin": up(captured["variance"].argmin(0)),
         "volume learned argmin": up(captured["learned"].argmin(0)),
         "volume learned argmax": up(captured["learned"].argmax(0)),
+        "volume learned soft-argmax": F.interpolate(
+            torch.exp((captured["learned"].softmax(0) * torch.log(bins).view(-1, 1, 1)).sum(0))[None, None],
+            size=(H, W), mode="nearest")[0, 0],
         "network d_multi": result.d_multi[0, 0],
         "network d_single": result.d_single[0, 0],
         "network d_fuse": result.d_fuse[0, 0],
@@ -119,7 +124,16 @@ def band_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]
     return out
 
 
-def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int, seed: int) -> dict:
+def sweep_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The image-sweep rows of `volume_depths` alone (any input size; no network)."""
+    return {f"image sweep {name}": image_sweep_depth(model, images, K, E, scale)
+            for name, scale in (("1/4 size", 4), ("1/2 size", 2), ("full size", 1))}
+
+
+def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int, seed: int,
+          min_baseline: float | None = None, size: tuple[int, int] | None = None) -> dict:
+    """Figures per setting and row. min_baseline overrides the model's source_min_baseline
+    (metres); a size (W, H) other than the model's gives the image-sweep rows only."""
     from afnet.checkpoint import load_checkpoint
     from afnet.model import normalize_image
     from afnet.pose_noise import apply_setting, noise_signs
@@ -132,7 +146,9 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
     model, _ = load_checkpoint(checkpoint)
     model.eval()
     cfg = model.config
-    size = (cfg.width, cfg.height)
+    sweep_only = size is not None and tuple(size) != (cfg.width, cfg.height)
+    size = tuple(size) if size is not None else (cfg.width, cfg.height)
+    baseline = cfg.source_min_baseline if min_baseline is None else min_baseline
     rows: dict[str, dict[str, list]] = {s: {} for s in SETTINGS}
     for spec in specs:
         seq = open_sequence(spec, progress=False)
@@ -148,7 +164,7 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
         frames = list(range(0, len(seq), every))
         signs = noise_signs(len(frames), seed)
         for i, t in enumerate(frames):
-            sources, _ = select_sources(t, centres, cfg.num_views - 1, cfg.source_min_baseline)
+            sources, _ = select_sources(t, centres, cfg.num_views - 1, baseline)
             views = [t] + list(sources)
             imgs, K = [], None
             for v in views:
@@ -162,7 +178,7 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
             for s in SETTINGS:
                 im_s, E_s = apply_setting(images, E, s, int(signs[i]))
                 with torch.inference_mode():
-                    depths = volume_depths(model, im_s[None], K4[None], E_s[None])
+                    depths = (sweep_depths if sweep_only else volume_depths)(model, im_s[None], K4[None], E_s[None])
                 for name, d in depths.items():
                     rows[s].setdefault(name, []).append(band_metrics(d.numpy(), gt))
     return {s: {name: mean_bands(ms) for name, ms in by.items()} for s, by in rows.items()}
@@ -201,13 +217,19 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=int, default=2, help="every n-th frame")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--min-baseline", type=float, default=None,
+                   help="source frames at least this many metres away (default: the model's source_min_baseline)")
+    p.add_argument("--size", default=None, help="WxH of the images swept; other than the model's: sweep rows only")
     p.add_argument("--json", help="write the figures here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.time()
-    result = probe(args.checkpoint, args.sequences, args.poses, args.camera, args.every, args.seed)
+    size = tuple(int(v) for v in args.size.lower().split("x")) if args.size else None
+    result = probe(args.checkpoint, args.sequences, args.poses, args.camera, args.every, args.seed,
+                   args.min_baseline, size)
     print(f"checkpoint {args.checkpoint}; sequences {args.sequences}; poses {args.poses}; "
-          f"every {args.every}th frame; {time.time() - t0:.0f} s")
+          f"every {args.every}th frame; min baseline {args.min_baseline}; size {args.size}; "
+          f"{time.time() - t0:.0f} s")
     print(markdown(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))

@@ -134,6 +134,10 @@ class TrainConfig(BaseModel):
     loss_in_depth_range: bool = Field(True, description=(
         "leave ground truth outside the model's min_depth..max_depth out of the loss "
         "(the anchors cannot reach it; see afnet.loss)"))
+    volume_loss_weight: float = Field(0.0, ge=0, description=(
+        "weight of the loss on the cost volume itself (afnet.loss.cost_volume_loss: "
+        "soft-argmax log-depth L1 + plane cross-entropy, on the samples the multi-view "
+        "term sees); 0 = the paper's loss"))
     channels_last: bool = Field(True, description=(
         "2D convolution weights in channels_last memory format (oneDNN's fast path: "
         "16 % less time per step on this CPU, benchmarks/RESULTS_training.md)"))

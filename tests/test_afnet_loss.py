@@ -67,3 +67,49 @@ def test_ground_truth_outside_the_depth_range_is_left_out():
     assert terms.conf_single.item() == pytest.approx(abs(0.5 - 0.8))
     # The bounds themselves count.
     assert afnet_loss(_result(), GT, depth_range=(5.0, 20.0)).depth_single.item() == pytest.approx(3.0)
+
+
+def _volume_case():
+    """A 1x1 cell grid (4x4 input) with 5 log-spaced planes 1..16 m and d* = 4 m (plane 2)."""
+    from afnet.cost_volume import log_depth_bins
+
+    planes = log_depth_bins(1.0, 16.0, 5)  # 1, 2, 4, 8, 16
+    gt = torch.zeros(1, 1, 4, 4)
+    gt[0, 0, 2, 2] = 4.0  # the cell's centre pixel
+    return planes, gt, (gt > 0).float()
+
+
+def test_cost_volume_loss_by_hand():
+    from afnet.loss import cost_volume_loss
+
+    planes, gt, valid = _volume_case()
+    peaked = torch.tensor([-50.0, -50.0, 50.0, -50.0, -50.0]).view(1, 5, 1, 1)
+    assert cost_volume_loss(peaked, gt, planes, valid).item() == pytest.approx(0.0, abs=1e-6)
+    # Uniform logits: soft-argmax is the mean log-plane (log 4, the right answer here) and
+    # the cross-entropy is log 5.
+    flat = torch.zeros(1, 5, 1, 1)
+    assert cost_volume_loss(flat, gt, planes, valid).item() == pytest.approx(0.1 * torch.log(torch.tensor(5.0)).item())
+    # A peak one plane too far: |log 8 - log 4| + 0.1 * 100.
+    wrong = torch.tensor([-50.0, -50.0, -50.0, 50.0, -50.0]).view(1, 5, 1, 1)
+    assert cost_volume_loss(wrong, gt, planes, valid).item() == pytest.approx(
+        torch.log(torch.tensor(2.0)).item() + 0.1 * 100, rel=1e-4)
+    # No ground truth in the cell: zero, with a gradient path.
+    zero = cost_volume_loss(wrong.clone().requires_grad_(True), gt * 0, planes, valid * 0)
+    assert zero.item() == 0.0 and zero.requires_grad
+
+
+def test_volume_weight_adds_the_volume_term():
+    planes, gt, _ = _volume_case()
+    cost = torch.tensor([-50.0, -50.0, -50.0, 50.0, -50.0]).view(1, 5, 1, 1)
+    z = torch.full((1, 1, 4, 4), 4.0)
+    r = DepthResult(z, z, z, z, z, z, z, z, cost=cost)
+    plain = afnet_loss(r, gt)
+    with_volume = afnet_loss(r, gt, volume_weight=2.0, plane_depths=planes)
+    assert plain.volume is None
+    assert with_volume.volume.item() == pytest.approx(torch.log(torch.tensor(2.0)).item() + 10, rel=1e-4)
+    assert with_volume.total.item() == pytest.approx(plain.total.item() + 2 * with_volume.volume.item(), rel=1e-5)
+    # Samples left out of the multi-view term (perturbed poses) are left out of it too.
+    out = afnet_loss(r, gt, multi_samples=torch.tensor([False]), volume_weight=2.0, plane_depths=planes)
+    assert out.volume.item() == 0.0
+    with pytest.raises(InputShapeError, match="cost volume"):
+        afnet_loss(DepthResult(z, z, z, z, z, z, z, z), gt, volume_weight=1.0, plane_depths=planes)

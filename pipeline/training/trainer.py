@@ -303,7 +303,8 @@ class Trainer:
             else:
                 if stand_in:  # stage 1: sqrt(d_s d_m) stands in for the fusion left out
                     result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
-                loss = afnet_loss(result, depth, fused_weight, depth_range, multi_samples)
+                loss = afnet_loss(result, depth, fused_weight, depth_range, multi_samples,
+                                  cfg.volume_loss_weight, self.model.cost_volume.depths)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.total.backward()
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)

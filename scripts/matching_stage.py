@@ -1,0 +1,219 @@
+"""Experiment (issue 17): can the multi-view branch's matching learn depth on its own?
+
+Trains only what builds the cost volume -- the backbone, the matching features and
+the cost volume's 3D reduction of an `afnet_cpu` model -- with a loss on the cost
+volume itself, no decoder: the soft-argmax over the D log-spaced planes of the
+reduced cost gives a log-depth per 1/4-resolution cell, scored by L1 against the
+ground truth's log-depth, plus a cross-entropy on the plane nearest the ground
+truth. Then depth is read off the volume (soft-argmax and argmax) on held-out
+synthetic worlds at true poses, pose noise delta 0.05 and ID, beside the image
+sweep of benchmarks/probe_cost_volume.py (what matching can resolve with no
+learning). This is the would-be first stage of a recipe whose decoder starts
+from a volume that already carries depth.
+
+    .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage
+    .venv/bin/python scripts/matching_stage.py --eval-only --out runs/matching_stage
+
+Writes model.pt (the whole AFNet, afnet.checkpoint format; only the matching part
+trained), log.csv and eval.json under --out; resumes from last.pt.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from afnet.geometry import relative_poses, scale_intrinsics  # noqa: E402
+from afnet.model import AFNet  # noqa: E402
+from configs.model import ModelConfig  # noqa: E402
+
+
+def cost_logits(model: AFNet, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    """images (B, N, 3, H, W) normalised, K (B, 4, 4), E (B, N, 4, 4) -> (B, D, H/4, W/4) logits
+    over the planes (the reduced cost; a high value = this plane)."""
+    N = images.shape[1]
+    views = [model.encode(images[:, n]) for n in range(N)]
+    sources = torch.stack([v.matching for v in views[1:]], 1)
+    return model.cost_volume(views[0].matching, sources, relative_poses(E), scale_intrinsics(K, 4))
+
+
+def quarter_depth(depth: torch.Tensor) -> torch.Tensor:
+    """(B, 1, H, W) metres, 0 = none -> (B, 1, H/4, W/4): the cell's centre pixel."""
+    return depth[:, :, 2::4, 2::4]
+
+
+def volume_loss(logits: torch.Tensor, depth_q: torch.Tensor, log_bins: torch.Tensor, lo: float, hi: float
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(L1 of soft-argmax log-depth, cross-entropy on the nearest plane) over cells with lo <= d* <= hi."""
+    gt = depth_q[:, 0]
+    valid = (gt >= lo) & (gt <= hi)
+    if not valid.any():
+        z = logits.sum() * 0
+        return z, z
+    log_gt = torch.log(gt.clamp(min=lo))
+    p = logits.softmax(1)
+    log_hat = (p * log_bins.view(1, -1, 1, 1)).sum(1)
+    l1 = (log_hat - log_gt).abs()[valid].mean()
+    step = float(log_bins[1] - log_bins[0])
+    target = ((log_gt - log_bins[0]) / step).round().clamp(0, len(log_bins) - 1).long()
+    ce = F.cross_entropy(logits, target, reduction="none")[valid].mean()
+    return l1, ce
+
+
+def training_data(seeds: list[int], size: tuple[int, int], min_baseline: float):
+    from pipeline.training.samples import WindowDataset, load_sequence
+    from pipeline.training.trainer import synthetic_sequence
+
+    seqs = []
+    for seed in seeds:
+        seq = synthetic_sequence(seed, 100, size, REPO / "cache" / "synth")
+        for cam in (2, 3):
+            seqs.append(load_sequence(seq, cam, size))
+    return WindowDataset(seqs, 2, min_baseline)
+
+
+def evaluate(model: AFNet, specs: list[str], every: int = 2) -> dict:
+    """Per setting: AbsRel and delta<1.25 of soft-argmax and argmax depth from the volume
+    (nearest-upsampled to the input size) against the dense ground truth, per depth band."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from afnet.model import normalize_image
+    from afnet.pose_noise import apply_setting, noise_signs
+    from afnet.sequence import select_sources
+    from pipeline.geometry import resize_image
+    from pipeline.noise_bench import ground_truth_depth
+    from pipeline.sequence_spec import open_sequence
+    from pipeline.training.samples import camera_poses
+    from probe_cost_volume import SETTINGS, band_metrics, mean_bands
+
+    cfg = model.config
+    size = (cfg.width, cfg.height)
+    log_bins = torch.log(model.cost_volume.depths)
+    rows: dict[str, dict[str, list]] = {s: {} for s in SETTINGS}
+    model.eval()
+    for spec in specs:
+        seq = open_sequence(spec, progress=False)
+        T_w_cam = camera_poses(seq, 2, seq.gt_poses)
+        frames = list(range(0, len(seq), every))
+        signs = noise_signs(len(frames), 0)
+        for i, t in enumerate(frames):
+            sources, _ = select_sources(t, T_w_cam[:, :3, 3], cfg.num_views - 1, cfg.source_min_baseline)
+            views = [t] + list(sources)
+            imgs, K = [], None
+            for v in views:
+                img, K = resize_image(seq.image(v, 2), seq.calib.K(2), size)
+                imgs.append(normalize_image(img))
+            images = torch.stack(imgs)
+            E = torch.from_numpy(np.linalg.inv(T_w_cam[views])).float()
+            K4 = torch.eye(4)
+            K4[:3, :3] = torch.from_numpy(K).float()
+            gt = ground_truth_depth(seq, t, 2, K, size)
+            for s in SETTINGS:
+                im_s, E_s = apply_setting(images, E, s, int(signs[i]))
+                with torch.inference_mode():
+                    logits = cost_logits(model, im_s[None], K4[None], E_s[None])[0]
+                soft = torch.exp((logits.softmax(0) * log_bins.view(-1, 1, 1)).sum(0))
+                hard = model.cost_volume.depths[logits.argmax(0)]
+                for name, d in (("volume soft-argmax", soft), ("volume argmax", hard)):
+                    up = F.interpolate(d[None, None], size=size[::-1], mode="nearest")[0, 0]
+                    rows[s].setdefault(name, []).append(band_metrics(up.numpy(), gt))
+    return {s: {name: mean_bands(ms) for name, ms in by.items()} for s, by in rows.items()}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="runs/matching_stage")
+    p.add_argument("--steps", type=int, default=1200)
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--ce-weight", type=float, default=0.1)
+    p.add_argument("--min-baseline", type=float, default=0.7)
+    p.add_argument("--max-depth", type=float, default=80.0)
+    p.add_argument("--init", help="start from this checkpoint's weights (default: from scratch)")
+    p.add_argument("--seeds", default="1000-1023")
+    p.add_argument("--eval-only", action="store_true")
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = ModelConfig.from_yaml(REPO / "configs" / "afnet_cpu.yaml")
+    cfg = base.model_copy(update={"max_depth": args.max_depth, "source_min_baseline": args.min_baseline})
+    model = AFNet(cfg)
+    if args.init:
+        from afnet.checkpoint import load_checkpoint
+        init, _ = load_checkpoint(args.init)
+        model.load_state_dict(init.state_dict(), strict=False)
+    params = (list(model.backbone.parameters()) + list(model.matching.parameters())
+              + list(model.cost_volume.parameters()))
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=1e-2)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=max(args.steps, 1), pct_start=0.1)
+    start = 0
+    last = out / "last.pt"
+    if last.exists():
+        state = torch.load(last, weights_only=True)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        sched.load_state_dict(state["sched"])
+        start = state["step"]
+    if not args.eval_only and start < args.steps:
+        a, b = (int(v) for v in args.seeds.split("-"))
+        data = training_data(list(range(a, b + 1)), (cfg.width, cfg.height), args.min_baseline)
+        log_bins = torch.log(model.cost_volume.depths)
+        mean = torch.tensor(cfg.image_mean).view(1, 1, 3, 1, 1)
+        std = torch.tensor(cfg.image_std).view(1, 1, 3, 1, 1)
+        model.train()
+        t0 = time.time()
+        with open(out / "log.csv", "a", newline="") as fh:
+            log = csv.writer(fh)
+            for step in range(start, args.steps):
+                # One generator per step, so that a resumed run draws the same batches.
+                rng_step = np.random.default_rng(step)
+                idx = rng_step.integers(0, len(data), args.batch)
+                batch = [data[int(i)] for i in idx]
+                images = torch.stack([b["images"] for b in batch]).float().div_(255.0)
+                images = images * (0.8 + 0.4 * torch.rand(images.shape[0], 1, 1, 1, 1))  # exposure
+                images = (images.clamp(0, 1) - mean) / std
+                K = torch.stack([b["K"] for b in batch])
+                E = torch.stack([b["extrinsics"] for b in batch])
+                depth = torch.stack([b["depth"] for b in batch])
+                logits = cost_logits(model, images, K, E)
+                l1, ce = volume_loss(logits, quarter_depth(depth), log_bins, cfg.min_depth, cfg.max_depth)
+                loss = l1 + args.ce_weight * ce
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, 5.0)
+                opt.step()
+                sched.step()
+                log.writerow([step, f"{float(l1):.4f}", f"{float(ce):.4f}", f"{time.time() - t0:.1f}"])
+                if (step + 1) % 50 == 0 or step + 1 == args.steps:
+                    fh.flush()
+                    print(f"step {step + 1}: log-L1 {float(l1):.3f} CE {float(ce):.3f} "
+                          f"{(time.time() - t0) / (step + 1 - start):.2f} s/step", flush=True)
+                    tmp = out / "last.pt.tmp"
+                    torch.save({"model": model.state_dict(), "opt": opt.state_dict(),
+                                "sched": sched.state_dict(), "step": step + 1}, tmp)
+                    tmp.replace(last)
+        print(f"trained {args.steps - start} steps in {time.time() - t0:.0f} s")
+    from afnet.checkpoint import save_checkpoint
+    save_checkpoint(model, out / "model.pt", {"matching_stage": vars(args)})
+    result = evaluate(model, ["synth:4000:40:320x96", "synth:4001:40:320x96"])
+    (out / "eval.json").write_text(json.dumps(result, indent=1))
+    from probe_cost_volume import markdown
+    print(markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
