@@ -362,7 +362,8 @@ def evaluate(est: Trajectory, gt, convention: str = "afmap") -> dict:
     """Every trajectory figure of `est` against ground truth, as a JSON-ready dict.
 
     ATE with the protocol's alignment (SE(3) metric, Sim(3) monocular) and, for a
-    monocular trajectory, SE(3) too and the unaligned scale error (what Sim(3) hides);
+    monocular trajectory, SE(3) too, the unaligned scale error and the end-point drift of
+    the unaligned trajectory (what Sim(3) hides);
     RPE over 1 frame (mean and RMSE); end-point drift; KITTI segment errors where the path
     reaches 100 m (else None). Only the frames `est.held` marks are scored (all by
     default); frames flagged LOST among them are scored like the others: a source must
@@ -381,6 +382,7 @@ def evaluate(est: Trajectory, gt, convention: str = "afmap") -> dict:
     if not est.metric:
         out["ate_se3"] = ate(E, G[frames], align="se3").as_dict()
         out["scale_error"] = scale_error(E, G, frames)
+        out["drift_unaligned"] = drift(E, G, frames)
     aligned = align_poses(E, G[frames], mode)[0] if mode == "sim3" else E
     out["rpe"] = None
     if len(frames) > 1:
