@@ -83,11 +83,60 @@ class StereoOrbConfig(_Options):
     keyframe_max_rotation_deg: float = Field(10.0, gt=0)
 
 
+class DepthScaleConfig(_Options):
+    """orb-mono's scale from the network's single-view depth (`scale_policy: depth`).
+
+    At each keyframe (the initialisation's second frame included) AFNet's single-view
+    branch runs on the tracked camera's image alone (no poses), and the keyframe's scale
+    (metres per map unit) is a robust median of the ratios of that depth to the
+    triangulated depth of the landmarks the keyframe observes:
+
+    1. landmarks where the network is at its far limit (`far_limit` of the model's
+       max_depth: sky, the horizon) or outside min_depth_m..max_depth_m are dropped;
+    2. optionally (`iterations` > 0) the landmarks are then selected by their *map* depth
+       times the current estimate, within min_depth_m..max_depth_m, and the estimate
+       redone until it settles. Off by default: it removes the far points a network places
+       too near (synthetic highways: -33..-46 % -> -3..-9 %), but where the network
+       compresses depth (near points too far, as on the grey KITTI 06 images) it runs away
+       (06: +115 %);
+    3. of those, the half the network is most confident about (`confidence_quantile`);
+    4. each median drops log-ratios more than `outlier_mad` scaled median absolute
+       deviations (at least 5 %) from the median (moving cars, wrong matches).
+
+    The scale applied is the median of the last `window` keyframe scales of the current
+    map (a re-initialisation after a loss starts a new history).
+    """
+
+    checkpoint: str = Field("checkpoints/afnet_cpu.pt", description="the AFNet checkpoint "
+                            "(afmap's or the released model_kitti.pth); relative paths are "
+                            "tried in the checkout too")
+    min_depth_m: float = Field(3.0, gt=0, description="landmarks nearer (by the network's "
+                               "depth; with iterations, by the scaled map depth) are not used")
+    max_depth_m: float = Field(80.0, gt=0, description="landmarks farther (by the network's "
+                               "depth; with iterations, by the scaled map depth) are not used")
+    far_limit: float = Field(0.95, gt=0, le=1, description="network depth at or above this "
+                             "fraction of the model's max_depth is the sky or the horizon")
+    iterations: int = Field(0, ge=0, description="most rounds of selection by the scaled map "
+                            "depth (they stop when the scale moves by less than 0.1 %); 0: none")
+    confidence_quantile: float = Field(0.5, ge=0, lt=1, description="landmarks whose "
+                                       "single-view confidence is below this quantile of the "
+                                       "selected ones are dropped (0: keep all)")
+    outlier_mad: float = Field(3.0, gt=0, description="log-ratio outlier cut, in (scaled) "
+                               "median absolute deviations")
+    min_points: int = Field(30, ge=5, description="a keyframe with fewer usable landmarks "
+                            "gives no scale estimate")
+    window: int = Field(10, ge=1, description="keyframe scales in the running median")
+    threads: int = Field(0, ge=0, description="torch CPU threads for the network (0: leave "
+                         "torch's setting; on a loaded machine 1 can be several times faster)")
+
+
 class MonoOrbConfig(_Options):
     """`orb-mono` (the paper's ORB1): monocular visual odometry on one camera (cam 0 by
     default, else the first camera the sequence has: a KITTI raw drive may have cam 2 only).
 
-    scale_policy: 'ground-height' scales the map so that the camera stands
+    scale_policy: 'depth' scales the map by the network's single-view depth of the
+    landmarks at each keyframe (`depth_scale`; no ground truth needed, the AFNet
+    checkpoint does it); 'ground-height' scales the map so that the camera stands
     `camera_height_m` above the road, measured on the road patch ahead between
     keyframes (no ground truth needed); 'sim3-to-gt' aligns the whole trajectory to the
     ground truth with Sim(3) (evaluation only: it needs ground truth and the full
@@ -103,7 +152,8 @@ class MonoOrbConfig(_Options):
                                "T_w_cam0")
     features: OrbFeatureConfig = OrbFeatureConfig(n_features=1500)
     tracking: TrackingConfig = TrackingConfig()
-    scale_policy: Literal["ground-height", "sim3-to-gt", "none"] = "ground-height"
+    scale_policy: Literal["depth", "ground-height", "sim3-to-gt", "none"] = "ground-height"
+    depth_scale: DepthScaleConfig = DepthScaleConfig()
     camera_height_m: float = Field(1.65, gt=0, description="KITTI's cam0 height above the road")
     init_min_parallax_px: float = Field(12.0, gt=0, description="median image motion needed "
                                         "before the two-view initialisation")

@@ -23,6 +23,11 @@ the rig's calibration (`to_cam0`).
    so the map continues at about the same scale; its first pose is RECOVERED.
 
 Scale policies turn the map's unit into metres (see `configs.poses.MonoOrbConfig`).
+'depth' runs AFNet's single-view branch on each keyframe's image (the initialisation's
+second frame included) and takes the robust median ratio of its depth to the depth of
+the landmarks the keyframe observes (`depth_scale.DepthScaler`, options
+`configs.poses.DepthScaleConfig`); the motion is scaled by the running median of the
+current map's keyframe scales, a new map after a loss starting a new history.
 'ground-height' measures the camera's height above the road at each keyframe
 (`ground_plane.road_height`: the road patch ahead aligned between the previous
 keyframe and this one by the plane homography) and scales the frame-to-frame
@@ -42,6 +47,7 @@ from pipeline.errors import DataError
 from pipeline.kitti import KittiSequence
 from pipeline.kitti_raw import ground_truth_hint
 from slam_adapters.base import PoseEstimate, PoseSource, grey_image, to_cam0
+from slam_adapters.depth_scale import DepthScaler
 from slam_adapters.features import Features, OrbExtractor, unoccupied
 from slam_adapters.ground_plane import road_height
 from slam_adapters.local_map import LocalMap
@@ -100,8 +106,13 @@ class MonoOrbOdometry:
     initialisation it returns none, then all the waiting frames at once.
     """
 
-    def __init__(self, cfg: MonoOrbConfig, K: np.ndarray, image_size: tuple[int, int]):
+    def __init__(self, cfg: MonoOrbConfig, K: np.ndarray, image_size: tuple[int, int],
+                 depth_scaler: DepthScaler | None = None):
         self.cfg = cfg
+        self.depth_scaler = depth_scaler
+        # (map id, keyframe index, metres per map unit, landmarks used) per keyframe with a
+        # depth-scale estimate; the map id is the initialisation count (a new map after a loss).
+        self.depth_scales: list[tuple[int, int, float, int]] = []
         self.K = np.asarray(K, dtype=np.float64)
         self.size = image_size
         cv2.setRNGSeed(cfg.seed)  # OpenCV's RANSAC draws from its global generator
@@ -381,6 +392,10 @@ class MonoOrbOdometry:
         self.keyframe = Keyframe(index, rec.T_w_c.copy(), image, points,
                                  self.map.descriptors(rec.ids), xy, ids=rec.ids.copy())
         self.n_keyframes += 1
+        if self.depth_scaler is not None:
+            s, n = self.depth_scaler.keyframe_scale(index, points, xy)
+            if s is not None:
+                self.depth_scales.append((self.n_inits, index, s, n))
         # New candidates: this image's features that are not followed yet.
         cxy, cdesc = feats.xy, feats.desc
         wait = np.zeros(0, np.int64) if wait is None else wait
@@ -423,12 +438,18 @@ class MonoOrbSource(PoseSource):
             raise DataError(f"scale policy 'sim3-to-gt' needs ground truth but sequence "
                             f"{seq.name} has none ({hint}); "
                             "use --scale-policy ground-height", path)
+        if self.cfg.scale_policy == "depth":
+            self._depth_model()  # a missing or unreadable checkpoint fails before any work
 
     def _internal(self, seq: KittiSequence) -> Iterator[tuple[int, np.ndarray, PoseStatus]]:
         """(frame, pose of the camera relative to its first frame in map units, status)."""
         cam = self.camera(seq)
         self._camera = cam
-        vo = MonoOrbOdometry(self.cfg, seq.calib.K(cam), seq.image_size(cam))
+        scaler = None
+        if self.cfg.scale_policy == "depth":
+            scaler = DepthScaler(self.cfg.depth_scale, self._depth_model(),
+                                 lambda i: seq.image(i, cam), seq.calib.K(cam))
+        vo = MonoOrbOdometry(self.cfg, seq.calib.K(cam), seq.image_size(cam), scaler)
         self._last = vo
         for i in range(len(seq)):
             yield from vo.process(i, grey_image(seq, i, cam))
@@ -440,6 +461,8 @@ class MonoOrbSource(PoseSource):
             scaled = self._sim3_to_gt(seq)
         elif policy == "none":
             scaled = self._internal(seq)
+        elif policy == "depth":
+            scaled = self._depth(seq)
         else:
             scaled = self._ground_height(seq)
         # The scale is fixed in the camera's own frame; only then is the (metric) lever arm
@@ -466,13 +489,64 @@ class MonoOrbSource(PoseSource):
         for i in range(len(seq)):
             yield i, aligned[i], PoseStatus(int(status[i]))
 
-    def _ground_height(self, seq: KittiSequence):
-        """Chain the map's frame-to-frame motions with their translation scaled to metres.
+    def _depth_model(self):
+        """AFNet of `depth_scale.checkpoint` in eval mode on the CPU (the depth stage's
+        loader; loaded once per source)."""
+        if getattr(self, "_model", None) is None:
+            import torch
 
-        Frames wait (poses only) until the first camera-height estimate exists; a run that
-        never finds the road keeps the map's unit and says so in `info()['scale']` (None).
-        """
+            from configs.run import DepthStageConfig
+            from pipeline.depth_stage import load_depth_model
+
+            self._model = load_depth_model(
+                DepthStageConfig(checkpoint=self.cfg.depth_scale.checkpoint), torch.device("cpu"))
+        return self._model
+
+    def _ground_height(self, seq: KittiSequence):
+        """Chain the map's motions scaled so that the camera stands `camera_height_m` above
+        the road (a running median over keyframes); see `_chain_scaled`."""
         cfg = self.cfg
+
+        def scale():
+            heights = self._last.heights
+            if not heights:
+                return None
+            return cfg.camera_height_m / float(np.median(heights[-cfg.ground_window:]))
+
+        yield from self._chain_scaled(seq, scale)
+        self._scale_info = {"scale": self._scale_now, "height_estimates": len(self._last.heights)}
+
+    def _depth(self, seq: KittiSequence):
+        """Chain the map's motions scaled by the single-view depth of the landmarks: the
+        median of the current map's last `depth_scale.window` keyframe scales (the previous
+        map's while a new one has none yet); see `_chain_scaled`."""
+        window = self.cfg.depth_scale.window
+
+        def scale():
+            est = self._last.depth_scales
+            if not est:
+                return None
+            current = [s for m, _, s, _ in est if m == est[-1][0]]
+            return float(np.median(current[-window:]))
+
+        yield from self._chain_scaled(seq, scale)
+        vo = self._last
+        ks = np.array([s for _, _, s, _ in vo.depth_scales])
+        self._scale_info = {
+            "scale": self._scale_now, "scale_estimates": len(ks),
+            "keyframe_scale_spread": (float(np.percentile(ks, 75) / np.percentile(ks, 25) - 1)
+                                      if len(ks) else None),
+            "depth_points_median": (int(np.median([n for *_, n in vo.depth_scales]))
+                                    if len(ks) else 0),
+            "depth_seconds": round(vo.depth_scaler.seconds, 2)}
+
+    def _chain_scaled(self, seq: KittiSequence, current_scale):
+        """Chain the map's frame-to-frame motions with their translation scaled to metres by
+        `current_scale()` (metres per map unit as of the latest keyframe, or None).
+
+        Frames wait (poses only) until the first estimate exists; a run that never gets
+        one keeps the map's unit and says so in `info()['scale']` (None).
+        """
         waiting: list[tuple[int, np.ndarray, PoseStatus]] = []
         chain = {"out": None, "int": None}
         scale = None
@@ -491,13 +565,13 @@ class MonoOrbSource(PoseSource):
 
         for item in self._internal(seq):
             waiting.append(item)
-            heights = self._last.heights
-            if heights:
-                scale = cfg.camera_height_m / float(np.median(heights[-cfg.ground_window:]))
+            now = current_scale()
+            if now is not None:
+                scale = now
                 yield from emit(waiting, scale)
                 waiting = []
         yield from emit(waiting, 1.0 if scale is None else scale)
-        self._scale_info = {"scale": scale, "height_estimates": len(self._last.heights)}
+        self._scale_now = scale
 
     def info(self) -> dict:
         if self._last is None:

@@ -40,10 +40,12 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="FILE",
                    help="output trajectory (KITTI format); the status goes to FILE's "
                         "<stem>.status.txt, the metrics to <stem>.metrics.json")
-    p.add_argument("--scale-policy", choices=["ground-height", "sim3-to-gt", "none"],
-                   help="orb-mono only: metres from the camera height above the road "
-                        "(default), from a Sim(3) fit to the ground truth (evaluation only), "
-                        "or the map's own unit")
+    p.add_argument("--scale-policy", choices=["depth", "ground-height", "sim3-to-gt", "none"],
+                   help="orb-mono only: metres from the network's single-view depth of the "
+                        "landmarks at each keyframe (depth; options depth_scale.* of --config), "
+                        "from the camera height above the road (ground-height, the default), "
+                        "from a Sim(3) fit to the ground truth (evaluation only), or the map's "
+                        "own unit")
     p.add_argument("--config", metavar="YAML",
                    help="options of the source (the fields of its model in configs/poses.py)")
     p.add_argument("--not-metric", action="store_true",
@@ -119,8 +121,14 @@ def _print_metrics(m: dict) -> None:
     else:
         print("RPE (1 frame)  n/a (no two consecutive frames scored)")
     d = m["drift"]
-    print(f"drift (end point)  {d['translation_m']:.3f} m = {d['translation_percent']:.2f} % of "
-          f"{d['path_length_m']:.1f} m, rotation {d['rotation_deg']:.3f} deg")
+    aligned = " (after the Sim(3) alignment)" if a["align"] == "sim3" else ""
+    print(f"drift (end point{aligned})  {d['translation_m']:.3f} m = "
+          f"{d['translation_percent']:.2f} % of {d['path_length_m']:.1f} m, rotation "
+          f"{d['rotation_deg']:.3f} deg")
+    if "drift_unaligned" in m:
+        d = m["drift_unaligned"]
+        print(f"drift (end point, no alignment)  {d['translation_m']:.3f} m = "
+              f"{d['translation_percent']:.2f} % of {d['path_length_m']:.1f} m")
     if m["kitti"]:
         k = m["kitti"]
         starts = ("frame numbers divisible by 10" if m.get("convention") == "devkit"

@@ -1,0 +1,154 @@
+"""Monocular scale from AFNet's single-view depth (orb-mono's `scale_policy: depth`).
+
+At a keyframe, the network's single-view branch gives depth in metres from the image
+alone (the image is its own window, as `pipeline.depth_export.single_view_depth` feeds
+it: no poses reach the network); the keyframe's landmarks have depths in the map's unit.
+The ratio of the two at each landmark's pixel is the map's scale (metres per map unit) up
+to the network's error and the triangulation's; `scale_from_ratios` takes a robust median
+(configs.poses.DepthScaleConfig says how).
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from configs.poses import DepthScaleConfig
+
+
+def _robust_log_median(r: np.ndarray, k: float) -> tuple[float, int]:
+    """(median of r after dropping values more than k scaled MADs (at least 0.05) off it,
+    values kept)."""
+    med = float(np.median(r))
+    mad = 1.4826 * float(np.median(np.abs(r - med)))
+    keep = np.abs(r - med) <= k * max(mad, 0.05)
+    return float(np.median(r[keep])), int(keep.sum())
+
+
+def scale_from_ratios(net_depth: np.ndarray, map_depth: np.ndarray, cfg: DepthScaleConfig,
+                      net_conf: np.ndarray | None = None,
+                      far_limit_m: float = np.inf) -> tuple[float | None, int]:
+    """(metres per map unit or None, landmarks used) from the network's depth (m), the
+    map's depth (map units) and optionally the network's confidence of the same landmarks,
+    all (N,). far_limit_m: network depth from which a pixel is the sky or the horizon.
+    Fewer than `cfg.min_points` usable landmarks at any step: None.
+    """
+    d = np.asarray(net_depth, dtype=np.float64)
+    z = np.asarray(map_depth, dtype=np.float64)
+    c = None if net_conf is None else np.asarray(net_conf, dtype=np.float64)
+    usable = np.isfinite(d) & np.isfinite(z) & (z > 0) & (d > 0) & (d < far_limit_m)
+    if c is not None:
+        usable &= np.isfinite(c)
+    n = int(usable.sum())
+    if n < cfg.min_points:
+        return None, n
+    r = np.full(len(d), np.nan)
+    r[usable] = np.log(d[usable] / z[usable])
+    # A first estimate from every usable landmark within the range by the network's depth,
+    # then the selection by the map's own depth at the current scale.
+    sel = usable & (d >= cfg.min_depth_m) & (d <= cfg.max_depth_m)
+    if sel.sum() < cfg.min_points:
+        sel = usable
+    s, kept = _robust_log_median(r[sel], cfg.outlier_mad)
+    for _ in range(cfg.iterations):
+        zm = z * np.exp(s)
+        sel = usable & (zm >= cfg.min_depth_m) & (zm <= cfg.max_depth_m)
+        if sel.sum() < cfg.min_points:
+            return None, int(sel.sum())
+        before = s
+        s, kept = _robust_log_median(r[sel], cfg.outlier_mad)
+        if abs(s - before) < 1e-3:  # the selection no longer moves
+            break
+    if c is not None and cfg.confidence_quantile > 0:
+        sure = sel & (c >= np.quantile(c[sel], cfg.confidence_quantile))
+        if sure.sum() >= cfg.min_points:
+            s, kept = _robust_log_median(r[sure], cfg.outlier_mad)
+    return float(np.exp(s)), kept
+
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(N,) values of the (h, w) map `image` at pixel positions uv (N, 2) (pixel centres at
+    integers); NaN outside."""
+    h, w = image.shape
+    u, v = uv[:, 0].astype(np.float64), uv[:, 1].astype(np.float64)
+    inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+    u0 = np.minimum(np.floor(u).astype(int), w - 2)
+    v0 = np.minimum(np.floor(v).astype(int), h - 2)
+    fu, fv = u - u0, v - v0
+    out = (image[v0, u0] * (1 - fu) * (1 - fv) + image[v0, u0 + 1] * fu * (1 - fv)
+           + image[v0 + 1, u0] * (1 - fu) * fv + image[v0 + 1, u0 + 1] * fu * fv)
+    return np.where(inside, out, np.nan)
+
+
+def single_view_depth_confidence(model, image: np.ndarray, K_image: np.ndarray,
+                                 size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """((h, w) single-view depth in m, (h, w) its confidence 0..1) of one uint8 image at the
+    network size `size`: `pipeline.depth_export.single_view_depth` with the confidence."""
+    import torch
+
+    from afnet.model import normalize_image
+    from afnet.sequence import FeatureCache
+    from pipeline.geometry import resize_image
+
+    img, K = resize_image(image, K_image, size)
+    cfg = model.config
+    with torch.inference_mode():
+        cache = FeatureCache(model)
+        cache.add(0, normalize_image(img, cfg.image_mean, cfg.image_std), np.eye(4))
+        images, E, features = cache.window([0] * cfg.num_views)
+        K4 = torch.eye(4, device=cache.device)
+        K4[:3, :3] = torch.as_tensor(K, dtype=torch.float32)
+        r = model.forward_with_features(images, K4[None], E, features)
+        return (r.d_single[0, 0].float().cpu().numpy(), r.M_single[0, 0].float().cpu().numpy())
+
+
+class DepthScaler:
+    """The keyframe scales of one run.
+
+    model: AFNet in eval mode (`pipeline.depth_stage.load_depth_model`). image_of(i):
+    the (H, W) grey or (H, W, 3) RGB uint8 image of frame i of the tracked camera.
+    K: its (3, 3) intrinsics at that size.
+    """
+
+    def __init__(self, cfg: DepthScaleConfig, model, image_of: Callable[[int], np.ndarray],
+                 K: np.ndarray):
+        self.cfg = cfg
+        self.model = model
+        self.image_of = image_of
+        self.K = np.asarray(K, dtype=np.float64)
+        self.size = (model.config.width, model.config.height)
+        self.far_limit_m = cfg.far_limit * float(model.config.max_depth)
+        self.calls = 0
+        self.seconds = 0.0
+
+    def _network(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self.cfg.threads:
+            return single_view_depth_confidence(self.model, img, self.K, self.size)
+        import torch
+
+        before = torch.get_num_threads()  # the process's setting is restored for the run
+        torch.set_num_threads(self.cfg.threads)
+        try:
+            return single_view_depth_confidence(self.model, img, self.K, self.size)
+        finally:
+            torch.set_num_threads(before)
+
+    def keyframe_scale(self, index: int, points_cam: np.ndarray,
+                       xy: np.ndarray) -> tuple[float | None, int]:
+        """(metres per map unit or None, landmarks used) of keyframe `index` from its
+        landmarks' positions in its camera frame (N, 3, map units) and pixels (N, 2)."""
+        if len(points_cam) < self.cfg.min_points:
+            return None, len(points_cam)
+        img = self.image_of(index)
+        H, W = img.shape[:2]
+        t = time.perf_counter()
+        depth, conf = self._network(img)
+        self.calls += 1
+        self.seconds += time.perf_counter() - t
+        h, w = depth.shape
+        sx, sy = w / W, h / H
+        uv = np.stack([sx * (xy[:, 0] + 0.5) - 0.5, sy * (xy[:, 1] + 0.5) - 0.5], axis=1)
+        return scale_from_ratios(sample_bilinear(depth, uv), points_cam[:, 2], self.cfg,
+                                 sample_bilinear(conf, uv), self.far_limit_m)
