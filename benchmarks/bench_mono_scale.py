@@ -1,0 +1,164 @@
+"""orb-mono's metric scale without ground truth (issue 20): `scale_policy: depth` (the
+network's single-view depth of the landmarks) beside `ground-height`, unaligned.
+
+    nice -n 19 .venv/bin/python benchmarks/bench_mono_scale.py [--only NAME ...]
+
+For each sequence and policy: ATE after Sim(3) (what the printed figures used to be),
+ATE after SE(3) (no scale fit) and the unaligned scale error (path length over the
+reference's) and end-point drift (no alignment at all), lost / recovered frames, frames/s,
+and the policy's final scale. References: the ground truth (KITTI odometry, synthetic);
+on the KITTI raw excerpt, which has no oxts/ (no ground truth) and camera 2 only,
+kiss-icp's trajectory and a camera + LiDAR reference this script computes
+(`lidar_pnp_reference`: the LiDAR depth of corners tracked over 2 frames, PnP-RANSAC,
+chained) since the two disagree.
+
+Synthetic sequences are held out: highway / traffic seeds 905-908 (configs/synth_*.yaml,
+made by `bench_poses.py --scenes` under runs/bench_poses/) and the streets of seeds 4300,
+4301 (cache/synth, as `afmap table --sequences synth:4300:100` makes them); the depth
+policy's rules were chosen on highway / traffic seeds 901, 903 and a street of seed 3.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from slam_adapters.metrics import ate, drift, scale_error  # noqa: E402
+from slam_adapters.registry import get_pose_source  # noqa: E402
+from slam_adapters.trajectory import PoseStatus  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data"
+RAW = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0000_sync"
+
+
+def sequences(only: list[str] | None):
+    from pipeline.sequence_spec import open_sequence
+
+    items = [("KITTI 06 (0-50)", SHARED / "kitti_odometry" / "sequences" / "06"),
+             ("KITTI 00 (0-5)", SHARED / "kitti_odometry" / "sequences" / "00"),
+             ("KITTI raw 0000 (cam 2)", RAW)]
+    for kind in ("highway", "traffic"):
+        items += [(f"synthetic {kind} {s}", ROOT / "runs" / "bench_poses" / "sequences"
+                   / f"{kind}_{s}") for s in (905, 906, 907, 908)]
+    items += [(f"synthetic street {s}", ROOT / "cache" / "synth" / f"seed{s}_1241x376_f100_all"
+               / "sequences" / "00") for s in (4300, 4301)]
+    for name, path in items:
+        if only and not any(o in name for o in only):
+            continue
+        if not path.is_dir():
+            print(f"skipped {name}: {path} is missing", file=sys.stderr)
+            continue
+        yield name, open_sequence(str(path), progress=False)
+
+
+def lidar_pnp_reference(seq, cam: int = 2, step: int = 2) -> np.ndarray:
+    """(N, 4, 4) T_w_cam0 from camera + LiDAR: Shi-Tomasi corners of frame k with the
+    LiDAR depth at their pixel (the nearest return within 1 px, 1-60 m), followed into
+    frame k + step with Lucas-Kanade, PnP-RANSAC (1 px) for the motion, chained; frames
+    between steps interpolated. Metric without any scale assumption; moving objects are
+    RANSAC's outliers."""
+    import cv2
+
+    from pipeline.geometry import lidar_depth
+    from slam_adapters.rotations import interpolate_pose
+
+    K = seq.calib.K(cam)
+    W, H = seq.image_size(cam)
+    T_velo = seq.calib.T_cam_velo(cam)
+    grey = lambda i: cv2.cvtColor(seq.image(i, cam), cv2.COLOR_RGB2GRAY)  # noqa: E731
+    keys = list(range(0, len(seq), step))
+    if keys[-1] != len(seq) - 1:
+        keys.append(len(seq) - 1)
+    T = [np.eye(4)]
+    for a, b in zip(keys[:-1], keys[1:]):
+        ia, ib = grey(a), grey(b)
+        L = lidar_depth(seq.scan(a), T_velo, K, (W, H))
+        L = cv2.erode(np.where(L > 0, L, 1e9).astype(np.float32), np.ones((3, 3), np.uint8))
+        p = cv2.goodFeaturesToTrack(ia, 3000, 0.005, 5)[:, 0]
+        u = np.round(p[:, 0]).astype(int).clip(0, W - 1)
+        z = L[np.round(p[:, 1]).astype(int).clip(0, H - 1), u]
+        ok = (z > 1) & (z < 60)
+        p, z = p[ok], z[ok]
+        q, st, _ = cv2.calcOpticalFlowPyrLK(ia, ib, p.reshape(-1, 1, 2), None, winSize=(21, 21),
+                                            maxLevel=3)
+        st = st.ravel() > 0
+        X = (np.linalg.inv(K) @ np.vstack([p[st].T, np.ones(st.sum())]) * z[st]).T
+        cv2.setRNGSeed(0)
+        _, rvec, tvec, _ = cv2.solvePnPRansac(X, q[st, 0], K, None, reprojectionError=1.0,
+                                              iterationsCount=500)
+        T_b_a = np.eye(4)
+        T_b_a[:3, :3], T_b_a[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        T.append(T[-1] @ np.linalg.inv(T_b_a))
+    out = np.empty((len(seq), 4, 4))
+    for (a, b), Ta, Tb in zip(zip(keys[:-1], keys[1:]), T[:-1], T[1:]):
+        for i in range(a, b + 1):
+            out[i] = interpolate_pose(Ta, Tb, (i - a) / (b - a))
+    T_c_c0 = seq.calib.T_cam_cam0(cam)  # camera cam's motion as T_w_cam0
+    return np.linalg.inv(T_c_c0) @ out @ T_c_c0
+
+
+def score(traj, ref: np.ndarray) -> dict:
+    return {"sim3": ate(traj, ref, align="sim3").rmse, "se3": ate(traj, ref, align="se3").rmse,
+            "scale": scale_error(traj.poses, ref)["percent"],
+            "drift": drift(traj.poses, ref)["translation_percent"],
+            "path": float(np.linalg.norm(np.diff(ref[:, :3, 3], axis=0), axis=1).sum())}
+
+
+POLICIES = [("ground-height", {"scale_policy": "ground-height"}),
+            ("depth", {"scale_policy": "depth"})]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", nargs="+", help="sequences whose name contains one of these")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="depth_scale.threads (torch threads of the network; default 1)")
+    ap.add_argument("--policies", nargs="+", default=[p for p, _ in POLICIES],
+                    choices=[p for p, _ in POLICIES])
+    args = ap.parse_args()
+    print("| sequence | reference | policy | reference path | ATE Sim(3) | ATE SE(3), no scale | "
+          "scale error | end drift, unaligned | lost / recovered | frames/s | scale (m/unit), "
+          "keyframe estimates |\n|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, seq in sequences(args.only):
+        refs = []
+        if seq.gt_poses is not None:
+            refs.append(("ground truth", seq.gt_poses))
+        else:
+            kiss = get_pose_source("kiss-icp").estimate(seq, progress=False)
+            refs += [("kiss-icp", kiss.poses), ("camera+LiDAR PnP", lidar_pnp_reference(seq))]
+        for label, opts in POLICIES:
+            if label not in args.policies:
+                continue
+            if label == "depth":
+                opts = {**opts, "depth_scale": {"threads": args.threads}}
+            t = time.perf_counter()
+            try:
+                traj = get_pose_source("orb-mono", **opts).estimate(seq, progress=False)
+            except Exception as exc:  # e.g. too short to initialise
+                print(f"| {name} | | {label} | failed: {exc} |||||||", flush=True)
+                continue
+            fps = len(seq) / (time.perf_counter() - t)
+            info = traj.info
+            n_est = info.get("scale_estimates", info.get("height_estimates"))
+            sc = info.get("scale")
+            for ref_name, ref in refs:
+                try:
+                    r = score(traj, ref)
+                except Exception as exc:
+                    print(f"| {name} | {ref_name} | {label} | failed: {exc} |||||||", flush=True)
+                    continue
+                print(f"| {name} | {ref_name} | {label} | {r['path']:.1f} m | {r['sim3']:.3f} m | "
+                      f"{r['se3']:.3f} m | {r['scale']:+.1f} % | {r['drift']:.1f} % | "
+                      f"{traj.count(PoseStatus.LOST)} / {traj.count(PoseStatus.RECOVERED)} | "
+                      f"{fps:.1f} | {'-' if sc is None else f'{sc:.3f}'}, {n_est} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
