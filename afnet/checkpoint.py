@@ -24,6 +24,7 @@ import torch
 
 from afmap_core.errors import CheckpointError
 from configs.model import ModelConfig
+from configs.run import REPO, DepthStageConfig
 
 from .model import AFNet
 
@@ -267,3 +268,50 @@ def load_checkpoint(path: str | Path) -> tuple[AFNet, dict]:
     model = AFNet(config)
     _check_and_load(model, payload["state_dict"], str(path))
     return model.eval(), payload.get("extra", {})
+
+
+# ------------------------------------------------------------------ by a run's config
+def resolve_checkpoint(checkpoint: str | Path) -> Path:
+    """The checkpoint file; a relative path missing here is tried in the checkout."""
+    path = Path(checkpoint)
+    if not path.is_absolute() and not path.is_file():
+        if (REPO / path).is_file():  # a path relative to the checkout, as in the presets
+            return REPO / path
+    return path
+
+
+LEARNED_FUSIONS = ("af", "guided")
+
+
+def load_depth_model(cfg: DepthStageConfig, device: torch.device):
+    """The AFNet of `cfg.checkpoint` in eval mode on `device`, with the fusion asked for."""
+
+    path = resolve_checkpoint(cfg.checkpoint)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found; train one with 'afmap train' "
+                              "or give the released model_kitti.pth with checkpoint_format official")
+    fmt = cfg.checkpoint_format
+    if fmt == "auto":
+        fmt = detect_format(path)
+    if fmt == "official":
+        if cfg.fusion in LEARNED_FUSIONS:
+            raise CheckpointError(f"{path}: the released checkpoint has no trained {cfg.fusion!r} "
+                                  "fusion module; use fusion 'rule' (its default) or 'none'")
+        fusion = "rule" if cfg.fusion in ("checkpoint", "rule") else cfg.fusion
+        model = load_official_checkpoint(path, fusion=fusion)
+    else:
+        model, _ = load_checkpoint(path)
+        if cfg.fusion not in ("checkpoint", model.config.fusion):
+            if cfg.fusion in LEARNED_FUSIONS:
+                # A fresh learned fusion would blend the branches at random.
+                raise CheckpointError(
+                    f"{path}: the checkpoint's fusion is {model.config.fusion!r}; it carries no "
+                    f"trained {cfg.fusion!r} module. Use 'checkpoint', 'rule' or 'none'")
+            # Same branches, another fusion: keep every tensor but the fusion module's.
+            new = AFNet(model.config.model_copy(update={"fusion": cfg.fusion}))
+            state = {k: v for k, v in model.state_dict().items() if not k.startswith("fusion.")}
+            missing, unexpected = new.load_state_dict(state, strict=False)
+            if any(not k.startswith("fusion.") for k in missing) or unexpected:
+                raise CheckpointError(f"{path}: cannot switch fusion to {cfg.fusion!r}")
+            model = new
+    return model.to(device).eval()

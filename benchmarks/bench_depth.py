@@ -48,7 +48,7 @@ from configs.synth import SynthConfig, parse_size  # noqa: E402
 from pipeline.evaluation.depth_metrics import KITTI_PROTOCOL  # noqa: E402
 from pipeline.evaluation.depth_metrics import depth_metrics
 from pipeline.mapping.depth_export import SequenceDepthExport  # noqa: E402
-from pipeline.mapping.depth_stage import load_depth_model  # noqa: E402
+from afnet.checkpoint import load_depth_model
 
 RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0000_sync"
 

@@ -46,7 +46,7 @@ def main() -> None:
     from afmap_core.provenance import file_sha256
     from configs.run import DepthStageConfig
     from pipeline.experiments.noise_bench import run_noise_bench
-    from pipeline.mapping.depth_stage import load_depth_model
+    from afnet.checkpoint import load_depth_model
 
     torch.set_num_threads(2)
     results = {}

@@ -137,7 +137,7 @@ def test_checkpoint_that_does_not_fit(synth_seq, tmp_path):
 def test_fusion_switch_keeps_the_branches_and_refuses_an_untrained_module(tiny_checkpoint):
     import torch
 
-    from pipeline.mapping.depth_stage import load_depth_model
+    from afnet.checkpoint import load_depth_model
 
     own = load_depth_model(_cfg(tiny_checkpoint).depth, torch.device("cpu"))
     rule = load_depth_model(_cfg(tiny_checkpoint, **{"depth.fusion": "rule"}).depth,

@@ -25,7 +25,7 @@ def test_run_with_released_checkpoint_uses_rule_fusion(tmp_path):
     torch.save(fill.official_state_dict(), ckpt)
 
     from pipeline.data.synth import generate_sequence
-    from pipeline.mapping.depth_stage import load_depth_model
+    from afnet.checkpoint import load_depth_model
     from pipeline.mapping.mapping_run import MappingRun
 
     cfg = RunConfig.model_validate({"depth": {"checkpoint": str(ckpt)},

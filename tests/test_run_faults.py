@@ -129,7 +129,7 @@ def test_files_that_are_not_checkpoints_give_one_clear_error(seq, tmp_path):
 
     import torch
 
-    from pipeline.mapping.depth_stage import load_depth_model
+    from afnet.checkpoint import load_depth_model
 
     marker = tmp_path / "code_ran"
 

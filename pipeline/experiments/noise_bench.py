@@ -24,12 +24,12 @@ from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError, DataError
 from afmap_core.geometry import resize_image
 from afmap_core.kitti import KittiSequence
+from afnet.checkpoint import load_depth_model
 from afnet.pose_noise import BENCHMARK_SETTINGS, noise_signs
 from configs.run import DepthStageConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
-from pipeline.mapping import depth_stage
 from pipeline.mapping.batch import RayOptions, ray_session, worker_model
 from pipeline.mapping.depth_stage import DepthStage
 
@@ -130,7 +130,7 @@ def noise_rows_task(depth_cfg: dict, sequence: str, settings: tuple[str, ...], p
     note: dict = {}
     try:
         cfg = DepthStageConfig.model_validate(depth_cfg)
-        model = worker_model(cfg, resolve_device(cfg.device), note, depth_stage.load_depth_model)
+        model = worker_model(cfg, resolve_device(cfg.device), note, load_depth_model)
         rows = sequence_rows(model, open_sequence(sequence, progress=False), cfg.camera,
                              tuple(settings), protocol, seed, every, progress=False)
     except AfmapError as exc:

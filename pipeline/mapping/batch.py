@@ -197,7 +197,7 @@ _MODELS: dict = {}
 
 
 def _model_key(cfg, device) -> tuple:
-    from pipeline.mapping.depth_stage import resolve_checkpoint
+    from afnet.checkpoint import resolve_checkpoint
 
     path = resolve_checkpoint(cfg.checkpoint)
     st = path.stat() if path.is_file() else None
@@ -221,18 +221,18 @@ def worker_model(cfg, device, note: dict, load):
 def _models_kept_in_worker(note: dict):
     """While a run executes, its depth model comes from this worker's `_MODELS`.
 
-    MappingRun loads its model through pipeline.mapping.depth_stage.load_depth_model; the
+    MappingRun loads its model through afnet.checkpoint.load_depth_model; the
     worker puts a keeping loader there for the run's duration, so the second and
     later runs of a worker reuse the loaded model. note gets model_load_s, model_cached.
     """
-    from pipeline.mapping import depth_stage
+    import afnet.checkpoint
 
-    original = depth_stage.load_depth_model
-    depth_stage.load_depth_model = lambda cfg, device: worker_model(cfg, device, note, original)
+    original = afnet.checkpoint.load_depth_model
+    afnet.checkpoint.load_depth_model = lambda cfg, device: worker_model(cfg, device, note, original)
     try:
         yield
     finally:
-        depth_stage.load_depth_model = original
+        afnet.checkpoint.load_depth_model = original
 
 
 def _state_path(spec: RunSpec) -> Path:

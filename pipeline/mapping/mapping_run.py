@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+import afnet.checkpoint
 from afmap_core import kitti_io
 from afmap_core.atomic import write_json
 from afmap_core.device import resolve_device
@@ -42,8 +43,8 @@ from afmap_core.provenance import file_sha256, package_versions
 from configs.run import RunConfig
 from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
-from pipeline.mapping import depth_stage
-from pipeline.mapping.depth_stage import DepthFrame, DepthStage, resolve_checkpoint
+from pipeline.mapping.depth_stage import DepthFrame, DepthStage
+from afnet.checkpoint import resolve_checkpoint
 from pipeline.mapping.dynamic_regions import dynamic_region_mask
 from pipeline.mapping.run_outputs import RunFolder, run_key
 from pipeline.mapping.tsdf import TsdfMap
@@ -181,7 +182,7 @@ class MappingRun:
             self.process["torch_threads"] = torch.get_num_threads()
             self.device = resolve_device(self.cfg.depth.device)
             # Through the module: afmap batch's worker swaps in its model-keeping loader.
-            self.model = depth_stage.load_depth_model(self.cfg.depth, self.device)
+            self.model = afnet.checkpoint.load_depth_model(self.cfg.depth, self.device)
             if len(self.frames) < self.model.config.num_views:
                 raise DataError(f"{len(self.frames)} frames are too few for windows of "
                                 f"{self.model.config.num_views} frames", self.seq.path)

@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from afmap_core.device import resolve_device
     from pipeline.mapping.depth_export import (ImageFolderDepthExport, SequenceDepthExport,
                                                check_size)
-    from pipeline.mapping.depth_stage import load_depth_model
+    from afnet.checkpoint import load_depth_model
 
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)

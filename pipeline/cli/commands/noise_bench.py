@@ -36,7 +36,7 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from afmap_core.device import resolve_device
     from pipeline.experiments.noise_bench import run_noise_bench, run_noise_bench_on_ray
-    from pipeline.mapping.depth_stage import load_depth_model
+    from afnet.checkpoint import load_depth_model
     from pipeline.reports.noise_bench import write_noise_report
 
     depth_cfg = DepthStageConfig(camera=args.camera, checkpoint_format=args.checkpoint_format,
