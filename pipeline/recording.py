@@ -12,12 +12,16 @@ and the chunk reader show them with one):
 
     world                              ViewCoordinates RDF (static; KITTI cam0 world)
     world/camera                       Transform3D = T_w_cam (camera to world) + Pinhole
-    world/camera/image                 Image (H, W) or (H, W, 3) uint8
+    world/camera/image                 EncodedImage JPEG (`jpeg_quality`, the default 90),
+                                       or Image (H, W) or (H, W, 3) uint8 (jpeg_quality None)
     world/camera/depth/{fuse,single,multi}
-                                       DepthImage float32 metres, meter=1, 0 invalid
+                                       depth, 0 invalid (`depth_encoding`): EncodedDepthImage
+                                       16-bit PNG of metres x 256 ("png", the default),
+                                       DepthImage uint16 metres x 256 ("uint16") or
+                                       DepthImage float32 metres ("float32")
     world/camera/confidence/{single,multi,warp}
                                        Image (H, W) uint8, confidence in [0, 1] x 255 (grey)
-    world/camera/depth_error           DepthImage (H, W) float32 |d_fuse - gt| metres,
+    world/camera/depth_error           |d_fuse - gt| metres as the depth maps are stored,
                                        0 where there is no ground truth (colour-mapped)
     world/lidar                        Points3D (N, 3), world frame
     world/map                          Points3D (M, 3) (+ colours), world frame
@@ -113,6 +117,15 @@ DEPTH_RANGE = (1.0, 60.0)
 ERROR_COLORMAP = "Inferno"
 ERROR_RANGE = (0.0, 5.0)
 
+#: How the depth maps and the error map are stored (`RunRecording(depth_encoding=...)`,
+#: `record.depth_encoding`): "png" 16-bit PNG (rr.EncodedDepthImage) and "uint16" raw 16-bit
+#: (rr.DepthImage) hold metres x DEPTH_UNITS_PER_METRE as KITTI's depth PNGs do (3.9 mm
+#: steps, up to 256 m, 0 invalid); "float32" holds the metres as computed.
+DEPTH_ENCODINGS = ("png", "uint16", "float32")
+DEPTH_UNITS_PER_METRE = 256.0
+#: The camera image is stored as JPEG of this quality unless told otherwise (None: raw).
+DEFAULT_JPEG_QUALITY = 90
+
 
 def status_code(status) -> int:
     """`PoseStatus` value of `status`: a `PoseStatus`, its int, or its name ("ok" = tracked)."""
@@ -161,9 +174,9 @@ COMPONENTS_PER_FRAME: dict[str, tuple[str, ...]] = {
     CAMERA: ("Transform3D:translation", "Transform3D:mat3x3",
              "Pinhole:image_from_camera", "Pinhole:resolution"),
     IMAGE: ("Image:buffer|EncodedImage:blob",),     # raw, or JPEG (jpeg_quality)
-    DEPTH_FUSE: ("DepthImage:buffer",),
-    DEPTH_SINGLE: ("DepthImage:buffer",),
-    DEPTH_MULTI: ("DepthImage:buffer",),
+    DEPTH_FUSE: ("DepthImage:buffer|EncodedDepthImage:blob",),   # raw, or PNG (depth_encoding)
+    DEPTH_SINGLE: ("DepthImage:buffer|EncodedDepthImage:blob",),
+    DEPTH_MULTI: ("DepthImage:buffer|EncodedDepthImage:blob",),
     CONF_SINGLE: ("Image:buffer",),
     CONF_MULTI: ("Image:buffer",),
     CONF_WARP: ("Image:buffer",),
@@ -315,13 +328,23 @@ class RunRecording:
     recording_id    rerun recording id; None for a random one
     blueprint       True: the default review layout (`make_blueprint()`);
                     a `rerun.blueprint.Blueprint`: that one; False/None: none
-    jpeg_quality    None stores images losslessly; 1..100 stores them as JPEG
-                    (much smaller for long runs)
+    jpeg_quality    1..100 stores the camera image as JPEG (`DEFAULT_JPEG_QUALITY`);
+                    None stores it losslessly (raw pixels)
+    depth_encoding  how the depth maps and the error map are stored (`DEPTH_ENCODINGS`):
+                    "png" (the default), "uint16" or "float32"
+
+    `RecordConfig` (configs/run.py, `record.*` of `afmap run`) carries the same options.
     """
 
     def __init__(self, path: str | Path, application_id: str = "afmap",
                  recording_id: str | None = None, blueprint: bool | rrb.Blueprint | None = True,
-                 *, jpeg_quality: int | None = None):
+                 *, jpeg_quality: int | None = DEFAULT_JPEG_QUALITY,
+                 depth_encoding: str = "png"):
+        if depth_encoding not in DEPTH_ENCODINGS:
+            raise ValueError(f"depth_encoding {depth_encoding!r}: expected one of "
+                             f"{', '.join(DEPTH_ENCODINGS)}")
+        if jpeg_quality is not None and not 1 <= int(jpeg_quality) <= 100:
+            raise ValueError(f"jpeg_quality {jpeg_quality}: expected 1..100, or None (lossless)")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial.rrd",
@@ -330,6 +353,7 @@ class RunRecording:
         self._tmp = Path(tmp)
         self._closed = False
         self._jpeg_quality = jpeg_quality
+        self._depth_encoding = depth_encoding
         self._times: dict[int, float] = {}
         self._frames_logged = 0
         self._gt_logged: np.ndarray | None = None
@@ -450,16 +474,14 @@ class RunRecording:
             img = img.compress(jpeg_quality=int(self._jpeg_quality))
         rec.log(IMAGE, img)
         for entity, d in depths.items():
-            rec.log(entity, rr.DepthImage(d, meter=1.0, colormap=DEPTH_COLORMAP,
-                                          depth_range=DEPTH_RANGE))
+            rec.log(entity, self._depth(d, DEPTH_COLORMAP, DEPTH_RANGE))
         for entity, m in confs.items():
             # 8 bits are all a grey view can show, and a quarter of float32's bytes.
             grey = np.round(np.clip(np.nan_to_num(m), 0.0, 1.0) * 255).astype(np.uint8)
             rec.log(entity, rr.Image(grey, color_model="L"))
         if err is not None:
-            # A DepthImage only for its colour map; it is kept out of the 3D view.
-            rec.log(DEPTH_ERROR, rr.DepthImage(err, meter=1.0, colormap=ERROR_COLORMAP,
-                                               depth_range=ERROR_RANGE))
+            # A depth image only for its colour map; it is kept out of the 3D view.
+            rec.log(DEPTH_ERROR, self._depth(err, ERROR_COLORMAP, ERROR_RANGE))
         if lidar is not None:
             rec.log(LIDAR, rr.Points3D(lidar, radii=rr.Radius.ui_points(1.0)))
         if abs_rel is not None and math.isfinite(float(abs_rel)):
@@ -473,6 +495,25 @@ class RunRecording:
             # Wait for the file sink to catch up: on busy cores its encoder falls
             # behind and the queued chunks would pile up in memory.
             rec.flush()
+
+    def _depth(self, d: np.ndarray, colormap: str, metres: tuple[float, float]):
+        """The depth image archetype of `d` (float32 metres, 0 invalid) as `depth_encoding`
+        says; the colour map's range is given in the stored unit, so it is `metres` in all."""
+        if self._depth_encoding == "float32":
+            return rr.DepthImage(d, meter=1.0, colormap=colormap, depth_range=metres)
+        u = DEPTH_UNITS_PER_METRE
+        q = np.round(np.clip(np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0), 0.0,
+                             65535.0 / u) * u).astype(np.uint16)
+        rng = (metres[0] * u, metres[1] * u)
+        if self._depth_encoding == "uint16":
+            return rr.DepthImage(q, meter=u, colormap=colormap, depth_range=rng)
+        import cv2
+
+        ok, png = cv2.imencode(".png", q, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:
+            raise ValueError("the depth map could not be encoded as a 16-bit PNG")
+        return rr.EncodedDepthImage(blob=png.tobytes(), media_type=rr.MediaType.PNG, meter=u,
+                                    colormap=colormap, depth_range=rng)
 
     def log_trajectories(self, estimated: np.ndarray, ground_truth: np.ndarray | None = None,
                          name: str = DEFAULT_TRAJECTORY_NAME, *, index: int | None = None,
@@ -752,3 +793,69 @@ def _frame_batches(path: str | Path, entity: str):
     for chunk in RrdReader(Path(path)).stream():
         if _norm(chunk.entity_path) == entity and not chunk.is_static and "frame" in chunk.timeline_names:
             yield chunk.to_record_batch()
+
+
+_CHANNEL_DTYPES = {6: np.uint8, 7: np.int8, 8: np.uint16, 9: np.int16, 10: np.uint32,
+                   11: np.int32, 33: np.float16, 34: np.float32, 35: np.float64}
+_CHANNELS = {1: 1, 2: 3, 3: 4, 4: 3, 5: 4}      # ColorModel: L, RGB, RGBA, BGR, BGRA
+
+
+def _raw_image(buf: bytes, fmt: dict) -> np.ndarray:
+    dtype = _CHANNEL_DTYPES.get(fmt.get("channel_datatype") or 6, np.uint8)
+    channels = _CHANNELS.get(fmt.get("color_model") or 1, 1)
+    a = np.frombuffer(buf, dtype=dtype)
+    shape = (fmt["height"], fmt["width"]) + ((channels,) if channels > 1 else ())
+    a = a.reshape(shape)
+    if fmt.get("color_model") in (4, 5):              # BGR(A) -> RGB(A)
+        a = a[..., [2, 1, 0] + ([3] if channels == 4 else [])]
+    return a
+
+
+def _first(value):
+    return value[0] if isinstance(value, list) else value
+
+
+def read_frame_images(path: str | Path, entities: Iterable[str]) -> dict[str, dict[int, np.ndarray]]:
+    """entity -> frame -> the image logged there, decoded whatever its encoding: an
+    Image (raw pixels) or EncodedImage (JPEG) as uint8 (H, W) or (H, W, 3) RGB; a
+    DepthImage (any channel type) or EncodedDepthImage (16-bit PNG) as float32 metres
+    (the stored value / its meter; 0 invalid)."""
+    import cv2
+    from rerun.chunk import RrdReader
+
+    wanted = {_norm(e) for e in entities}
+    out: dict[str, dict[int, np.ndarray]] = {e: {} for e in wanted}
+    for chunk in RrdReader(Path(path)).stream():
+        entity = _norm(chunk.entity_path)
+        if entity not in wanted or chunk.is_static or "frame" not in chunk.timeline_names:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        col = {n: batch.column(n).to_pylist() for n in names if ":" in n}
+        frames = batch.column("frame").to_pylist()
+        for row, f in enumerate(frames):
+            def get(name):
+                v = col.get(name)
+                return None if v is None or v[row] is None else _first(v[row])
+            img = None
+            for arch in ("DepthImage", "Image"):
+                buf, fmt = get(f"{arch}:buffer"), get(f"{arch}:format")
+                if buf is not None and fmt is not None:
+                    img = _raw_image(bytes(buf), fmt)
+                    if arch == "DepthImage":
+                        img = img.astype(np.float32) / np.float32(get("DepthImage:meter") or 1.0)
+                    break
+            for arch in ("EncodedDepthImage", "EncodedImage"):
+                blob = get(f"{arch}:blob")
+                if img is None and blob is not None:
+                    a = cv2.imdecode(np.frombuffer(bytes(blob), np.uint8), cv2.IMREAD_UNCHANGED)
+                    if a is None:
+                        raise ValueError(f"{path}: {entity} at frame {f}: the {arch} blob "
+                                         "does not decode")
+                    if arch == "EncodedDepthImage":
+                        img = a.astype(np.float32) / np.float32(get(f"{arch}:meter") or 1.0)
+                    else:
+                        img = cv2.cvtColor(a, cv2.COLOR_BGR2RGB) if a.ndim == 3 else a
+            if img is not None:
+                out[entity][int(f)] = img
+    return out

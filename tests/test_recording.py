@@ -118,9 +118,7 @@ def test_values_and_time_timeline_read_back(run):
             for f, k, res in zip(fr, b.column("Pinhole:image_from_camera").to_pylist(),
                                  b.column("Pinhole:resolution").to_pylist()):
                 pinhole[f] = (np.asarray(k[0]).reshape(3, 3).T, list(res[0]))
-        if ent == R.DEPTH_FUSE:
-            for f, buf in zip(fr, b.column("DepthImage:buffer").to_pylist()):
-                depth[f] = np.frombuffer(bytes(buf[0]), dtype=np.float32).reshape(H, W)
+    depth = R.read_frame_images(path, [R.DEPTH_FUSE])[R.DEPTH_FUSE]
     assert sorted(abs_rel) == list(range(N))
     for i in range(N):
         assert abs_rel[i] == pytest.approx(frames[i]["abs_rel"])
@@ -129,7 +127,53 @@ def test_values_and_time_timeline_read_back(run):
         assert seconds == pytest.approx(0.1 * i, abs=1e-6)
         np.testing.assert_allclose(pinhole[i][0], K, rtol=1e-6)
         assert pinhole[i][1] == [W, H]
-        np.testing.assert_array_equal(depth[i], frames[i]["d_fuse"])
+        # The default 16-bit PNG holds metres x 256: within half a step of what was logged.
+        np.testing.assert_allclose(depth[i], frames[i]["d_fuse"], rtol=0, atol=0.5 / 256 + 1e-6)
+
+
+@pytest.mark.parametrize("encoding", ["png", "uint16", "float32"])
+def test_depth_encodings_read_back_with_one_colour_map_and_range(tmp_path, encoding):
+    """Every encoding stores the depth maps and the error map with the colour map and a range
+    that is DEPTH_RANGE / ERROR_RANGE in metres (given in the stored unit), and reads back
+    as metres: exactly for float32, to 1/512 m for the 16-bit ones."""
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "run.rrd"
+    frames = _write(path, n=2, depth_encoding=encoding, jpeg_quality=None)
+    assert R.check_recording(path, range(2), REQUIRED) == []
+    got = R.read_frame_images(path, [R.DEPTH_FUSE, R.DEPTH_SINGLE, R.DEPTH_ERROR, R.IMAGE])
+    tol = 0.0 if encoding == "float32" else 0.5 / R.DEPTH_UNITS_PER_METRE + 1e-6
+    for i in range(2):
+        for entity, key in ((R.DEPTH_FUSE, "d_fuse"), (R.DEPTH_SINGLE, "d_single"),
+                            (R.DEPTH_ERROR, "depth_error")):
+            np.testing.assert_allclose(got[entity][i], frames[i][key], rtol=0, atol=tol)
+        np.testing.assert_array_equal(got[R.IMAGE][i], frames[i]["image"])   # lossless
+    arch = "EncodedDepthImage" if encoding == "png" else "DepthImage"
+    unit = 1.0 if encoding == "float32" else R.DEPTH_UNITS_PER_METRE
+    seen = {}
+    for chunk in RrdReader(path).stream():
+        entity = chunk.entity_path.strip("/")
+        if entity in (R.DEPTH_FUSE, R.DEPTH_ERROR) and not chunk.is_static:
+            b = chunk.to_record_batch()
+            seen[entity] = (b.column(f"{arch}:meter").to_pylist()[0][0],
+                            b.column(f"{arch}:depth_range").to_pylist()[0][0],
+                            b.column(f"{arch}:colormap").to_pylist()[0][0])
+    turbo, inferno = seen[R.DEPTH_FUSE][2], seen[R.DEPTH_ERROR][2]
+    assert turbo != inferno
+    assert seen[R.DEPTH_FUSE][:2] == (unit, [R.DEPTH_RANGE[0] * unit, R.DEPTH_RANGE[1] * unit])
+    assert seen[R.DEPTH_ERROR][:2] == (unit, [R.ERROR_RANGE[0] * unit, R.ERROR_RANGE[1] * unit])
+
+
+def test_compact_defaults_are_smaller(tmp_path):
+    """The defaults (JPEG image, PNG depth) take less room than raw pixels and float32."""
+    small, big = tmp_path / "small.rrd", tmp_path / "big.rrd"
+    _write(small)
+    _write(big, depth_encoding="float32", jpeg_quality=None)
+    assert small.stat().st_size < big.stat().st_size
+    with pytest.raises(ValueError, match="depth_encoding"):
+        R.RunRecording(tmp_path / "x.rrd", depth_encoding="jpeg")
+    with pytest.raises(ValueError, match="jpeg_quality"):
+        R.RunRecording(tmp_path / "y.rrd", jpeg_quality=0)
 
 
 def test_cli_verify_accepts_file(run):
