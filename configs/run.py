@@ -51,13 +51,27 @@ class EvalConfig(BaseModel):
 
 
 class RecordConfig(BaseModel):
+    """What the run's recording (run.rrd) holds, and how compactly (benchmarks/RESULTS_viewer.md)."""
+
     model_config = ConfigDict(extra="forbid")
     enabled: bool = True
-    map_every: int = Field(10, ge=1, description="log the growing map every N frames")
-    lidar_stride: int = Field(4, ge=1, description="log every N-th LiDAR point")
-    map_max_points: int = Field(150_000, ge=1000, description=(
+    map_every: int = Field(20, ge=1, description="log the growing map every N frames (and "
+                           "at the last); 10 was the default before the viewer benchmark")
+    lidar_stride: int = Field(16, ge=1, description="log every N-th LiDAR point (about 8000 of "
+                              "a 64-beam scan; 4 was the default before the viewer benchmark)")
+    map_max_points: int = Field(50_000, ge=1000, description=(
         "the logged map is thinned (every k-th point) to at most this many points, so the "
-        "recording's memory does not grow with the map; map.ply keeps every point"))
+        "recording's memory does not grow with the map; map.ply keeps every point (150000 "
+        "before the viewer benchmark)"))
+    jpeg_quality: int | None = Field(90, ge=1, le=100, description=(
+        "the camera image as JPEG of this quality; null stores it losslessly (raw pixels)"))
+    depth_encoding: Literal["png", "uint16", "float32"] = Field("png", description=(
+        "the depth maps and the error map: 'png' 16-bit PNG, 'uint16' raw 16-bit (both "
+        "metres x 256, 3.9 mm steps, as KITTI's depth PNGs), 'float32' the metres as computed"))
+
+    def recording_options(self) -> dict:
+        """The keyword arguments of `pipeline.recording.RunRecording` these settings give."""
+        return {"jpeg_quality": self.jpeg_quality, "depth_encoding": self.depth_encoding}
 
 
 class RunConfig(BaseModel):

@@ -26,9 +26,11 @@ evaluation:
   instance_masks: null
 record:
   enabled: true
-  map_every: 10
-  lidar_stride: 4
-  map_max_points: 150000   # the logged map is thinned to this; map.ply keeps every point
+  map_every: 20            # the map every 20 frames (10 before benchmarks/RESULTS_viewer.md)
+  lidar_stride: 16         # every 16th LiDAR point (4 before)
+  map_max_points: 50000    # the logged map is thinned to this (150000 before); map.ply keeps every point
+  jpeg_quality: 90         # the camera image as JPEG; null = raw pixels
+  depth_encoding: png      # depth and error maps: png | uint16 (metres x 256) | float32
 first_frame: 0
 last_frame: null
 

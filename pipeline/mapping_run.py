@@ -411,7 +411,8 @@ class MappingRun:
             return None
         from pipeline.recording import RunRecording
 
-        rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key)
+        rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key,
+                           **self.cfg.record.recording_options())
         return rec
 
     def _record_frame(self, rec, i, image, K, T_w_cam, depth, gt, row, traj, tsdf) -> None:
