@@ -39,6 +39,13 @@ VIEWPORT = {"width": 1280, "height": 800}
 #: Drawing under software GL on a busy machine takes long; the test waits this at most.
 DRAW_TIMEOUT_S = 300.0
 SEQUENCE = "synth:4321:6:320x96"
+#: gt against orb-mono needs a sequence monocular ORB can initialise on: 640x192 (half KITTI)
+#: and 40 frames. The short ones have too little parallax: the generator's car brakes to a
+#: stop in the middle of the sequence, so 20 frames cover about 2 m, and orb-mono rightly
+#: holds (LOST at every frame of synth:11:20:320x96, synth:4500:20:416x128 and
+#: synth:4321:20:640x192; TRACKED at all 40 of this one, measured 2026-12-16).
+MONO_SEQUENCE = "synth:4000:40:640x192"
+MONO_FRAMES = 40
 
 
 # ------------------------------------------------------------------ browser helpers
@@ -187,6 +194,23 @@ def second_run(review_run) -> Path:
     return root / "run_orb-stereo"
 
 
+@pytest.fixture(scope="module")
+def gt_and_mono_runs() -> tuple[Path, Path]:
+    """gt and orb-mono (its default scale policy) runs of MONO_SEQUENCE, fused from the
+    ground-truth depth (no network time): what a reviewer compares."""
+    from configs.run import RunConfig
+    from pipeline.sequence_spec import open_sequence
+
+    root = _out_root()
+    seq = open_sequence(MONO_SEQUENCE, cache_dir=root / "cache", progress=False)
+    runs = []
+    for source in ("gt", "orb-mono"):
+        cfg = RunConfig.from_yaml(None, {"poses": source, "depth.source": "ground-truth"})
+        _map(cfg, seq, root / "mono_pair" / f"run_{source}")
+        runs.append(root / "mono_pair" / f"run_{source}")
+    return runs[0], runs[1]
+
+
 # ------------------------------------------------------------------ tests
 def test_blueprint_views_and_pose_status_in_the_recording(review_run):
     from rerun.chunk import RrdReader
@@ -306,3 +330,69 @@ def test_report_html_of_a_table_folder(review_run, second_run, tmp_path):
     assert "Run run</h2>" in html and "Run run_orb-stereo</h2>" in html
     assert "afmap view" in html and 'href="runs/run/run.rrd"' in html
     assert [r.label for r in find_recordings([tmp_path])] == ["run", "run_orb-stereo"]
+
+
+def test_afmap_view_compares_gt_and_orb_mono_runs(gt_and_mono_runs, tmp_path, monkeypatch, capsys):
+    """`afmap view RUN_gt RUN_orbmono`, one command: one viewer gets both runs' recordings and
+    the comparison recording, which holds both trajectories, both maps and the ground truth,
+    the monocular run Sim(3)-aligned to it. The viewer itself is replaced by a stub that keeps
+    what it was given (the comparison lives in a folder the command removes on exit)."""
+    import json
+
+    from pipeline import recording as R
+    from pipeline.cli import main
+    from pipeline.commands import view
+    from slam_adapters.metrics import umeyama
+    from slam_adapters.trajectory import PoseStatus, read_status
+
+    gt_run, mono_run = gt_and_mono_runs
+    status = read_status(mono_run / "poses.status.txt", MONO_FRAMES)
+    assert int(np.sum(status == PoseStatus.TRACKED)) >= MONO_FRAMES // 2, status
+    assert json.loads((mono_run / "metrics.json").read_text())["trajectory"]["metric"] is False
+
+    opened: list[list[Path]] = []
+
+    def viewer(cmd):
+        kept = []
+        for arg in cmd[1:]:
+            shutil.copy(arg, tmp_path / f"{len(kept)}_{Path(arg).name}")
+            kept.append(tmp_path / f"{len(kept)}_{Path(arg).name}")
+        opened.append(kept)
+        return 0
+
+    monkeypatch.setattr(view, "viewer_executable", lambda: "rerun")
+    monkeypatch.setattr(view.subprocess, "call", viewer)
+    assert main(["view", str(gt_run), str(mono_run)]) == 0
+    out = capsys.readouterr().out
+    assert "afmap-compare" in out and "run_orb-mono" in out
+    assert len(opened) == 1 and len(opened[0]) == 3          # one viewer: two runs + comparison
+    compare = opened[0][2]
+    assert {"All runs: trajectories and maps", "run_gt: map and trajectory",
+            "run_orb-mono: map and trajectory"} <= R.read_blueprint_view_names(compare)
+    geo = {}
+    for run, rrd in zip(("run_gt", "run_orb-mono"), opened[0][:2]):
+        geo[run] = view.read_final_geometry(rrd)
+        assert geo[run].map_points is not None and len(geo[run].map_points) > 1000, run
+    static = R.read_recording_index(compare).static
+    for label, source in (("run_gt", "gt"), ("run_orb-mono", "orb-mono")):
+        assert f"runs/{label}/trajectory/{source}" in static
+        assert f"runs/{label}/map" in static and f"runs/{label}/map_tinted" in static
+    assert "ground_truth" in static
+    # The monocular trajectory is shown aligned: its camera centres in the comparison are
+    # those of the run's recording under the Sim(3) fit to the ground truth.
+    from rerun.chunk import RrdReader
+
+    shown = {}
+    for chunk in RrdReader(compare).stream():
+        entity = chunk.entity_path.strip("/")
+        if entity.endswith("/trajectory/orb-mono") or entity == "ground_truth":
+            strips = chunk.to_record_batch().column("LineStrips3D:strips").to_pylist()[0]
+            shown[entity] = np.asarray(strips[0], np.float64)
+    mono = geo["run_orb-mono"].trajectories["orb-mono"]
+    S = umeyama(mono, geo["run_gt"].ground_truth, with_scale=True)
+    np.testing.assert_allclose(shown["runs/run_orb-mono/trajectory/orb-mono"],
+                               mono @ S[:3, :3].T + S[:3, 3], atol=1e-3)
+    path = np.linalg.norm(np.diff(shown["ground_truth"], axis=0), axis=1).sum()
+    err = np.linalg.norm(shown["runs/run_orb-mono/trajectory/orb-mono"] - shown["ground_truth"],
+                         axis=1)
+    assert err.mean() < 0.1 * path, (err.mean(), path)   # aligned: on top of the ground truth
