@@ -1,6 +1,8 @@
 """How long the web viewer takes to open a run's recording, and the recording's size per frame.
 
     nice -n 19 .venv/bin/python benchmarks/bench_viewer.py --frames 300
+    nice -n 19 .venv/bin/python benchmarks/bench_viewer.py --tag before --set \
+        jpeg_quality=null depth_encoding=float32 lidar_stride=4 map_every=10 map_max_points=150000
 
 The recording: a real mapping run of a synthetic sequence (--source-frames,
 default 20, at 320x96: the shipped network's own resolution, so its maps have
@@ -11,9 +13,12 @@ the 300-frame recording is that run replayed (`replay_recording`): its stored
 frames (image, the three depths, the three confidences, the error against the
 dense ground truth, the LiDAR scan, AbsRel, pose status) cycled through
 `RunRecording` with the calls and the cadence of `afmap run` (trajectory every
-frame, the map every 10 frames, thinned to record.map_max_points), each cycle
+frame, the map every record.map_every frames, thinned to record.map_max_points), each cycle
 moved on along the path so the trajectory and the map grow as a longer drive's
-would. Per frame it holds what a real run's recording holds.
+would. Per frame it holds what a real run's recording holds. `--set KEY=VALUE` gives
+the replay other `record.*` settings (RecordConfig: jpeg_quality, depth_encoding,
+lidar_stride, map_every, map_max_points); each variant is its own file,
+replay_f<frames>_<tag>.rrd.
 
 Then, `--repeats` times: starts `afmap view --web`'s server on it, opens the
 URL in a fresh headless Chromium (software GL, as tests/test_review_browser.py
@@ -21,7 +26,9 @@ does) and screenshots it until the map and the depth views have drawn and two
 screenshots in a row agree (all data in). "Open" is the wall time from
 starting the server to that screenshot; the server's start-up (ports
 listening) and the page load are printed apart, with the machine's load
-average, since software GL shares the CPUs with whatever else runs.
+average, since software GL shares the CPUs with whatever else runs, and the CPU
+seconds the browser's processes and the server used (on a loaded machine the
+wall time follows the load; the CPU time is the viewer's own work).
 """
 from __future__ import annotations
 
@@ -50,8 +57,9 @@ def make_run(frames: int, seed: int, out: Path) -> Path:
     return run_dir
 
 
-def replay_recording(run_dir: Path, frames: int, path: Path) -> Path:
-    """`frames` frames of the run in `run_dir` replayed into the recording `path` (module doc)."""
+def replay_recording(run_dir: Path, frames: int, path: Path, record: dict | None = None) -> Path:
+    """`frames` frames of the run in `run_dir` replayed into the recording `path` (module doc),
+    with the `record.*` settings `record` (RecordConfig fields; the defaults otherwise)."""
     import json
 
     import numpy as np
@@ -68,7 +76,7 @@ def replay_recording(run_dir: Path, frames: int, path: Path) -> Path:
     metrics = json.loads((run_dir / "metrics.json").read_text())
     seq = KittiSequence(manifest["identity"]["sequence"])
     cam = metrics["camera"]
-    rec_cfg = RecordConfig()
+    rec_cfg = RecordConfig(**(record or {}))
     folder = RunFolder(run_dir)
     traj = read_kitti(run_dir / "poses.txt")
     status = read_status(status_path(run_dir / "poses.txt"), len(seq))
@@ -84,16 +92,21 @@ def replay_recording(run_dir: Path, frames: int, path: Path) -> Path:
     poses_all = np.stack([traj.poses[i % n] for i in range(frames)])
     for i in range(frames):
         poses_all[i][:3, 3] += (i // n) * shift
-    with RunRecording(path, recording_id=f"bench-viewer-{frames}") as rec:
+    with RunRecording(path, recording_id=f"bench-viewer-{frames}",
+                      **rec_cfg.recording_options()) as rec:
+        source: dict[int, tuple] = {}          # the run's frames, read once
         for i in range(frames):
             t, cycle = i % n, i // n
-            image, K = resize_image(seq.image(t, cam), K_img, size)
-            depth = folder.read_frame(t)
-            gt = resize_depth(seq.dense_depth(t, cam), size)
-            err = np.where(gt > 0, np.abs(depth.d_fuse - gt), 0.0).astype(np.float32)
+            if t not in source:
+                image, K = resize_image(seq.image(t, cam), K_img, size)
+                depth = folder.read_frame(t)
+                gt = resize_depth(seq.dense_depth(t, cam), size)
+                err = np.where(gt > 0, np.abs(depth.d_fuse - gt), 0.0).astype(np.float32)
+                source[t] = image, K, depth, err, seq.scan(t)[:: rec_cfg.lidar_stride, :3]
+            image, K, depth, err, scan = source[t]
             T_w_cam0 = poses_all[i]
             T_w_velo = T_w_cam0 @ seq.calib.require_lidar()
-            lidar = transform_points(T_w_velo, seq.scan(t)[:: rec_cfg.lidar_stride, :3])
+            lidar = transform_points(T_w_velo, scan)
             time_s = float(i) * 0.1
             rec.log_frame(i, time_s, image=image, K=K, T_w_cam=T_w_cam0 @ np.linalg.inv(T_cam_cam0),
                           d_fuse=depth.d_fuse, d_single=depth.d_single, d_multi=depth.d_multi,
@@ -111,6 +124,30 @@ def replay_recording(run_dir: Path, frames: int, path: Path) -> Path:
     return path
 
 
+def _cpu_seconds() -> dict:
+    """CPU seconds (user + system) used so far by this process's descendants: the browser's
+    processes ("browser", all of them; of those "gpu_process", drawing with SwiftShader, and
+    "renderer", the viewer's WebAssembly) and the viewer's server ("server"). On a loaded machine the wall time says how long a reviewer waits there; the CPU
+    time says how much work the viewer did, which the load does not change much."""
+    import psutil
+
+    out = {"browser": 0.0, "gpu_process": 0.0, "renderer": 0.0, "server": 0.0}
+    for proc in psutil.Process().children(recursive=True):
+        try:
+            t = proc.cpu_times()
+            cmd = proc.cmdline()
+        except psutil.Error:
+            continue
+        if "--serve-web" in cmd:
+            out["server"] += t.user + t.system
+        elif cmd and "chrom" in cmd[0]:
+            out["browser"] += t.user + t.system
+            for kind in ("gpu-process", "renderer"):
+                if f"--type={kind}" in cmd:
+                    out[kind.replace("-", "_")] += t.user + t.system
+    return {k: round(v, 1) for k, v in out.items()}
+
+
 def open_once(rrd: Path, shot: Path) -> dict:
     from test_review_browser import open_page, require_browser, viewer_ready, wait_drawn
 
@@ -125,11 +162,13 @@ def open_once(rrd: Path, shot: Path) -> dict:
             t1 = time.monotonic()
             page.goto(viewer.url, timeout=300_000)
             t_page = time.monotonic() - t1
-            stats, _ = wait_drawn(page, shot, viewer_ready, every=0.5)
+            # Longer than the test's limit: on a loaded machine a 300-frame open can take more.
+            stats, _ = wait_drawn(page, shot, viewer_ready, timeout=1200.0, every=0.5)
             t_open = time.monotonic() - t0
+            cpu = _cpu_seconds()
         finally:
             context.close()
-    return {"open_s": round(t_open, 2), "server_start_s": round(t_serve, 2),
+    return {"open_s": round(t_open, 2), "cpu_s": cpu, "server_start_s": round(t_serve, 2),
             "page_load_s": round(t_page, 2), "screenshot_stats": stats,
             "load_average": os.getloadavg(), "cpus": os.cpu_count()}
 
@@ -144,19 +183,32 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_viewer"))
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="record.* settings of the replayed recording (RecordConfig fields, "
+                         "e.g. jpeg_quality=null depth_encoding=float32 lidar_stride=4); "
+                         "the defaults otherwise")
+    ap.add_argument("--tag", default=None,
+                    help="name of this variant's recording (replay_f<frames>_<tag>.rrd)")
     args = ap.parse_args()
+    import yaml
+
+    record = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        record[key.removeprefix("record.")] = yaml.safe_load(value)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     src = Path(args.source_run) if args.source_run else make_run(args.source_frames, args.seed, out)
     args.source_frames = json.loads((src / "metrics.json").read_text())["frames"]
-    rrd = out / f"replay_f{args.frames}.rrd"
+    tag = args.tag or ("_".join(f"{k}-{v}" for k, v in record.items()) or "default")
+    rrd = out / f"replay_f{args.frames}_{tag}.rrd"
     if not rrd.is_file():
         t0 = time.monotonic()
-        replay_recording(src, args.frames, rrd)
+        replay_recording(src, args.frames, rrd, record)
         print(f"replayed {args.frames} frames in {time.monotonic() - t0:.1f} s")
     size = rrd.stat().st_size
     src_size = (src / "run.rrd").stat().st_size
-    result = {"frames": args.frames, "rrd_bytes": size,
+    result = {"frames": args.frames, "record": record, "rrd": str(rrd), "rrd_bytes": size,
               "rrd_mib_per_frame": round(size / 2**20 / args.frames, 3),
               "source_run_frames": args.source_frames,
               "source_rrd_mib_per_frame": round(src_size / 2**20 / args.source_frames, 3),
@@ -165,12 +217,14 @@ def main() -> None:
           f"(the real {args.source_frames}-frame run: {src_size / 2**10 / args.source_frames:.0f}"
           " KiB per frame)")
     for i in range(args.repeats):
-        r = open_once(rrd, out / f"viewer_f{args.frames}_{i}.png")
+        r = open_once(rrd, out / f"viewer_f{args.frames}_{tag}_{i}.png")
         result["opens"].append(r)
         print(f"open {i}: {r['open_s']:.1f} s (server {r['server_start_s']:.1f} s, page "
-              f"{r['page_load_s']:.1f} s), load average {r['load_average'][0]:.1f} on "
+              f"{r['page_load_s']:.1f} s; CPU: browser {r['cpu_s']['browser']:.1f} s (GPU process "
+              f"{r['cpu_s'].get('gpu_process', 0):.1f}, renderer {r['cpu_s'].get('renderer', 0):.1f}), server "
+              f"{r['cpu_s']['server']:.1f} s), load average {r['load_average'][0]:.1f} on "
               f"{r['cpus']} CPUs", flush=True)
-    (out / f"bench_viewer_f{args.frames}.json").write_text(json.dumps(result, indent=2))
+    (out / f"bench_viewer_f{args.frames}_{tag}.json").write_text(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":
