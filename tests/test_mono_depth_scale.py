@@ -1,0 +1,142 @@
+"""orb-mono's scale from the network's single-view depth (issue 20, `scale_policy: depth`).
+
+The end-to-end test runs the shipped checkpoint (the tiny fixture's random weights give no
+depth to take a scale from) on a synthetic street of a seed no training used, with three
+frames blacked out: the unaligned path length must come out within a few per cent of the
+ground truth's, which the map's own unit (`scale_policy: none`) misses by far, and the
+blackout must stay flagged LOST, then RECOVERED.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from configs.poses import DepthScaleConfig
+from configs.run import SHIPPED_CHECKPOINT
+from pipeline.errors import CheckpointError
+from pipeline.kitti import KittiSequence
+from pipeline.kitti_writer import SequenceWriter
+from slam_adapters.depth_scale import sample_bilinear, scale_from_ratios
+from slam_adapters.metrics import ate, drift, scale_error
+from slam_adapters.registry import get_pose_source
+from slam_adapters.trajectory import PoseStatus
+
+# --------------------------------------------------------------------- the estimator
+def test_scale_from_ratios_ignores_sky_and_moving_objects():
+    rng = np.random.default_rng(0)
+    z = rng.uniform(2.0, 30.0, 400)  # map units; the true scale is 1.7 m a unit
+    d = 1.7 * z * np.exp(rng.normal(0, 0.08, 400))  # the network: 8 % noise
+    d[:60] = 79.0  # sky: the network's far limit
+    d[60:100] = 1.2  # the bonnet, or a wrong match
+    d[100:160] *= 0.5  # a car moving away: triangulated too far
+    cfg = DepthScaleConfig()
+    s, n = scale_from_ratios(d, z, cfg, far_limit_m=76.0)
+    assert s == pytest.approx(1.7, rel=0.02)
+    assert 220 <= n <= 250  # 240 good landmarks; the sky, the bonnet and the car are out
+    # With too few landmarks there is no estimate rather than a guess.
+    assert scale_from_ratios(d[:60], z[:60], cfg, far_limit_m=76.0) == (None, 0)
+
+
+def test_scale_from_ratios_selects_by_the_maps_depth_when_asked():
+    """`iterations`: with a network that compresses far depth (70 % of the truth beyond
+    40 m, as on synthetic highways) a cut on its own depth keeps those far points and comes
+    out low; the selection by the map's depth does not see them. (Where such far points
+    outnumber the near ones several times over it settles on their scale instead, and
+    where near depth is too far, as on KITTI 06, it runs away: off by default.)"""
+    rng = np.random.default_rng(1)
+    true = np.concatenate([rng.uniform(5, 40, 150), rng.uniform(62, 150, 350)])
+    z = true / 2.0  # the true scale is 2 m a unit
+    d = np.where(true > 40, 0.7 * true, true) * np.exp(rng.normal(0, 0.05, len(true)))
+    d = np.minimum(d, 79.0)
+    cfg = DepthScaleConfig(iterations=10, max_depth_m=60.0)
+    s, _ = scale_from_ratios(d, z, cfg, far_limit_m=76.0)
+    assert s == pytest.approx(2.0, rel=0.03)
+    s0, _ = scale_from_ratios(d, z, cfg.model_copy(update={"iterations": 0}), far_limit_m=76.0)
+    assert s0 < 0.95 * 2.0  # 1.88: the default (no iterations) on such a network
+    # The confidence: a biased, unsure half is left out.
+    conf = np.where(np.arange(len(d)) % 2 == 0, 0.9, 0.1)
+    d2 = np.where(conf < 0.5, 1.3 * d, d)
+    assert scale_from_ratios(d2, z, cfg, conf, 76.0)[0] == pytest.approx(2.0, rel=0.03)
+
+
+def test_sample_bilinear_interpolates_and_marks_outside():
+    depth = np.arange(12, dtype=np.float32).reshape(3, 4)
+    out = sample_bilinear(depth, np.array([[0.0, 0.0], [1.5, 0.5], [3.0, 2.0], [3.5, 1.0]]))
+    assert out[:3] == pytest.approx([0.0, 3.5, 11.0])
+    assert np.isnan(out[3])
+
+
+def test_depth_policy_names_a_missing_checkpoint(tmp_path):
+    src = get_pose_source("orb-mono", scale_policy="depth",
+                          depth_scale={"checkpoint": str(tmp_path / "nope.pt")})
+    with pytest.raises(CheckpointError, match="nope.pt"):
+        src._depth_model()
+
+
+# --------------------------------------------------------------------- end to end
+def moving_blackout(gt: np.ndarray, first: int = 12, n: int = 3, after: int = 12) -> tuple:
+    """n frames from `first` on, or later, where the car moves at every frame from the
+    blackout to `after` frames past it (a loss while standing still would wait for parallax
+    to re-initialise: the street has a stop)."""
+    moving = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1) > 0.2  # step into frame i+1
+    for a in range(first, len(gt) - n - after):
+        if moving[a - 1:a + n + after].all():
+            return tuple(range(a, a + n))
+    raise AssertionError("the street has no long enough moving stretch")
+
+
+@pytest.fixture(scope="module")
+def street_with_blackout(tmp_path_factory) -> tuple[KittiSequence, tuple]:
+    """Seed 4600 (no training or validation world): 70 frames at 620 x 188, cam 0, three
+    frames black while the car moves (a covered lens: a tracking loss), ground truth kept."""
+    synth = pytest.importorskip("pipeline.synth")
+    from configs.synth import SynthConfig
+
+    cfg = SynthConfig(seed=4600, frames=70, width=620, height=188, cameras=(0,), lidar=False,
+                      dense_depth=False, dynamic_masks=False)
+    src = synth.generate_sequence(cfg, tmp_path_factory.mktemp("street"), "00", progress=False)
+    black = moving_blackout(src.gt_poses)
+    root = tmp_path_factory.mktemp("blackout")
+    with SequenceWriter(root, "00", src.calib) as w:
+        for i in range(len(src)):
+            img = src.image(i, 0)
+            w.add_frame(float(src.times[i]), images={0: np.zeros_like(img) if i in black else img},
+                        pose=src.gt_poses[i])
+    return KittiSequence(root / "sequences" / "00"), black
+
+
+@pytest.mark.slow
+def test_depth_scale_gives_metres_and_keeps_the_loss_flagged(street_with_blackout):
+    if not SHIPPED_CHECKPOINT.is_file():
+        pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
+    seq, black = street_with_blackout
+    gt = seq.gt_poses
+    traj = get_pose_source("orb-mono", scale_policy="depth").estimate(seq, progress=False)
+    own = get_pose_source("orb-mono", scale_policy="none").estimate(seq, progress=False)
+    err = scale_error(traj.poses, gt)["percent"]
+    err_own = scale_error(own.poses, gt)["percent"]
+    length = float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum())
+    ate_se3 = ate(traj, gt, align="se3").rmse
+    end = drift(traj.poses, gt)["translation_percent"]
+    print(f"blackout {black}; scale error {err:+.2f} % (own unit {err_own:+.2f} %), SE(3) ATE "
+          f"{ate_se3:.3f} m of {length:.1f} m, end drift {end:.2f} %; info {traj.info}")
+
+    # The loss is a flagged state, not hidden by the scale: LOST through the blackout and
+    # until the re-initialisation, one RECOVERED frame, tracked before and after; the
+    # recovery's new map got its own depth scale.
+    st = traj.status
+    assert np.all(st[:black[0]] == PoseStatus.TRACKED)
+    rec = np.flatnonzero(st == PoseStatus.RECOVERED)
+    assert len(rec) == 1 and black[-1] < rec[0] <= black[-1] + 8, rec
+    assert np.all(st[black[0]:rec[0]] == PoseStatus.LOST)
+    assert np.all(st[rec[0] + 1:] == PoseStatus.TRACKED)
+    assert traj.info["initialisations"] == 2 and traj.info["scale_estimates"] >= 6
+    assert np.array_equal(own.status, st)  # the scale changes no status
+
+    # Metres without ground truth: the unaligned path within 8 % of the ground truth's,
+    # while the map's own unit (its first baseline) is off by far more.
+    assert abs(err) < 8.0, err
+    assert abs(err_own) > 15.0, err_own
+    # Unaligned (SE(3), no scale fit) ATE and end-point drift within a few per cent.
+    assert ate_se3 < 0.04 * length, ate_se3
+    assert end < 8.0, end
