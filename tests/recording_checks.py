@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+import cv2
 import numpy as np
 from rerun.chunk import RrdReader
 
@@ -220,3 +221,66 @@ def _frame_batches(path: str | Path, entity: str):
     for chunk in RrdReader(Path(path)).stream():
         if _norm(chunk.entity_path) == entity and not chunk.is_static and "frame" in chunk.timeline_names:
             yield chunk.to_record_batch()
+
+
+_CHANNEL_DTYPES = {6: np.uint8, 7: np.int8, 8: np.uint16, 9: np.int16, 10: np.uint32,
+                   11: np.int32, 33: np.float16, 34: np.float32, 35: np.float64}
+_CHANNELS = {1: 1, 2: 3, 3: 4, 4: 3, 5: 4}      # ColorModel: L, RGB, RGBA, BGR, BGRA
+
+
+def _raw_image(buf: bytes, fmt: dict) -> np.ndarray:
+    dtype = _CHANNEL_DTYPES.get(fmt.get("channel_datatype") or 6, np.uint8)
+    channels = _CHANNELS.get(fmt.get("color_model") or 1, 1)
+    a = np.frombuffer(buf, dtype=dtype)
+    shape = (fmt["height"], fmt["width"]) + ((channels,) if channels > 1 else ())
+    a = a.reshape(shape)
+    if fmt.get("color_model") in (4, 5):              # BGR(A) -> RGB(A)
+        a = a[..., [2, 1, 0] + ([3] if channels == 4 else [])]
+    return a
+
+
+def _first(value):
+    return value[0] if isinstance(value, list) else value
+
+
+def read_frame_images(path: str | Path, entities: Iterable[str]) -> dict[str, dict[int, np.ndarray]]:
+    """entity -> frame -> the image logged there, decoded whatever its encoding: an
+    Image (raw pixels) or EncodedImage (JPEG) as uint8 (H, W) or (H, W, 3) RGB; a
+    DepthImage (any channel type) or EncodedDepthImage (16-bit PNG) as float32 metres
+    (the stored value / its meter; 0 invalid)."""
+    wanted = {_norm(e) for e in entities}
+    out: dict[str, dict[int, np.ndarray]] = {e: {} for e in wanted}
+    for chunk in RrdReader(Path(path)).stream():
+        entity = _norm(chunk.entity_path)
+        if entity not in wanted or chunk.is_static or "frame" not in chunk.timeline_names:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        col = {n: batch.column(n).to_pylist() for n in names if ":" in n}
+        frames = batch.column("frame").to_pylist()
+        for row, f in enumerate(frames):
+            def get(name):
+                v = col.get(name)
+                return None if v is None or v[row] is None else _first(v[row])
+            img = None
+            for arch in ("DepthImage", "Image"):
+                buf, fmt = get(f"{arch}:buffer"), get(f"{arch}:format")
+                if buf is not None and fmt is not None:
+                    img = _raw_image(bytes(buf), fmt)
+                    if arch == "DepthImage":
+                        img = img.astype(np.float32) / np.float32(get("DepthImage:meter") or 1.0)
+                    break
+            for arch in ("EncodedDepthImage", "EncodedImage"):
+                blob = get(f"{arch}:blob")
+                if img is None and blob is not None:
+                    a = cv2.imdecode(np.frombuffer(bytes(blob), np.uint8), cv2.IMREAD_UNCHANGED)
+                    if a is None:
+                        raise ValueError(f"{path}: {entity} at frame {f}: the {arch} blob "
+                                         "does not decode")
+                    if arch == "EncodedDepthImage":
+                        img = a.astype(np.float32) / np.float32(get(f"{arch}:meter") or 1.0)
+                    else:
+                        img = cv2.cvtColor(a, cv2.COLOR_BGR2RGB) if a.ndim == 3 else a
+            if img is not None:
+                out[entity][int(f)] = img
+    return out
