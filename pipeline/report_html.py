@@ -83,45 +83,20 @@ def find_runs(folder: Path) -> list[Path]:
 
 
 def _frames_from_recording(rrd: Path, count: int) -> list[dict]:
-    """Up to `count` frames (evenly spread) with image, d_fuse and error from the recording."""
-    from rerun.chunk import RrdReader
-
+    """Up to `count` frames (evenly spread) with image, d_fuse and error from the recording
+    (decoded whatever their encoding: raw, JPEG image, 16-bit PNG depth)."""
     from pipeline import recording as R
 
     wanted = {R.IMAGE: "image", R.DEPTH_FUSE: "depth", R.DEPTH_ERROR: "error"}
     rows: dict[int, dict] = {}
-    for chunk in RrdReader(rrd).stream():
-        entity = chunk.entity_path.strip("/")
-        if entity not in wanted or chunk.is_static or "frame" not in chunk.timeline_names:
-            continue
-        batch = chunk.to_record_batch()
-        names = batch.schema.names
-        kind = "DepthImage" if entity != R.IMAGE else "Image"
-        if f"{kind}:buffer" not in names:
-            continue                          # a JPEG image (EncodedImage) is left out
-        frames = batch.column("frame").to_pylist()
-        bufs = batch.column(f"{kind}:buffer").to_pylist()
-        fmts = batch.column(f"{kind}:format").to_pylist()
-        for f, buf, fmt in zip(frames, bufs, fmts):
-            if buf is None or fmt is None:
-                continue
-            rows.setdefault(int(f), {})[wanted[entity]] = _decode(bytes(buf[0]), fmt[0])
+    for entity, by_frame in R.read_frame_images(rrd, wanted).items():
+        for f, img in by_frame.items():
+            rows.setdefault(f, {})[wanted[entity]] = img
     usable = sorted(f for f, r in rows.items() if "image" in r and "depth" in r)
     if not usable:
         return []
     pick = sorted({usable[int(round(i))] for i in np.linspace(0, len(usable) - 1, count)})
     return [dict(rows[f], frame=f) for f in pick]
-
-
-_DTYPES = {6: np.uint8, 8: np.uint16, 33: np.float16, 34: np.float32, 35: np.float64}
-
-
-def _decode(buf: bytes, fmt: dict) -> np.ndarray:
-    dtype = _DTYPES.get(fmt.get("channel_datatype") or 6, np.uint8)
-    channels = {2: 3, 3: 4, 4: 3, 5: 4}.get(fmt.get("color_model") or 1, 1)
-    a = np.frombuffer(buf, dtype=dtype)
-    shape = (fmt["height"], fmt["width"]) + ((channels,) if channels > 1 else ())
-    return a.reshape(shape)
 
 
 def _frames_from_depth_pngs(run_dir: Path, count: int) -> list[dict]:
