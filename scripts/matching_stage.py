@@ -13,6 +13,8 @@ from a volume that already carries depth.
 
     .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage
     .venv/bin/python scripts/matching_stage.py --eval-only --out runs/matching_stage
+    .venv/bin/python scripts/matching_stage.py --data-size 640x192 --crop 320x96 --seeds 1000-1011 \
+        --eval-size 640x192 --out runs/matching_stage_crops   # 320x96 steps at 640x192's parallax
 
 Writes model.pt (the whole AFNet, afnet.checkpoint format; only the matching part
 trained), log.csv and eval.json under --out; resumes from last.pt.
@@ -83,6 +85,25 @@ def training_data(seeds: list[int], size: tuple[int, int], min_baseline: float):
     return WindowDataset(seqs, 2, min_baseline)
 
 
+def random_crop(images: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, size: tuple[int, int],
+                rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One (W, H) window per sample, the same for all its views: images (B, N, 3, H0, W0),
+    depth (B, 1, H0, W0), K (B, 4, 4) -> cropped, with the principal point moved."""
+    w, h = size
+    H0, W0 = images.shape[-2:]
+    out_i, out_d, out_k = [], [], []
+    for b in range(images.shape[0]):
+        x0 = int(rng.integers(0, W0 - w + 1))
+        y0 = int(rng.integers(0, H0 - h + 1))
+        out_i.append(images[b, :, :, y0:y0 + h, x0:x0 + w])
+        out_d.append(depth[b, :, y0:y0 + h, x0:x0 + w])
+        k = K[b].clone()
+        k[0, 2] -= x0
+        k[1, 2] -= y0
+        out_k.append(k)
+    return torch.stack(out_i), torch.stack(out_d), torch.stack(out_k)
+
+
 def evaluate(model: AFNet, specs: list[str], every: int = 2) -> dict:
     """Per setting: AbsRel and delta<1.25 of soft-argmax and argmax depth from the volume
     (nearest-upsampled to the input size) against the dense ground truth, per depth band."""
@@ -142,6 +163,9 @@ def main(argv=None) -> int:
     p.add_argument("--init", help="start from this checkpoint's weights (default: from scratch)")
     p.add_argument("--seeds", default="1000-1023")
     p.add_argument("--eval-only", action="store_true")
+    p.add_argument("--data-size", default="320x96", help="WxH of the training frames")
+    p.add_argument("--crop", default=None, help="WxH random crops of them per step (default: whole frames)")
+    p.add_argument("--eval-size", default="320x96", help="WxH of the held-out frames scored")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -169,7 +193,9 @@ def main(argv=None) -> int:
         start = state["step"]
     if not args.eval_only and start < args.steps:
         a, b = (int(v) for v in args.seeds.split("-"))
-        data = training_data(list(range(a, b + 1)), (cfg.width, cfg.height), args.min_baseline)
+        data_size = tuple(int(v) for v in args.data_size.split("x"))
+        crop = tuple(int(v) for v in args.crop.split("x")) if args.crop else None
+        data = training_data(list(range(a, b + 1)), data_size, args.min_baseline)
         log_bins = torch.log(model.cost_volume.depths)
         mean = torch.tensor(cfg.image_mean).view(1, 1, 3, 1, 1)
         std = torch.tensor(cfg.image_std).view(1, 1, 3, 1, 1)
@@ -188,6 +214,8 @@ def main(argv=None) -> int:
                 K = torch.stack([b["K"] for b in batch])
                 E = torch.stack([b["extrinsics"] for b in batch])
                 depth = torch.stack([b["depth"] for b in batch])
+                if crop is not None:
+                    images, depth, K = random_crop(images, depth, K, crop, rng_step)
                 logits = cost_logits(model, images, K, E)
                 l1, ce = volume_loss(logits, quarter_depth(depth), log_bins, cfg.min_depth, cfg.max_depth)
                 loss = l1 + args.ce_weight * ce
@@ -208,7 +236,10 @@ def main(argv=None) -> int:
         print(f"trained {args.steps - start} steps in {time.time() - t0:.0f} s")
     from afnet.checkpoint import save_checkpoint
     save_checkpoint(model, out / "model.pt", {"matching_stage": vars(args)})
-    result = evaluate(model, ["synth:4000:40:320x96", "synth:4001:40:320x96"])
+    ew, eh = (int(v) for v in args.eval_size.split("x"))
+    if (ew, eh) != (cfg.width, cfg.height):
+        model.config = cfg.model_copy(update={"width": ew, "height": eh})
+    result = evaluate(model, [f"synth:4000:40:{ew}x{eh}", f"synth:4001:40:{ew}x{eh}"])
     (out / "eval.json").write_text(json.dumps(result, indent=1))
     from probe_cost_volume import markdown
     print(markdown(result))
