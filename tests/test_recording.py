@@ -119,7 +119,7 @@ def test_values_and_time_timeline_read_back(run):
             for f, k, res in zip(fr, b.column("Pinhole:image_from_camera").to_pylist(),
                                  b.column("Pinhole:resolution").to_pylist()):
                 pinhole[f] = (np.asarray(k[0]).reshape(3, 3).T, list(res[0]))
-    depth = RC.read_frame_images(path, [R.DEPTH_FUSE])[R.DEPTH_FUSE]
+    depth = R.read_frame_images(path, [R.DEPTH_FUSE])[R.DEPTH_FUSE]
     assert sorted(abs_rel) == list(range(N))
     for i in range(N):
         assert abs_rel[i] == pytest.approx(frames[i]["abs_rel"])
@@ -142,7 +142,7 @@ def test_depth_encodings_read_back_with_one_colour_map_and_range(tmp_path, encod
     path = tmp_path / "run.rrd"
     frames = _write(path, n=2, depth_encoding=encoding, jpeg_quality=None)
     assert RC.check_recording(path, range(2), REQUIRED) == []
-    got = RC.read_frame_images(path, [R.DEPTH_FUSE, R.DEPTH_SINGLE, R.DEPTH_ERROR, R.IMAGE])
+    got = R.read_frame_images(path, [R.DEPTH_FUSE, R.DEPTH_SINGLE, R.DEPTH_ERROR, R.IMAGE])
     tol = 0.0 if encoding == "float32" else 0.5 / R.DEPTH_UNITS_PER_METRE + 1e-6
     for i in range(2):
         for entity, key in ((R.DEPTH_FUSE, "d_fuse"), (R.DEPTH_SINGLE, "d_single"),
