@@ -28,9 +28,10 @@ import numpy as np
 import torch
 
 from afmap_core.errors import AfmapError
+from afmap_core.geometry import resize_image
 
 from .features import FrameFeatures
-from .model import AFNet, DepthResult
+from .model import AFNet, DepthResult, normalize_image
 
 
 def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]:
@@ -248,3 +249,25 @@ def run_per_window(model: AFNet, frames: list, K: torch.Tensor, num_sources: int
         images = torch.stack([torch.as_tensor(frames[j][0], dtype=torch.float32) for j in order])[None].to(device)
         extrinsics = torch.stack([torch.as_tensor(frames[j][1], dtype=torch.float64) for j in order])[None].to(device)
         yield t, model(images, K, extrinsics)
+
+
+def single_view_depth(model: AFNet, image: np.ndarray, K_image: np.ndarray,
+                      size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """((h, w) float32 single-view depth in metres, (h, w) its confidence M_single in
+    [0, 1]) of one uint8 image (H, W) grey or (H, W, 3) RGB with intrinsics K_image
+    (3, 3) at its size, resized to the network size `size` = (w, h).
+
+    The window is the image alone, repeated as its own sources with its own pose (the
+    ID setting), so nothing but this image reaches the network; its one encoding is
+    shared by the window's views (`FeatureCache`).
+    """
+    img, K = resize_image(image, K_image, size)
+    cfg = model.config
+    with torch.inference_mode():
+        cache = FeatureCache(model)
+        cache.add(0, normalize_image(img, cfg.image_mean, cfg.image_std), np.eye(4))
+        images, E, features = cache.window([0] * cfg.num_views)
+        K4 = torch.eye(4, device=cache.device)
+        K4[:3, :3] = torch.as_tensor(K, dtype=torch.float32)
+        r = model.forward_with_features(images, K4[None], E, features)
+        return (r.d_single[0, 0].float().cpu().numpy(), r.M_single[0, 0].float().cpu().numpy())

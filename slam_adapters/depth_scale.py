@@ -1,7 +1,7 @@
 """Monocular scale from AFNet's single-view depth (orb-mono's `scale_policy: depth`).
 
 At a keyframe, the network's single-view branch gives depth in metres from the image
-alone (the image is its own window, as `pipeline.mapping.depth_export.single_view_depth` feeds
+alone (the image is its own window, as `afnet.sequence.single_view_depth` feeds
 it: no poses reach the network); the keyframe's landmarks have depths in the map's unit.
 The ratio of the two at each landmark's pixel is the map's scale (metres per map unit) up
 to the network's error and the triangulation's; `scale_from_ratios` takes a robust median
@@ -82,28 +82,6 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.where(inside, out, np.nan)
 
 
-def single_view_depth_confidence(model, image: np.ndarray, K_image: np.ndarray,
-                                 size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """((h, w) single-view depth in m, (h, w) its confidence 0..1) of one uint8 image at the
-    network size `size`: `pipeline.mapping.depth_export.single_view_depth` with the confidence."""
-    import torch
-
-    from afnet.model import normalize_image
-    from afnet.sequence import FeatureCache
-    from afmap_core.geometry import resize_image
-
-    img, K = resize_image(image, K_image, size)
-    cfg = model.config
-    with torch.inference_mode():
-        cache = FeatureCache(model)
-        cache.add(0, normalize_image(img, cfg.image_mean, cfg.image_std), np.eye(4))
-        images, E, features = cache.window([0] * cfg.num_views)
-        K4 = torch.eye(4, device=cache.device)
-        K4[:3, :3] = torch.as_tensor(K, dtype=torch.float32)
-        r = model.forward_with_features(images, K4[None], E, features)
-        return (r.d_single[0, 0].float().cpu().numpy(), r.M_single[0, 0].float().cpu().numpy())
-
-
 class DepthScaler:
     """The keyframe scales of one run.
 
@@ -124,14 +102,15 @@ class DepthScaler:
         self.seconds = 0.0
 
     def _network(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        from afnet.sequence import single_view_depth  # torch: only when the policy runs
         if not self.cfg.threads:
-            return single_view_depth_confidence(self.model, img, self.K, self.size)
+            return single_view_depth(self.model, img, self.K, self.size)
         import torch
 
         before = torch.get_num_threads()  # the process's setting is restored for the run
         torch.set_num_threads(self.cfg.threads)
         try:
-            return single_view_depth_confidence(self.model, img, self.K, self.size)
+            return single_view_depth(self.model, img, self.K, self.size)
         finally:
             torch.set_num_threads(before)
 

@@ -38,12 +38,11 @@ import numpy as np
 from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
 from afmap_core.errors import ConfigError, DataError
-from afmap_core.geometry import lidar_depth, resize_image
+from afmap_core.geometry import lidar_depth
 from afmap_core.kitti import frame_name
 from afmap_core.kitti_raw import KittiRawDrive, raw_frame_name
 from afmap_core.provenance import package_versions
-from afnet.model import normalize_image
-from afnet.sequence import FeatureCache
+from afnet.sequence import single_view_depth
 from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
                                                DepthProtocol, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
@@ -409,7 +408,7 @@ class ImageFolderDepthExport(DepthExport):
                                    disable=not self.progress, dynamic_ncols=True)):
             t0 = time.perf_counter()
             image = kitti_io.read_image(p, colour=True)
-            d = single_view_depth(self.model, image, self.K, self.size)
+            d = single_view_depth(self.model, image, self.K, self.size)[0]
             self._add("network", t0)
             yield i, p.stem, self.image_size, d, None
 
@@ -425,26 +424,4 @@ def _image_size(path: Path) -> tuple[int, int]:
         except (OSError, UnidentifiedImageError):
             raise DataError("image cannot be read; expected a PNG or JPEG file", path) from None
     return tuple(int(v) for v in wh)
-
-
-def single_view_depth(model, image: np.ndarray, K_image: np.ndarray,
-                      size: tuple[int, int]) -> np.ndarray:
-    """(h, w) float32 single-view depth of one uint8 image at the network size `size`.
-
-    The window is the image alone, repeated as its own sources with its own pose (the
-    ID setting), so nothing but this image reaches the network; its one encoding is
-    shared by the window's views (afnet.sequence.FeatureCache).
-    """
-    import torch
-
-    img, K = resize_image(image, K_image, size)
-    cfg = model.config
-    with torch.inference_mode():
-        cache = FeatureCache(model)
-        cache.add(0, normalize_image(img, cfg.image_mean, cfg.image_std), np.eye(4))
-        images, E, features = cache.window([0] * cfg.num_views)
-        K4 = torch.eye(4, device=cache.device)
-        K4[:3, :3] = torch.as_tensor(K, dtype=torch.float32)
-        r = model.forward_with_features(images, K4[None], E, features)
-        return r.d_single[0, 0].float().cpu().numpy()
 
