@@ -107,12 +107,3 @@ def augment_poses(images01: torch.Tensor, extrinsics: torch.Tensor, aug, rng: np
             extrinsics[b] = perturb_extrinsics(extrinsics[b], c)
             true_poses[b] = False
     return images01, extrinsics, true_poses
-    for b in range(images01.shape[0]):
-        r = rng.random()
-        if r < aug.identity_prob:
-            images01[b, 1:] = images01[b, :1]
-            extrinsics[b, 1:] = extrinsics[b, :1]
-        elif r < aug.identity_prob + aug.pose_noise_prob and aug.pose_noise_max_delta > 0:
-            c = 1.0 + rng.choice([-1.0, 1.0]) * rng.uniform(0, aug.pose_noise_max_delta)
-            extrinsics[b] = perturb_extrinsics(extrinsics[b], c)
-    return images01, extrinsics
