@@ -39,30 +39,41 @@ from .validation import InputShapeError, check_extrinsics, check_images, check_i
 
 @dataclass
 class DepthResult:
-    """Depth of the reference view, each field (B, 1, H, W) float32 at input resolution.
+    """Depth of the reference view: the network's output, or one frame of it.
+
+    As `AFNet.forward` gives it, each field is a (B, 1, H, W) float32 tensor at input
+    resolution; `frame(b)` is sample b as (H, W) float32 numpy arrays, the form in which
+    the estimator (afnet.sequence), the run folder and the stages after it hold a frame.
 
     d_fuse, d_single, d_multi: metres. M_single, M_multi, M_warp: confidences in
     [0, 1] (M_single / M_multi are the heads' confidence channels clipped to
     [0, 1], the range the paper's confidence loss trains them to).
     conf_single_raw, conf_multi_raw: the unclipped confidence channels (what the
-    release calls log_conf_pred_2 / log_conf_pred, and what the loss supervises).
+    release calls log_conf_pred_2 / log_conf_pred, and what the loss supervises);
+    None for a frame read back from a run folder, which stores the clipped ones only.
     cost: in training mode only, the reduced cost volume (B, D, H/4, W/4), logits over
     the D depth planes (afnet.loss.cost_volume_loss supervises it); None otherwise.
     """
 
-    d_fuse: torch.Tensor
-    d_single: torch.Tensor
-    d_multi: torch.Tensor
-    M_single: torch.Tensor
-    M_multi: torch.Tensor
-    M_warp: torch.Tensor
-    conf_single_raw: torch.Tensor
-    conf_multi_raw: torch.Tensor
+    d_fuse: torch.Tensor | np.ndarray
+    d_single: torch.Tensor | np.ndarray
+    d_multi: torch.Tensor | np.ndarray
+    M_single: torch.Tensor | np.ndarray
+    M_multi: torch.Tensor | np.ndarray
+    M_warp: torch.Tensor | np.ndarray
+    conf_single_raw: torch.Tensor | np.ndarray | None = None
+    conf_multi_raw: torch.Tensor | np.ndarray | None = None
     cost: torch.Tensor | None = None
 
     def map(self, fn) -> "DepthResult":
         """A DepthResult with ``fn`` applied to every tensor (e.g. ``lambda t: t[0:1].cpu()``)."""
         return DepthResult(**{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name))
+                              for f in fields(self)})
+
+    def frame(self, b: int = 0) -> "DepthResult":
+        """Sample b of a batched result as (H, W) float32 numpy arrays (no cost volume)."""
+        return DepthResult(**{f.name: None if f.name == "cost" or getattr(self, f.name) is None
+                              else getattr(self, f.name)[b, 0].float().cpu().numpy()
                               for f in fields(self)})
 
 

@@ -5,8 +5,10 @@ windows. The per-frame part of the network (backbone + matching feature,
 `AFNet.encode`) depends on one image only, so `SequenceDepthEstimator` runs
 it once per frame and keeps the last few frames' features in a small cache:
 one backbone pass per frame instead of one per frame and window (three with
-n = 3 views). Outputs equal those of `run_per_window`, which encodes every
-window from scratch.
+n = 3 views). It is the one windowed depth estimator, for frames known up front
+(`estimate(t)`, random access) and for a stream (`run(frames)`); its outputs are
+bit for bit those of encoding every window from scratch with `AFNet.forward`
+(tests/per_window.py, the tests' reference).
 
 Windows (DESIGN.md): reference t with sources t-1 and t+1; at the ends of a
 sequence the nearest frames on one side (t = 0: 1, 2; t = last: last-2, last-1).
@@ -22,16 +24,17 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 import torch
 
-from afmap_core.errors import AfmapError
+from afmap_core.errors import AfmapError, DataError
 from afmap_core.geometry import resize_image
 
 from .features import FrameFeatures
 from .model import AFNet, DepthResult, normalize_image
+from .pose_noise import perturb_extrinsics, setting_delta
 
 
 def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]:
@@ -133,9 +136,8 @@ class FeatureCache:
     """Per-frame network inputs and encoder features, kept while a window may use them.
 
     entries: t -> (image (3, H, W) normalised, extrinsics (4, 4) float64
-    world-to-camera, FrameFeatures of `AFNet.encode`). Both the streaming
-    `SequenceDepthEstimator` and the mapping run's random-access depth stage
-    (pipeline.mapping.depth_stage) keep their frames here.
+    world-to-camera, FrameFeatures of `AFNet.encode`). `SequenceDepthEstimator` and
+    `single_view_depth` keep their frames here.
     """
 
     def __init__(self, model: AFNet):
@@ -174,54 +176,136 @@ class FeatureCache:
 
 
 class SequenceDepthEstimator:
-    """Streams depth over a sequence with per-frame feature reuse.
+    """AFNet depth of the frames of one sequence, each frame's features computed once.
 
-    model: an AFNet (put in eval mode here); K (4, 4) intrinsics at input
-    resolution, the same for every frame. `run(frames)` takes an iterable of
-    (image (3, H, W) normalised, extrinsics (4, 4) world-to-camera) and yields
-    (t, DepthResult with batch 1) in frame order. Memory stays bounded: only the
-    frames a pending window can still use are cached.
+    The one windowed depth estimator: the mapping run, the depth export, the experiments
+    and the benchmarks use it (`pipeline.mapping.depth_stage.DepthStage` is its old name).
+    Frames are camera images, (H0, W0) grey or (H0, W0, 3) RGB uint8 at their own size,
+    with K_image (3, 3) their intrinsics and (4, 4) world-to-camera extrinsics; each is
+    resized to the network's `size` (w, h) (default the model's) with K scaled to match,
+    grey replicated to three channels, as the released code feeds them. `min_baseline`
+    (metres, `select_sources`) says which frames a window takes, by default the model's
+    source_min_baseline.
+
+    Two ways in, one way through the network:
+
+    - random access, `estimate(t)`, over frames 0..n_frames-1 known up front:
+      image_of(t) gives frame t's image, E_of(t) its extrinsics (every frame's, to
+      choose the sources). Any order of calls is correct; increasing t is what keeps
+      the cache small, and a run that starts in the middle (a resumed run) still
+      encodes each frame once.
+    - streaming, `run(frames)`, over an iterable of (image, extrinsics) whose end is
+      not known: yields (t, depth) in frame order, caching only the frames a pending
+      window can still use.
+
+    Each gives the depth of one frame as a `DepthResult` of (H, W) numpy arrays
+    (`DepthResult.frame`). `encode_calls` and `peak_cached` count the frames encoded
+    and the most held at once (since construction, or since the start of the last run).
     """
 
-    def __init__(self, model: AFNet, K: torch.Tensor, num_sources: int | None = None):
+    def __init__(self, model: AFNet, n_frames: int | None = None,
+                 image_of: Callable[[int], np.ndarray] | None = None, K_image=None,
+                 E_of: Callable[[int], np.ndarray] | None = None, *,
+                 size: tuple[int, int] | None = None, min_baseline: float | None = None):
+        if K_image is None:
+            raise AfmapError("SequenceDepthEstimator needs K_image, the (3, 3) intrinsics of the images")
         self.model = model.eval()
-        self.num_sources = num_sources if num_sources is not None else model.config.num_views - 1
-        self.min_baseline = model.config.source_min_baseline
+        self.cfg = model.config
+        self.n = n_frames
+        self.image_of = image_of
+        self.E_of = E_of
+        self.K_image = np.asarray(K_image, dtype=np.float64)[:3, :3]
+        self.size = size or (self.cfg.width, self.cfg.height)
+        self.min_baseline = self.cfg.source_min_baseline if min_baseline is None else min_baseline
+        self.num_sources = self.cfg.num_views - 1
         self.device = next(model.parameters()).device
-        self.K = torch.as_tensor(K, dtype=torch.float32, device=self.device).reshape(1, 4, 4)
-        #: Frames encoded by the last run, and the most frames it held in its cache at once.
-        self.encode_calls = 0
-        self.peak_cached = 0
+        self.K = None  # (3, 3) at the network's size, set by the first frame
+        self._cache = FeatureCache(model)
+        self._centres = None
 
-    def _infer(self, t: int, sources: list[int], cache: FeatureCache) -> DepthResult:
-        images, extrinsics, views = cache.window([t] + sources)
-        return self.model.forward_with_features(images, self.K, extrinsics, views)
+    @property
+    def encode_calls(self) -> int:
+        return self._cache.encode_calls
+
+    @property
+    def peak_cached(self) -> int:
+        return self._cache.peak
+
+    def network_image(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(uint8 image at the network size, its (3, 3) K) of a camera image."""
+        return resize_image(image, self.K_image, self.size)
+
+    def _add(self, t: int, image: np.ndarray, extrinsic) -> None:
+        img, self.K = self.network_image(image)
+        x = normalize_image(img, self.cfg.image_mean, self.cfg.image_std)
+        self._cache.add(t, x, np.asarray(extrinsic, dtype=np.float64))
+
+    def _depth(self, t: int, sources: list[int], setting: str = "0", sign: int = 1) -> DepthResult:
+        """The window of reference t with `sources` (all cached) through the network."""
+        order = [t] + sources
+        delta = setting_delta(setting)
+        if delta is None:  # ID: every source is the reference, with its pose
+            order = [t] * len(order)
+        images, E, features = self._cache.window(order)
+        if delta:
+            E = perturb_extrinsics(E, 1.0 + sign * delta)
+        K4 = torch.eye(4, device=self.device)
+        K4[:3, :3] = torch.as_tensor(self.K, dtype=torch.float32)
+        return self.model.forward_with_features(images, K4[None], E, features).frame(0)
+
+    # ---- random access -------------------------------------------------------
+    def centres(self) -> np.ndarray:
+        """(n_frames, 3) camera centres in the world of every frame (from E_of)."""
+        if self._centres is None:
+            self._centres = np.stack([camera_centre(self.E_of(t)) for t in range(self.n)])
+        return self._centres
 
     @torch.inference_mode()
+    def estimate(self, t: int, setting: str = "0", sign: int = 1) -> DepthResult:
+        """Depth of frame t. setting/sign: a pose-noise setting of the paper's
+        benchmark (afnet.pose_noise: "0", "0.01", "0.025", "0.05", "ID") and the
+        sample's half (+1: 1 + delta, -1: 1 - delta). Features are reused across
+        settings: noise changes poses only, and ID reuses the reference's."""
+        if self.n is None or self.image_of is None or self.E_of is None:
+            raise AfmapError("estimate(t) needs n_frames, image_of and E_of; a stream goes through run()")
+        if not 0 <= t < self.n:
+            raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
+        centres = self.centres()
+        S, b = self.num_sources, self.min_baseline
+        sources = select_sources(t, centres, S, b)[0]
+        for j in [t] + sources:
+            if j not in self._cache:
+                self._add(j, self.image_of(j), self.E_of(j))
+        # Frames before this serve no later window while the camera moves on (a frame
+        # dropped too early is encoded again).
+        self._cache.drop_before(min(sources + [reach_back(t, centres, S, b)]))
+        return self._depth(t, sources, setting, sign)
+
+    # ---- streaming -----------------------------------------------------------
+    @torch.inference_mode()
     def run(self, frames: Iterable) -> Iterator[tuple[int, DepthResult]]:
-        cache = FeatureCache(self.model)
-        self.encode_calls = self.peak_cached = 0
+        """(t, depth of frame t) in frame order over `frames`, (image, extrinsics) pairs."""
+        self._cache = FeatureCache(self.model)
         S, b = self.num_sources, self.min_baseline
         buffer = np.empty((64, 3))  # camera centres of the frames read, grown by doubling
         next_ref = first = 0
         n = 0
         for image, extrinsic in frames:
-            cache.add(n, image, extrinsic)
+            self._add(n, image, extrinsic)
             if n == len(buffer):
                 buffer = np.concatenate((buffer, np.empty_like(buffer)))
             buffer[n] = camera_centre(extrinsic)
-            self.encode_calls, self.peak_cached = cache.encode_calls, cache.peak
             n += 1
             centres = buffer[:n]
             while n >= S + 1 and next_ref < n:
                 sources, final = select_sources(next_ref, centres, S, b, complete=False, first=first)
                 if not final:
                     break
-                yield next_ref, self._infer(next_ref, sources, cache)
+                yield next_ref, self._depth(next_ref, sources)
                 next_ref += 1
                 if next_ref < n:
                     first = reach_back(next_ref, centres, S, b, first)
-                    cache.drop_before(first)
+                    self._cache.drop_before(first)
         if n == 0:
             return
         if n < S + 1:
@@ -229,26 +313,7 @@ class SequenceDepthEstimator:
         centres = buffer[:n]
         for t in range(next_ref, n):
             sources, _ = select_sources(t, centres, S, b, first=first)
-            yield t, self._infer(t, sources, cache)
-
-
-@torch.inference_mode()
-def run_per_window(model: AFNet, frames: list, K: torch.Tensor, num_sources: int | None = None
-                   ) -> Iterator[tuple[int, DepthResult]]:
-    """Reference path without reuse: each window encoded from scratch by ``model.forward``.
-
-    frames: list of (image (3, H, W) normalised, extrinsics (4, 4)); yields (t, DepthResult).
-    """
-    model.eval()
-    num_sources = num_sources if num_sources is not None else model.config.num_views - 1
-    device = next(model.parameters()).device
-    K = torch.as_tensor(K, dtype=torch.float32, device=device).reshape(1, 4, 4)
-    centres = [camera_centre(f[1]) for f in frames]
-    for t in range(len(frames)):
-        order = [t] + select_sources(t, centres, num_sources, model.config.source_min_baseline)[0]
-        images = torch.stack([torch.as_tensor(frames[j][0], dtype=torch.float32) for j in order])[None].to(device)
-        extrinsics = torch.stack([torch.as_tensor(frames[j][1], dtype=torch.float64) for j in order])[None].to(device)
-        yield t, model(images, K, extrinsics)
+            yield t, self._depth(t, sources)
 
 
 def single_view_depth(model: AFNet, image: np.ndarray, K_image: np.ndarray,

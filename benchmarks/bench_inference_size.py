@@ -8,7 +8,7 @@ The shipped checkpoint (trained at 320x96) is run at each size on
 - held-out synthetic worlds 4000/4001 rendered at 640x192 (40 frames, ground-truth
   poses; each size's depth upsampled to 640x192 and scored with the AFNet protocol
   against the dense depth there), so both sizes see the same images and ground truth.
-Time per frame is the network's (DepthStage.estimate, features reused across
+Time per frame is the network's (SequenceDepthEstimator.estimate, features reused across
 windows) on this machine's two cores, with the CPU's fp32 matmul rate measured in the
 same run. Prints a Markdown table.
 """
@@ -43,16 +43,15 @@ def synthetic(model, size: tuple[int, int]) -> tuple[dict, float]:
     from pipeline.data.sequence_spec import open_sequence
     from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, depth_metrics, mean_metrics,
                                                    to_image_size)
-    from pipeline.mapping.depth_stage import DepthStage
+    from afnet.sequence import SequenceDepthEstimator
 
     rows = {b: [] for b in ("fuse", "single", "multi")}
     frames, seconds = 0, 0.0
     for seed in (4000, 4001):
         seq = open_sequence(f"synth:{seed}:40:640x192", progress=False)
         T = seq.calib.T_w_cam(seq.gt_poses, 2)
-        stage = DepthStage(model, len(seq), lambda t, s=seq: s.image(t, 2), seq.calib.K(2),
-                           lambda t, T=T: np.linalg.inv(T[t]))
-        stage.size = size
+        stage = SequenceDepthEstimator(model, len(seq), lambda t, s=seq: s.image(t, 2), seq.calib.K(2),
+                                       lambda t, T=T: np.linalg.inv(T[t]), size=size)
         for t in range(len(seq)):
             t0 = time.perf_counter()
             d = stage.estimate(t)

@@ -3,13 +3,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from afmap_core.errors import AfmapError
 from afnet.model import AFNet
-from afnet.sequence import SequenceDepthEstimator, run_per_window, window_indices
+from afnet.sequence import SequenceDepthEstimator, window_indices
 from afnet.synthetic import forward_motion_extrinsics, pinhole_intrinsics, tiny_config
+from tests.per_window import run_per_window
 
 H, W = 64, 128
 
@@ -25,6 +27,11 @@ def test_windows():
         window_indices(0, 2)
 
 
+def _images(n: int, seed: int = 0) -> list:
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randint(0, 256, (H, W, 3), generator=g, dtype=torch.uint8).numpy() for _ in range(n)]
+
+
 @pytest.mark.parametrize("backbone", ["mobilenet_v2", "convnext_tiny"])
 def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone):
     torch.manual_seed(0)
@@ -32,10 +39,11 @@ def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone):
     images_seen = []
     model.backbone.register_forward_hook(lambda m, inp, out: images_seen.append(inp[0].shape[0]))
     E = forward_motion_extrinsics(6)
-    frames = [(torch.randn(3, H, W), E[i]) for i in range(6)]
-    K = pinhole_intrinsics(H, W)[0]
+    images = _images(6)
+    frames = [(images[i], E[i]) for i in range(6)]
+    K = pinhole_intrinsics(H, W)[0][:3, :3].double().numpy()
 
-    estimator = SequenceDepthEstimator(model, K)
+    estimator = SequenceDepthEstimator(model, K_image=K)
     reused = list(estimator.run(iter(frames)))
     assert sum(images_seen) == 6 and estimator.encode_calls == 6
     assert estimator.peak_cached <= 4  # bounded: the window plus the frame just read
@@ -46,13 +54,24 @@ def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone):
 
     assert [t for t, _ in reused] == list(range(6)) == [t for t, _ in per_window]
     for (t, a), (_, b) in zip(reused, per_window):
+        b = b.frame(0)
         for name in FIELDS:
-            err = (getattr(a, name) - getattr(b, name)).abs().max().item()
+            err = np.abs(getattr(a, name) - getattr(b, name)).max()
+            # Not bit for bit: forward() encodes a window's views as one batch, and a
+            # convolution over a batch of three may sum in another order than over one.
             assert err <= 1e-5, f"frame {t} {name}: reuse differs from per-window by {err:.3g}"
+
+    # Random access over the same frames is the same path through the network: bit for bit.
+    random_access = SequenceDepthEstimator(model, 6, lambda t: images[t], K, lambda t: E[t].numpy())
+    for t in (3, 0, 5, 1, 2, 4):
+        a, b = random_access.estimate(t), dict(reused)[t]
+        for name in FIELDS:
+            assert np.array_equal(getattr(a, name), getattr(b, name)), f"frame {t} {name}"
 
 
 def test_too_short_sequence():
     model = AFNet(tiny_config()).eval()
-    frames = [(torch.randn(3, H, W), torch.eye(4, dtype=torch.float64)) for _ in range(2)]
+    frames = [(im, torch.eye(4, dtype=torch.float64)) for im in _images(2)]
+    K = pinhole_intrinsics(H, W)[0][:3, :3].numpy()
     with pytest.raises(AfmapError, match="too short"):
-        list(SequenceDepthEstimator(model, pinhole_intrinsics(H, W)[0]).run(frames))
+        list(SequenceDepthEstimator(model, K_image=K).run(frames))

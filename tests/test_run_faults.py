@@ -227,8 +227,8 @@ def test_out_that_is_a_file_or_read_only_is_refused_before_work(seq, ckpt, tmp_p
     done = tmp_path / "done"
     MappingRun(cfg, seq, done, progress=False).run()
     calls = []
-    import pipeline.mapping.depth_stage
-    monkeypatch.setattr(pipeline.mapping.depth_stage.DepthStage, "estimate",
+    import afnet.sequence
+    monkeypatch.setattr(afnet.sequence.SequenceDepthEstimator, "estimate",
                         lambda *a, **k: calls.append(1))
     os.chmod(done, 0o555)
     try:
@@ -343,16 +343,16 @@ def test_resume_removes_partial_files_and_the_manifest_lists_every_process(seq, 
 
 CTRL_C = """
 import sys
-import pipeline.mapping.depth_stage as ds
+from afnet.sequence import SequenceDepthEstimator
 from pipeline.cli import main
 calls = []
-real = ds.DepthStage.estimate
+real = SequenceDepthEstimator.estimate
 def estimate(self, t, *a, **k):
     calls.append(t)
     if len(calls) == 4:
         raise KeyboardInterrupt
     return real(self, t, *a, **k)
-ds.DepthStage.estimate = estimate
+SequenceDepthEstimator.estimate = estimate
 sys.exit(main(sys.argv[1:]))
 """
 

@@ -6,11 +6,11 @@ import pytest
 import torch
 
 from afmap_core.errors import ConfigError
-from afnet.model import AFNet, normalize_image
-from afnet.sequence import (SequenceDepthEstimator, camera_centre, run_per_window, select_sources,
-                            window_indices)
+from afnet.model import AFNet
+from afnet.sequence import SequenceDepthEstimator, camera_centre, select_sources, window_indices
 from afnet.synthetic import pinhole_intrinsics, tiny_config
 from configs.model import ModelConfig
+from tests.per_window import run_per_window
 
 H, W = 64, 128
 
@@ -81,7 +81,7 @@ def _frames(n_frames: int, seed: int = 0):
             for _ in range(n_frames)]
 
 
-def test_streaming_and_depth_stage_equal_per_window_with_a_baseline():
+def test_streaming_and_random_access_equal_per_window_with_a_baseline():
     from pipeline.mapping.depth_stage import DepthStage
 
     torch.manual_seed(0)
@@ -89,27 +89,28 @@ def test_streaming_and_depth_stage_equal_per_window_with_a_baseline():
     model = AFNet(cfg).eval()
     images = _frames(len(STOP))
     E = extrinsics_of(STOP)
-    x = [normalize_image(im, cfg.image_mean, cfg.image_std) for im in images]
-    frames = [(x[i], E[i]) for i in range(len(STOP))]
-    K = pinhole_intrinsics(H, W)[0]
+    frames = [(images[i], E[i]) for i in range(len(STOP))]
+    K = pinhole_intrinsics(H, W)[0][:3, :3].numpy().astype(np.float64)
 
-    estimator = SequenceDepthEstimator(model, K)
+    estimator = SequenceDepthEstimator(model, K_image=K)
     streamed = list(estimator.run(iter(frames)))
     per_window = list(run_per_window(model, frames, K))
     assert estimator.encode_calls == len(STOP)
     # Frames 0..9 while frame 5 waits for frame 9; 1 and 0 are its two nearest earlier
     # frames 0.7 m away, which a window at the end could use.
     assert estimator.peak_cached == 10
-    stage = DepthStage(model, len(STOP), lambda t: images[t], K[:3, :3].numpy().astype(np.float64),
-                       lambda t: E[t].numpy())
+    # The mapping run's old name for the same estimator, with its argument order.
+    stage = DepthStage(model, len(STOP), lambda t: images[t], K, lambda t: E[t].numpy())
     assert [t for t, _ in streamed] == list(range(len(STOP))) == [t for t, _ in per_window]
     for (t, a), (_, b) in zip(streamed, per_window):
+        b = b.frame(0)
         for name in ("d_fuse", "d_multi", "M_warp"):
-            err = (getattr(a, name) - getattr(b, name)).abs().max().item()
+            err = np.abs(getattr(a, name) - getattr(b, name)).max()
             assert err <= 1e-5, f"frame {t} {name}: streaming differs from per-window by {err:.3g}"
         d = stage.estimate(t)
-        err = np.abs(d.d_fuse - b.d_fuse[0, 0].numpy()).max()
-        assert err <= 1e-4, f"frame {t}: DepthStage differs from per-window by {err:.3g}"
+        for name in ("d_fuse", "d_single", "d_multi", "M_single", "M_multi", "M_warp"):
+            assert np.array_equal(getattr(d, name), getattr(a, name)), \
+                f"frame {t} {name}: random access differs from streaming"
     assert stage.encode_calls == len(STOP)
 
     # Same weights without the baseline: the standing frames get other sources, and
@@ -125,8 +126,8 @@ def test_streaming_cache_stays_bounded_while_the_car_moves():
     model = AFNet(cfg).eval()
     c = line(np.arange(30) * 0.5)
     E = extrinsics_of(c)
-    frames = [(torch.zeros(3, H, W), E[i]) for i in range(30)]
-    estimator = SequenceDepthEstimator(model, pinhole_intrinsics(H, W)[0])
+    frames = [(np.zeros((H, W, 3), np.uint8), E[i]) for i in range(30)]
+    estimator = SequenceDepthEstimator(model, K_image=pinhole_intrinsics(H, W)[0][:3, :3].numpy())
     assert [t for t, _ in estimator.run(iter(frames))] == list(range(30))
     # Reference t uses t-2 and t+2 and keeps t-3 (its second source 0.7 m back): six frames.
     assert estimator.peak_cached == 6

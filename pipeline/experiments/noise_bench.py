@@ -26,12 +26,12 @@ from afmap_core.geometry import resize_image
 from afmap_core.kitti import KittiSequence
 from afnet.checkpoint import load_depth_model
 from afnet.pose_noise import BENCHMARK_SETTINGS, noise_signs
+from afnet.sequence import SequenceDepthEstimator
 from configs.run import DepthStageConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 from pipeline.mapping.batch import RayOptions, ray_session, worker_model
-from pipeline.mapping.depth_stage import DepthStage
 
 
 @dataclass
@@ -86,8 +86,8 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
                         "depth and the sequence has no LiDAR", seq.path)
     T_w_cam = seq.calib.T_w_cam(seq.gt_poses, cam)
     K_img = seq.calib.K(cam)
-    stage = DepthStage(model, len(seq), lambda t: seq.image(t, cam), K_img,
-                       lambda t: np.linalg.inv(T_w_cam[t]))
+    stage = SequenceDepthEstimator(model, len(seq), lambda t: seq.image(t, cam), K_img,
+                                   lambda t: np.linalg.inv(T_w_cam[t]))
     frames = list(range(0, len(seq), every))
     signs = noise_signs(len(frames), seed)
     rows = {s: {b: [] for b in BRANCHES} for s in settings}

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from afmap_core.geometry import lidar_depth
+from afnet.sequence import SequenceDepthEstimator
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.evaluation.depth_metrics import (BRANCHES, PROTOCOLS, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
-from pipeline.mapping.depth_stage import DepthStage
 from slam_adapters import get_pose_source
 
 #: The real KITTI raw excerpt beside the checkout (../shared; AFMAP_SHARED elsewhere).
@@ -37,10 +37,9 @@ def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "ki
     T_w_cam0 = seq.gt_poses if poses == "gt" else get_pose_source(poses).estimate(seq).poses
     T_w_cam = seq.calib.T_w_cam(T_w_cam0, camera)
     K_img = seq.calib.K(camera)
-    stage = DepthStage(model, len(seq), lambda t: seq.image(t, camera), K_img,
-                       lambda t: np.linalg.inv(T_w_cam[t]))
-    if size is not None:
-        stage.size = size  # inference at another size than the training one
+    # size: inference at another size than the training one
+    stage = SequenceDepthEstimator(model, len(seq), lambda t: seq.image(t, camera), K_img,
+                                   lambda t: np.linalg.inv(T_w_cam[t]), size=size)
     proto = PROTOCOLS[protocol]
     rows = {b: {"raw": [], "median_scaled": []} for b in BRANCHES}
     constant, fused, gts = [], {}, {}

@@ -24,7 +24,7 @@ The depth model is loaded once per worker process: a worker keeps the models it
 loaded (by checkpoint file, format, fusion and device) and hands the same
 eval-mode model to every later run it executes.
 
-The stages (mapping_run, depth_stage: torch, open3d, rerun) are imported inside the
+The stages (mapping_run, the depth estimator: torch, open3d, rerun) are imported inside the
 functions that use them: `afmap table --help` imports this module for its Ray options,
 and a worker times their import (the "imports" part of a run's time).
 """
@@ -253,7 +253,7 @@ def execute_run(spec: RunSpec, cwd: str, argv: list[str], submitted: float,
     import torch  # noqa: F401
 
     import afmap_core.device  # noqa: F401  (resolve_device)
-    import pipeline.mapping.depth_stage  # noqa: F401
+    import afnet.sequence  # noqa: F401  (the depth estimator)
     import pipeline.mapping.tsdf  # noqa: F401  (open3d)
     from pipeline.mapping.mapping_run import MappingRun
 

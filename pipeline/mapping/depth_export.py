@@ -4,7 +4,7 @@ The engine of `afmap depth`. Two inputs:
 
 - a sequence (an odometry sequence, a KITTI raw drive or a synthetic spec) with
   a pose source: every frame is the reference of its window, as in a mapping
-  run (`pipeline.mapping.depth_stage.DepthStage`, each frame encoded once), without
+  run (`afnet.sequence.SequenceDepthEstimator`, each frame encoded once), without
   fusion into a map;
 - a folder of unordered images with one intrinsics file: single-view. Images
   without poses have no multi-view geometry, so each image is its own window
@@ -42,11 +42,10 @@ from afmap_core.geometry import lidar_depth
 from afmap_core.kitti import frame_name
 from afmap_core.kitti_raw import KittiRawDrive, raw_frame_name
 from afmap_core.provenance import package_versions
-from afnet.sequence import single_view_depth
+from afnet.sequence import SequenceDepthEstimator, single_view_depth
 from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
                                                DepthProtocol, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
-from pipeline.mapping.depth_stage import DepthStage
 from slam_adapters.registry import get_pose_source
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -353,9 +352,10 @@ class SequenceDepthExport(DepthExport):
         self.seconds["poses"] = time.perf_counter() - t0
         K_img = self.seq.calib.K(self.cam)
         ids = self.frame_ids
-        stage = DepthStage(self.model, len(ids), lambda i: self.seq.image(ids[i], self.cam),
-                           K_img, lambda i: np.linalg.inv(self.seq.calib.T_w_cam(traj.poses[ids[i]], self.cam)))
-        stage.size = self.size  # the inference size asked for, not the model's training size
+        # At the inference size asked for, not the model's training size.
+        stage = SequenceDepthEstimator(
+            self.model, len(ids), lambda i: self.seq.image(ids[i], self.cam), K_img,
+            lambda i: np.linalg.inv(self.seq.calib.T_w_cam(traj.poses[ids[i]], self.cam)), size=self.size)
         size = self.seq.image_size(self.cam)
         lidar = self.seq.has_lidar
         T_cam_velo = self.seq.calib.T_cam_velo(self.cam) if lidar else None

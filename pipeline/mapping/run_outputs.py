@@ -143,7 +143,7 @@ class RunFolder:
             self.depth_path(b, t).exists() for b in BRANCHES)
 
     def write_frame(self, t: int, depth) -> None:
-        """depth: a pipeline.mapping.depth_stage.DepthFrame."""
+        """depth: one frame's afnet.model.DepthResult ((H, W) numpy arrays)."""
         for b in BRANCHES:
             kitti_io.write_depth_png(self.depth_path(b, t), getattr(depth, f"d_{b}"))
         with atomic_path(self.confidence_path(t)) as tmp:
@@ -153,10 +153,10 @@ class RunFolder:
                                     M_warp=depth.M_warp.astype(np.float16))
 
     def read_frame(self, t: int, size: tuple[int, int] | None = None):
-        """The stored DepthFrame of frame t; DataError when a file does not read back
-        (truncated, empty, another size than `size` = (width, height))."""
-        from pipeline.mapping.depth_stage import \
-            DepthFrame  # torch: `afmap batch` reads folders without it
+        """The stored DepthResult of frame t ((H, W) numpy arrays, no raw confidences);
+        DataError when a file does not read back (truncated, empty, another size than
+        `size` = (width, height))."""
+        from afnet.model import DepthResult  # torch: `afmap batch` reads folders without it
 
         d = {b: kitti_io.read_depth_png(self.depth_path(b, t)) for b in BRANCHES}
         try:
@@ -170,5 +170,5 @@ class RunFolder:
             raise DataError(f"stored frame has maps of sizes {sorted(shapes)}; expected "
                             f"{size[0] if size else '?'}x{size[1] if size else '?'} for all",
                             self.confidence_path(t))
-        return DepthFrame(d["fuse"], d["single"], d["multi"], c["M_single"], c["M_multi"],
-                          c["M_warp"])
+        return DepthResult(d["fuse"], d["single"], d["multi"], c["M_single"], c["M_multi"],
+                           c["M_warp"])
