@@ -45,6 +45,20 @@ class PoseStatus(IntEnum):
     INTERPOLATED = 2  # between two estimated poses (SLERP + linear), no measurement of its own
     LOST = 3          # tracking failed: a prediction (constant velocity or hold), not a measurement
 
+    @classmethod
+    def of(cls, status) -> "PoseStatus":
+        """The PoseStatus of a PoseStatus, its value (0..3) or its name in any case
+        ("LOST", "lost"); ValueError naming the value otherwise."""
+        if isinstance(status, cls):
+            return status
+        if isinstance(status, (int, np.integer)) and not isinstance(status, bool):
+            if int(status) in cls._value2member_map_:
+                return cls(int(status))
+        elif isinstance(status, str) and status.strip().upper() in cls.__members__:
+            return cls[status.strip().upper()]
+        names = ", ".join(f"{int(s)} {s.name}" for s in cls)
+        raise ValueError(f"pose status {status!r} is none of {names}")
+
 
 @dataclass
 class Trajectory:

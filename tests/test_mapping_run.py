@@ -54,6 +54,32 @@ def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
     assert out.metrics["depth"]["fuse"]["abs_rel"] < 1e-3
 
 
+def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
+    """The recording's pose-status plot and log read as poses.status.txt, frame by frame,
+    for every PoseStatus (a trajectory file whose status file has all four)."""
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.mapping.recording import POSE_STATUS, POSE_STATUS_CODE
+    from slam_adapters.trajectory import PoseStatus, Trajectory, read_status, status_path
+    from tests.recording_checks import read_scalars, read_text_logs
+
+    T, R, I, L = (PoseStatus.TRACKED, PoseStatus.RECOVERED, PoseStatus.INTERPOLATED,
+                  PoseStatus.LOST)
+    given = np.array([T, T, L, L, R, T, I, I, T, L], dtype=np.int8)
+    assert len(given) == len(synth_seq)
+    poses = tmp_path / "poses.txt"
+    Trajectory(synth_seq.gt_poses, given.copy(), source="test").write_kitti(poses)
+    cfg = _cfg("unused", **{"poses": f"file:{poses}", "depth.source": "ground-truth",
+                            "tsdf.voxel_size": 0.2})
+    out = tmp_path / "run"
+    MappingRun(cfg, synth_seq, out, progress=False).run()
+    status = read_status(status_path(out / "poses.txt"), len(synth_seq))
+    np.testing.assert_array_equal(status, given)
+    codes = read_scalars(out / "run.rrd", POSE_STATUS_CODE)
+    assert codes == {t: float(s) for t, s in enumerate(status)}
+    names = read_text_logs(out / "run.rrd", POSE_STATUS)
+    assert names == {t: PoseStatus(int(s)).name.lower() for t, s in enumerate(status)}
+
+
 def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
     from pipeline.mapping.mapping_run import MappingRun
     from pipeline.mapping.recording import entities_per_frame

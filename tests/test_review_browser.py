@@ -233,7 +233,9 @@ def test_blueprint_views_and_pose_status_in_the_recording(review_run):
                 got[f] = v[0]
     assert [got[f] for f in range(6)] == [float(s) for s in want]
     assert R.status_code("recovered") == 1 and R.status_code("lost") == 3
-    assert R.status_code(2) == 2 and R.status_code("nonsense") == -1
+    assert R.status_code(2) == 2 and R.status_code("TRACKED") == 0
+    with pytest.raises(ValueError, match="pose status 'nonsense' is none of 0 TRACKED"):
+        R.status_code("nonsense")
 
 
 def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):

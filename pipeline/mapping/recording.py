@@ -99,10 +99,8 @@ SUMMARY = "summary"
 
 DEFAULT_TRAJECTORY_NAME = "estimated"
 
-#: Pose status name -> the code logged at `metrics/pose_status`: `PoseStatus`'s values, so
-#: the plot reads as poses.status.txt does ("ok" is an alias of tracked); anything else is -1.
-POSE_STATUS_CODES: dict[str, int] = {"ok": int(PoseStatus.TRACKED),
-                                     **{s.name.lower(): int(s) for s in PoseStatus}}
+#: The pose status is `PoseStatus` and nothing else: `metrics/pose_status` logs its value
+#: and `status/pose` its name in lower case, so the plot reads as poses.status.txt does.
 _STATUS_LEVEL = {PoseStatus.TRACKED: "INFO", PoseStatus.RECOVERED: "WARN",
                  PoseStatus.INTERPOLATED: "WARN", PoseStatus.LOST: "ERROR"}
 POSE_STATUS_LEGEND = ", ".join(f"{int(s)} {s.name.lower()}" for s in PoseStatus)
@@ -127,10 +125,9 @@ DEFAULT_JPEG_QUALITY = 90
 
 
 def status_code(status) -> int:
-    """`PoseStatus` value of `status`: a `PoseStatus`, its int, or its name ("ok" = tracked)."""
-    if isinstance(status, (int, np.integer)):
-        return int(status) if int(status) in PoseStatus._value2member_map_ else -1
-    return POSE_STATUS_CODES.get(str(status).strip().lower(), -1)
+    """`PoseStatus` value of `status`: a `PoseStatus`, its value or its name (any case);
+    ValueError for anything else (`PoseStatus.of`)."""
+    return int(PoseStatus.of(status))
 
 
 def trajectory_entity(name: str) -> str:
@@ -423,7 +420,7 @@ class RunRecording:
                   d_multi: np.ndarray, m_single: np.ndarray, m_multi: np.ndarray,
                   m_warp: np.ndarray, depth_error: np.ndarray | None = None,
                   lidar_points: np.ndarray | None = None, abs_rel: float | None = None,
-                  status: str | int = "ok") -> None:
+                  status: PoseStatus | int | str = PoseStatus.TRACKED) -> None:
         """Log one frame at `frame=index`, `time=time` (seconds).
 
         image        (H, W) or (H, W, 3) uint8, the camera's image
@@ -436,8 +433,8 @@ class RunRecording:
         depth_error  (H, W) float32 |d_fuse - gt| where gt exists, 0 elsewhere; or None
         lidar_points (N, 3) LiDAR points in the world frame; or None
         abs_rel      AbsRel of d_fuse for this frame; None (or NaN) when there is no gt
-        status       pose status: a `PoseStatus` (or its value), or its name ("tracked"
-                     or "ok", "recovered", "interpolated", "lost")
+        status       pose status: a `PoseStatus`, its value or its name in any case
+                     ("tracked", "recovered", "interpolated", "lost")
         """
         self._check_open()
         image = np.asarray(image)
@@ -481,10 +478,9 @@ class RunRecording:
             rec.log(LIDAR, rr.Points3D(lidar, radii=rr.Radius.ui_points(1.0)))
         if abs_rel is not None and math.isfinite(float(abs_rel)):
             rec.log(ABS_REL, rr.Scalars(float(abs_rel)))
-        code = status_code(status)
-        name = PoseStatus(code).name.lower() if code >= 0 else str(status)
-        rec.log(POSE_STATUS, rr.TextLog(name, level=_STATUS_LEVEL.get(code, "WARN")))
-        rec.log(POSE_STATUS_CODE, rr.Scalars(float(code)))
+        pose_status = PoseStatus.of(status)
+        rec.log(POSE_STATUS, rr.TextLog(pose_status.name.lower(), level=_STATUS_LEVEL[pose_status]))
+        rec.log(POSE_STATUS_CODE, rr.Scalars(float(pose_status)))
         self._frames_logged += 1
         if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
             # Wait for the file sink to catch up: on busy cores its encoder falls
