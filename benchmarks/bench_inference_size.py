@@ -41,11 +41,11 @@ def fp32_peak(seconds: float = 1.0) -> float:
 def synthetic(model, size: tuple[int, int]) -> tuple[dict, float]:
     """-> (AbsRel per branch over both worlds, seconds per frame)."""
     from pipeline.data.sequence_spec import open_sequence
-    from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, depth_metrics, mean_metrics,
-                                                   to_image_size)
     from afnet.sequence import SequenceDepthEstimator
+    from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, depth_metrics,
+                                                   mean_metrics, to_image_size)
 
-    rows = {b: [] for b in ("fuse", "single", "multi")}
+    rows = {b: [] for b in BRANCHES}
     frames, seconds = 0, 0.0
     for seed in (4000, 4001):
         seq = open_sequence(f"synth:{seed}:40:640x192", progress=False)

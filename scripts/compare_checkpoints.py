@@ -45,8 +45,9 @@ def main() -> None:
     from afmap_core.atomic import write_json, write_text
     from afmap_core.provenance import file_sha256
     from configs.run import DepthStageConfig
-    from pipeline.experiments.noise_bench import run_noise_bench
     from afnet.checkpoint import load_depth_model
+    from pipeline.evaluation.depth_metrics import BRANCHES
+    from pipeline.experiments.noise_bench import run_noise_bench
 
     torch.set_num_threads(2)
     results = {}
@@ -55,9 +56,9 @@ def main() -> None:
         key = path if len(args.fusions) == 1 else f"{path} [{fusion}]"
         seqs = heldout_sequences(model.config, args.seeds, args.frames, cache_prefix="select")
         bench = run_noise_bench(model, seqs, 2, settings=("0",), progress=False)
-        per_world = {seed: {b: v["0"][b]["abs_rel"] for b in ("fuse", "single", "multi")}
+        per_world = {seed: {b: v["0"][b]["abs_rel"] for b in BRANCHES}
                      for seed, v in zip(args.seeds, bench.per_sequence.values())}
-        overall = {b: bench.overall["0"][b]["abs_rel"] for b in ("fuse", "single", "multi")}
+        overall = {b: bench.overall["0"][b]["abs_rel"] for b in BRANCHES}
         results[key] = {"sha256": file_sha256(path), "fusion": model.config.fusion,
                          "overall": overall, "per_world": per_world,
                          "fused_no_worse_worlds": sum(m["fuse"] <= min(m["single"], m["multi"])

@@ -67,10 +67,11 @@ def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40, cache_pre
 
 def scores(trainer, model, val, seqs) -> tuple[dict, dict]:
     """-> (validation AbsRel per branch, held-out AbsRel per branch), rounded to 1e-4."""
+    from pipeline.evaluation.depth_metrics import BRANCHES
     from pipeline.experiments.noise_bench import run_noise_bench
 
     trainer.model = model
     v = trainer._validate(val)
     bench = run_noise_bench(model, seqs, 2, settings=("0",), progress=False)
     return ({k: round(m["abs_rel"], 4) for k, m in v.items()},
-            {b: round(bench.overall["0"][b]["abs_rel"], 4) for b in ("fuse", "single", "multi")})
+            {b: round(bench.overall["0"][b]["abs_rel"], 4) for b in BRANCHES})

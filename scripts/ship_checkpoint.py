@@ -58,6 +58,7 @@ def main() -> None:
     from afmap_core.provenance import file_sha256
     from afnet.checkpoint import load_checkpoint
     from configs.train import TrainConfig
+    from pipeline.evaluation.depth_metrics import BRANCHES
     from pipeline.experiments.noise_bench import run_noise_bench
     from pipeline.experiments.real_frames import score_real, table
 
@@ -151,7 +152,7 @@ def main() -> None:
     lines += ["", f"## Held-out seeds {args.heldout_seeds}: pose-noise benchmark (AbsRel)", "",
               "| depth | " + " | ".join(bench.settings) + " | R-Rel |",
               "|---|" + "---|" * (len(bench.settings) + 1)]
-    for b in ("fuse", "single", "multi"):
+    for b in BRANCHES:
         lines.append(f"| {b} | " + " | ".join(f"{o[s][b]['abs_rel']:.4f}" for s in bench.settings)
                      + f" | {bench.r_rel(b):.4f} |")
     for path, r in real.items():

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from afmap_core.geometry import lidar_depth
 from afnet.sequence import SequenceDepthEstimator
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.evaluation.depth_metrics import (BRANCHES, PROTOCOLS, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
+from pipeline.evaluation.ground_truth import ground_truth_depth
 from slam_adapters import get_pose_source
 
 #: The real KITTI raw excerpt beside the checkout (../shared; AFMAP_SHARED elsewhere).
@@ -45,7 +45,7 @@ def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "ki
     constant, fused, gts = [], {}, {}
     for t in range(first, stop):
         w, h = seq.image_size(camera)
-        gt = lidar_depth(seq.scan(t), seq.calib.T_cam_velo(camera), K_img, (w, h))
+        gt = ground_truth_depth(seq, "lidar", t, camera, K_img, (w, h))
         d = stage.estimate(t)
         for b in BRANCHES:
             full = to_image_size(getattr(d, f"d_{b}"), (w, h))

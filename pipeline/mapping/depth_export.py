@@ -38,7 +38,6 @@ import numpy as np
 from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
 from afmap_core.errors import ConfigError, DataError
-from afmap_core.geometry import lidar_depth
 from afmap_core.kitti import frame_name
 from afmap_core.kitti_raw import KittiRawDrive, raw_frame_name
 from afmap_core.provenance import package_versions
@@ -46,6 +45,7 @@ from afnet.sequence import SequenceDepthEstimator, single_view_depth
 from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
                                                DepthProtocol, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
+from pipeline.evaluation.ground_truth import ground_truth_depth
 from slam_adapters.registry import get_pose_source
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -357,14 +357,13 @@ class SequenceDepthExport(DepthExport):
             self.model, len(ids), lambda i: self.seq.image(ids[i], self.cam), K_img,
             lambda i: np.linalg.inv(self.seq.calib.T_w_cam(traj.poses[ids[i]], self.cam)), size=self.size)
         size = self.seq.image_size(self.cam)
-        lidar = self.seq.has_lidar
-        T_cam_velo = self.seq.calib.T_cam_velo(self.cam) if lidar else None
+        gt_kind = "lidar" if self.seq.has_lidar else "none"
         for i in tqdm(range(len(ids)), desc=f"depth ({self.branch})", unit="frame",
                       disable=not self.progress, dynamic_ncols=True):
             t0 = time.perf_counter()
             d = getattr(stage.estimate(i), f"d_{self.branch}")
             t0 = self._add("network", t0)
-            gt = lidar_depth(self.seq.scan(ids[i]), T_cam_velo, K_img, size) if lidar else None
+            gt = ground_truth_depth(self.seq, gt_kind, ids[i], self.cam, K_img, size)
             self._add("evaluation", t0)
             yield ids[i], name_of(ids[i]), size, d, gt
 
