@@ -10,7 +10,10 @@ anything else, any tensor of ours the file lacks, and any shape disagreement
 raise `CheckpointError` naming the tensor.
 
 `save_checkpoint` / `load_checkpoint` write and read our own format: a dict
-with the config as a plain dict and the state dict in our key layout. Files are
+with the config as a plain dict, the source selection the model was trained with
+(`AFNet.sources`; a checkpoint written before it had its own key keeps the value in
+its config as source_min_baseline, which loads the same) and the state dict in our
+key layout. Files are
 read with ``torch.load(weights_only=True)``: tensors and plain containers only,
 never pickled code.
 """
@@ -23,8 +26,10 @@ import numpy as np
 import torch
 
 from afmap_core.errors import CheckpointError
-from configs.model import ModelConfig
+from configs.loading import validate
+from configs.model import LEGACY_SOURCE_KEY, ModelConfig
 from configs.run import REPO, DepthStageConfig
+from configs.sources import SourceSelection
 
 from .model import AFNet
 
@@ -238,11 +243,12 @@ def load_official_checkpoint(path: str | Path, config: ModelConfig | None = None
 
 
 def save_checkpoint(model: AFNet, path: str | Path, extra: dict | None = None) -> None:
-    """Write our checkpoint: {format, version, config (plain dict), state_dict, extra}."""
+    """Write our checkpoint: {format, version, config (plain dict), sources, state_dict, extra}."""
     payload = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
         "config": model.config.model_dump(mode="json"),
+        "sources": model.sources.model_dump(mode="json"),
         "state_dict": model.state_dict(),
         "extra": extra or {},
     }
@@ -264,8 +270,14 @@ def load_checkpoint(path: str | Path) -> tuple[AFNet, dict]:
         if not isinstance(payload.get(key), dict):
             raise CheckpointError(f"{path}: afmap checkpoint without its {key!r} mapping; "
                                   "the file is damaged: write it again with 'afmap train'")
-    config = ModelConfig.from_dict(payload["config"], source=f"{path} (stored config)")
-    model = AFNet(config)
+    stored = dict(payload["config"])
+    sources = payload.get("sources")
+    if LEGACY_SOURCE_KEY in stored:  # written before SourceSelection: the same policy
+        legacy = stored.pop(LEGACY_SOURCE_KEY)
+        sources = {"min_baseline": legacy} if sources is None else sources
+    config = ModelConfig.from_dict(stored, source=f"{path} (stored config)")
+    model = AFNet(config, validate(SourceSelection, sources or {}, f"{path} (stored sources)",
+                                   "source selection"))
     _check_and_load(model, payload["state_dict"], str(path))
     return model.eval(), payload.get("extra", {})
 
@@ -284,7 +296,8 @@ LEARNED_FUSIONS = ("af", "guided")
 
 
 def load_depth_model(cfg: DepthStageConfig, device: torch.device):
-    """The AFNet of `cfg.checkpoint` in eval mode on `device`, with the fusion asked for."""
+    """The AFNet of `cfg.checkpoint` in eval mode on `device`, with the fusion and the
+    source selection asked for (`cfg.sources`; None keeps the checkpoint's)."""
 
     path = resolve_checkpoint(cfg.checkpoint)
     if not path.is_file():
@@ -308,10 +321,12 @@ def load_depth_model(cfg: DepthStageConfig, device: torch.device):
                     f"{path}: the checkpoint's fusion is {model.config.fusion!r}; it carries no "
                     f"trained {cfg.fusion!r} module. Use 'checkpoint', 'rule' or 'none'")
             # Same branches, another fusion: keep every tensor but the fusion module's.
-            new = AFNet(model.config.model_copy(update={"fusion": cfg.fusion}))
+            new = AFNet(model.config.model_copy(update={"fusion": cfg.fusion}), model.sources)
             state = {k: v for k, v in model.state_dict().items() if not k.startswith("fusion.")}
             missing, unexpected = new.load_state_dict(state, strict=False)
             if any(not k.startswith("fusion.") for k in missing) or unexpected:
                 raise CheckpointError(f"{path}: cannot switch fusion to {cfg.fusion!r}")
             model = new
+    if cfg.sources is not None:
+        model.sources = cfg.sources
     return model.to(device).eval()

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from configs.model import ModelConfig
+from configs.sources import SourceSelection
 
 from .backbones import build_backbone
 from .cost_volume import CostVolume, log_depth_bins
@@ -108,9 +109,12 @@ class AFNet(nn.Module):
         extrinsics  (B, N, 4, 4) world-to-camera (E = inv(T_w_cam)), same view order
     """
 
-    def __init__(self, config: ModelConfig | None = None):
+    def __init__(self, config: ModelConfig | None = None, sources: SourceSelection | None = None):
         super().__init__()
         self.config = config = config or ModelConfig()
+        #: How the windows of this model's training chose their source frames: not part of
+        #: the network, but what `afnet.sequence` feeds it by default (checkpoints store it).
+        self.sources = sources or SourceSelection()
         self.backbone = build_backbone(config.backbone)
         channels = tuple(self.backbone.channels)
         self.matching = MatchingFeatures(channels, config.matching_channels)

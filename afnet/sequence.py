@@ -14,7 +14,7 @@ Windows (DESIGN.md): reference t with sources t-1 and t+1; at the ends of a
 sequence the nearest frames on one side (t = 0: 1, 2; t = last: last-2, last-1).
 With more sources, the nearest frames, nearer first, ties to the earlier frame.
 
-With a minimum baseline (ModelConfig.source_min_baseline, `select_sources`),
+With a minimum baseline (configs.sources.SourceSelection.min_baseline, `select_sources`),
 frames whose camera centre is closer than that to the reference's are skipped:
 the sources are the nearest frames on each side that far away, so a car that
 slows down or stands still keeps the parallax its cost volume needs. Where too
@@ -31,6 +31,7 @@ import torch
 
 from afmap_core.errors import AfmapError, DataError
 from afmap_core.geometry import resize_image
+from configs.sources import SourceSelection
 
 from .features import FrameFeatures
 from .model import AFNet, DepthResult, normalize_image
@@ -183,9 +184,9 @@ class SequenceDepthEstimator:
     Frames are camera images, (H0, W0) grey or (H0, W0, 3) RGB uint8 at their own size,
     with K_image (3, 3) their intrinsics and (4, 4) world-to-camera extrinsics; each is
     resized to the network's `size` (w, h) (default the model's) with K scaled to match,
-    grey replicated to three channels, as the released code feeds them. `min_baseline`
-    (metres, `select_sources`) says which frames a window takes, by default the model's
-    source_min_baseline.
+    grey replicated to three channels, as the released code feeds them. `sources`
+    (configs.sources.SourceSelection, `select_sources`) says which frames a window takes,
+    by default the model's own (`AFNet.sources`: what its checkpoint was trained with).
 
     Two ways in, one way through the network:
 
@@ -206,7 +207,7 @@ class SequenceDepthEstimator:
     def __init__(self, model: AFNet, n_frames: int | None = None,
                  image_of: Callable[[int], np.ndarray] | None = None, K_image=None,
                  E_of: Callable[[int], np.ndarray] | None = None, *,
-                 size: tuple[int, int] | None = None, min_baseline: float | None = None):
+                 size: tuple[int, int] | None = None, sources: SourceSelection | None = None):
         if K_image is None:
             raise AfmapError("SequenceDepthEstimator needs K_image, the (3, 3) intrinsics of the images")
         self.model = model.eval()
@@ -216,7 +217,7 @@ class SequenceDepthEstimator:
         self.E_of = E_of
         self.K_image = np.asarray(K_image, dtype=np.float64)[:3, :3]
         self.size = size or (self.cfg.width, self.cfg.height)
-        self.min_baseline = self.cfg.source_min_baseline if min_baseline is None else min_baseline
+        self.sources = sources or model.sources
         self.num_sources = self.cfg.num_views - 1
         self.device = next(model.parameters()).device
         self.K = None  # (3, 3) at the network's size, set by the first frame
@@ -271,7 +272,7 @@ class SequenceDepthEstimator:
         if not 0 <= t < self.n:
             raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
         centres = self.centres()
-        S, b = self.num_sources, self.min_baseline
+        S, b = self.num_sources, self.sources.min_baseline
         sources = select_sources(t, centres, S, b)[0]
         for j in [t] + sources:
             if j not in self._cache:
@@ -286,7 +287,7 @@ class SequenceDepthEstimator:
     def run(self, frames: Iterable) -> Iterator[tuple[int, DepthResult]]:
         """(t, depth of frame t) in frame order over `frames`, (image, extrinsics) pairs."""
         self._cache = FeatureCache(self.model)
-        S, b = self.num_sources, self.min_baseline
+        S, b = self.num_sources, self.sources.min_baseline
         buffer = np.empty((64, 3))  # camera centres of the frames read, grown by doubling
         next_ref = first = 0
         n = 0

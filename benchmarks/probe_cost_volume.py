@@ -132,7 +132,7 @@ def sweep_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor) 
 
 def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int, seed: int,
           min_baseline: float | None = None, size: tuple[int, int] | None = None) -> dict:
-    """Figures per setting and row. min_baseline overrides the model's source_min_baseline
+    """Figures per setting and row. min_baseline overrides the model's source selection (AFNet.sources)
     (metres); a size (W, H) other than the model's gives the image-sweep rows only."""
     from afmap_core.geometry import resize_image
     from afnet.checkpoint import load_checkpoint
@@ -147,7 +147,7 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
     cfg = model.config
     sweep_only = size is not None and tuple(size) != (cfg.width, cfg.height)
     size = tuple(size) if size is not None else (cfg.width, cfg.height)
-    baseline = cfg.source_min_baseline if min_baseline is None else min_baseline
+    baseline = model.sources.min_baseline if min_baseline is None else min_baseline
     rows: dict[str, dict[str, list]] = {s: {} for s in SETTINGS}
     for spec in specs:
         seq = open_sequence(spec, progress=False)
@@ -217,7 +217,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--min-baseline", type=float, default=None,
-                   help="source frames at least this many metres away (default: the model's source_min_baseline)")
+                   help="source frames at least this many metres away (default: the model's own, AFNet.sources)")
     p.add_argument("--size", default=None, help="WxH of the images swept; other than the model's: sweep rows only")
     p.add_argument("--json", help="write the figures here")
     args = p.parse_args(argv)

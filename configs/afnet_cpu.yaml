@@ -5,7 +5,10 @@
 # with narrower heads, 48 depth hypotheses and 128 anchors over 1..60 m (the first
 # run of the shipped recipe, configs/train_cpu.yaml; the second,
 # configs/train_cpu_real.yaml, widens the range to 1..80 m with model_overrides, so
-# the shipped checkpoint's stored config says max_depth 80).
+# the shipped checkpoint's stored config says max_depth 80). Which frames are a
+# window's sources is not part of the model: the training configs say it (sources:
+# min_baseline 0.7 for the shipped model, chosen on the validation seeds 9000/9001,
+# where the synthetic car brakes and stands still) and the checkpoint stores it.
 backbone: mobilenet_v2
 min_depth: 1.0
 max_depth: 60.0
@@ -22,9 +25,6 @@ upsample_channels: 16
 fusion: af
 fusion_channels: 16
 photometric_scale: 0.1
-# Sources at least 0.7 m from the reference (afnet.sequence.select_sources), chosen
-# on the validation seeds 9000/9001: the synthetic car brakes and stands still.
-source_min_baseline: 0.7
 height: 96
 width: 320
 image_mean: [0.485, 0.456, 0.406]

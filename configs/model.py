@@ -10,7 +10,6 @@ the offending key.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Literal
 
@@ -25,6 +24,10 @@ PRESET_DIR = Path(__file__).resolve().parent
 #: Output stride of both backbones: inputs must be a multiple of it (ConvNeXt-T
 #: and MobileNetV2 downsample 32x; the UNet heads downsample the 1/4-res maps 8x).
 SIZE_MULTIPLE = 32
+
+#: The model-config key that held the source-frame baseline before it moved to
+#: configs.sources.SourceSelection; checkpoints written then still store it.
+LEGACY_SOURCE_KEY = "source_min_baseline"
 
 
 class ModelConfig(BaseModel):
@@ -69,11 +72,6 @@ class ModelConfig(BaseModel):
     #: Photometric scale (in [0, 1] intensity units) of the warping confidence
     #: exp(-error / scale) used by the rule fusion and by fusion "none".
     photometric_scale: float = 0.1
-    #: Source frames (afnet.sequence.select_sources): the nearest frames on each side
-    #: of the reference whose camera centre is at least this many metres away from the
-    #: reference's. 0 = the adjacent frames (the paper's windows). With a baseline the
-    #: cost volume keeps its parallax when the car slows down or stands still.
-    source_min_baseline: float = 0.0
     #: Working resolution of the data stages (input H, W); each a multiple of 32.
     height: int = 352
     width: int = 1216
@@ -81,12 +79,14 @@ class ModelConfig(BaseModel):
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
 
-    @field_validator("source_min_baseline")
+    @model_validator(mode="before")
     @classmethod
-    def _baseline(cls, value: float) -> float:
-        if not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"must be a finite number of metres >= 0, got {value}")
-        return value
+    def _moved_keys(cls, data):
+        if isinstance(data, dict) and LEGACY_SOURCE_KEY in data:
+            raise ValueError(f"{LEGACY_SOURCE_KEY} is not part of the model: it is the sampling "
+                             "policy sources.min_baseline of the training config "
+                             "(depth.sources.min_baseline of a run; a checkpoint keeps its own)")
+        return data
 
     @field_validator("min_depth", "max_depth", "photometric_scale")
     @classmethod

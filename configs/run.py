@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from configs.loading import read_yaml_mapping, set_dotted, validate
 from configs.mapping import TsdfConfig
 from configs.poses import PoseSourceOptions
+from configs.sources import SourceSelection
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_CHECKPOINT = REPO / "checkpoints" / "afnet_cpu.pt"
@@ -34,6 +35,9 @@ class DepthStageConfig(BaseModel):
         "checkpoint", description="fusion of the branches; 'checkpoint' keeps the model's own")
     camera: int = Field(2, ge=0, le=3, description="camera fed to the network (0/1 grey are "
                                                    "replicated to three channels)")
+    sources: SourceSelection | None = Field(
+        None, description="which frames are a window's sources; null = the policy the "
+                          "checkpoint was trained with (the shipped one: at least 0.7 m away)")
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int = Field(0, ge=0, description="torch threads; 0 = torch's default")
 

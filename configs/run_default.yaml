@@ -7,6 +7,7 @@ depth:
   checkpoint_format: auto
   fusion: checkpoint
   camera: 2
+  sources: null            # the checkpoint's own source frames (shipped: >= 0.7 m away)
   device: auto
   threads: 0
 tsdf:

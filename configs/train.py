@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from afmap_core.errors import ConfigError
 from configs.loading import read_yaml_mapping, validate
-from configs.model import ModelConfig, load_preset
+from configs.model import LEGACY_SOURCE_KEY, ModelConfig, load_preset
+from configs.sources import SourceSelection
 from configs.synth import WorldConfig
 
 
@@ -126,8 +127,10 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     model: ModelConfig | str = "small"
     model_overrides: dict[str, Any] = Field(default_factory=dict, description=(
-        "model config keys set over `model` (e.g. source_min_baseline: 0.0 for the "
-        "adjacent windows of the runs before that option)"))
+        "model config keys set over `model` (e.g. max_depth: 80.0)"))
+    sources: SourceSelection = Field(default_factory=SourceSelection, description=(
+        "which frames are the sources of a training window; the checkpoint stores it, "
+        "and a run uses it unless told otherwise (depth.sources)"))
     data: DataConfig = Field(default_factory=DataConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
@@ -152,6 +155,20 @@ class TrainConfig(BaseModel):
     checkpoint_every: int = Field(100, ge=1)
     out_dir: str = "runs/train"
     device: Literal["auto", "cpu", "cuda"] = "auto"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_sources(cls, data):
+        """model_overrides.source_min_baseline, as configs had it before `sources`."""
+        if isinstance(data, dict) and isinstance(data.get("model_overrides"), dict) \
+                and LEGACY_SOURCE_KEY in data["model_overrides"]:
+            overrides = dict(data["model_overrides"])
+            baseline = overrides.pop(LEGACY_SOURCE_KEY)
+            if "sources" in data:
+                raise ValueError(f"model_overrides.{LEGACY_SOURCE_KEY} and sources both given; "
+                                 "keep sources.min_baseline only")
+            data = {**data, "model_overrides": overrides, "sources": {"min_baseline": baseline}}
+        return data
 
     @model_validator(mode="after")
     def _data(self) -> "TrainConfig":

@@ -2,7 +2,7 @@
 # (checkpoints/afnet_cpu.pt; the second is configs/train_cpu_fusion.yaml, which
 # fits the guided fusion to this run's frozen branches). On its own, with its AF
 # module, it was the checkpoint shipped before (sha256 adc56192...): sources at
-# least 0.7 m away (configs/afnet_cpu.yaml: source_min_baseline) and channels_last
+# least 0.7 m away (sources.min_baseline below) and channels_last
 # convolutions, 5000 steps in 86.5 min. (It ran as configs/train_cpu_baseline.yaml,
 # the same content, at code a54542d.)
 #   .venv/bin/afmap train --config configs/train_cpu.yaml
@@ -10,6 +10,9 @@
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
 # and serve the evaluations (the demo uses 4242).
 model: cpu
+# Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.
+sources:
+  min_baseline: 0.7
 data:
   synthetic:
     train_seeds: [1000, 1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010, 1011,

@@ -5,8 +5,9 @@
 # validation worlds (9000, 9001); seeds from 4000 up are never used in training
 # and serve the evaluations (the demo uses 4242).
 model: cpu
-model_overrides:
-  source_min_baseline: 0.0
+# Adjacent source frames (the paper's windows): this run was made before sources.min_baseline.
+sources:
+  min_baseline: 0.0
 channels_last: false
 data:
   synthetic:

@@ -11,6 +11,9 @@
 # (configs/train_cpu_two_stage.yaml, configs/train_cpu_guided.yaml) got weaker
 # branches (checkpoints/README.md).
 model: cpu
+# Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.
+sources:
+  min_baseline: 0.7
 model_overrides:
   fusion: guided
 init_from: runs/train_cpu_baseline/model.pt

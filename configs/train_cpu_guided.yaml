@@ -12,6 +12,9 @@
 # 0.0931 against 0.0896 / 0.0868). The fusion stage was cut from 800 to 400
 # steps at a resume from step 1400.
 model: cpu
+# Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.
+sources:
+  min_baseline: 0.7
 model_overrides:
   fusion: guided
 data:

@@ -7,6 +7,9 @@
 #   .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage
 #   .venv/bin/afmap train --config configs/train_cpu_matching_joint.yaml
 model: cpu
+# Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.
+sources:
+  min_baseline: 0.7
 model_overrides:
   max_depth: 80.0
   fusion: af

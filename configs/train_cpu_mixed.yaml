@@ -8,9 +8,9 @@
 # steps every sample has its true poses, so that the branch learns to match before
 # pose noise and ID samples teach the AF module when to doubt it.
 model: cpu
-# This run was made before source_min_baseline: adjacent source frames.
-model_overrides:
-  source_min_baseline: 0.0
+# Adjacent source frames (the paper's windows): this run was made before sources.min_baseline.
+sources:
+  min_baseline: 0.0
 data:
   synthetic:
     train_seeds: [1000, 1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010, 1011,

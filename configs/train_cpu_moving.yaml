@@ -5,9 +5,9 @@
 # and serve the evaluations. Only the drive without the stop; true poses only for the
 # first 1000 steps, then pose noise and ID samples.
 model: cpu
-# This run was made before source_min_baseline: adjacent source frames.
-model_overrides:
-  source_min_baseline: 0.0
+# Adjacent source frames (the paper's windows): this run was made before sources.min_baseline.
+sources:
+  min_baseline: 0.0
 data:
   synthetic:
     train_seeds: [1000, 1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010, 1011,

@@ -17,6 +17,9 @@
 # - augment.flip_prob 0.5: left-right mirroring (images, depth, cx, poses alike), which
 #   doubles what 40 real frames can teach.
 model: cpu
+# Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.
+sources:
+  min_baseline: 0.7
 model_overrides:
   max_depth: 80.0
   fusion: af

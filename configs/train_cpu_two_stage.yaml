@@ -9,6 +9,9 @@
 # Result (not shipped; checkpoints/README.md): 91.8 min; validation fused 0.0928
 # (multi 0.0962, single 0.0989); held out fused 0.0772 (single 0.0819).
 model: cpu
+# Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.
+sources:
+  min_baseline: 0.7
 model_overrides:
   fusion: guided
 data:

@@ -39,6 +39,7 @@ sys.path.insert(0, str(REPO))
 from afnet.geometry import relative_poses, scale_intrinsics  # noqa: E402
 from afnet.model import AFNet  # noqa: E402
 from configs.model import ModelConfig  # noqa: E402
+from configs.sources import SourceSelection  # noqa: E402
 
 
 def cost_logits(model: AFNet, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
@@ -128,7 +129,7 @@ def evaluate(model: AFNet, specs: list[str], every: int = 2) -> dict:
         frames = list(range(0, len(seq), every))
         signs = noise_signs(len(frames), 0)
         for i, t in enumerate(frames):
-            sources, _ = select_sources(t, T_w_cam[:, :3, 3], cfg.num_views - 1, cfg.source_min_baseline)
+            sources, _ = select_sources(t, T_w_cam[:, :3, 3], cfg.num_views - 1, model.sources.min_baseline)
             views = [t] + list(sources)
             imgs, K = [], None
             for v in views:
@@ -173,8 +174,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = ModelConfig.from_yaml(REPO / "configs" / "afnet_cpu.yaml")
-    cfg = base.model_copy(update={"max_depth": args.max_depth, "source_min_baseline": args.min_baseline})
-    model = AFNet(cfg)
+    cfg = base.model_copy(update={"max_depth": args.max_depth})
+    model = AFNet(cfg, SourceSelection(min_baseline=args.min_baseline))
     if args.init:
         from afnet.checkpoint import load_checkpoint
         init, _ = load_checkpoint(args.init)

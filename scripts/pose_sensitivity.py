@@ -7,7 +7,7 @@ On held-out seed 4000 (40 frames at 320x96, camera 2), with the default drive
 (pipeline.evaluation.depth_metrics' AFNet protocol: 1..60 m and its crop; every 4th
 frame) with the true relative poses, with
 them scaled by 1.05, and with no motion at all (scaled by 0), next to the
-single-view AbsRel. Source frames follow the checkpoint's source_min_baseline.
+single-view AbsRel. Source frames follow the checkpoint's source selection (AFNet.sources).
 A branch that matches across views gets much worse without
 motion; one that ignores the cost volume does not change.
 """
@@ -47,7 +47,7 @@ def main() -> None:
         model = load_checkpoint(ck)[0].eval()
         size = (model.config.width, model.config.height)
         for name, seq in seqs.items():
-            ds = WindowDataset([load_sequence(seq, 2, size)], 2, model.config.source_min_baseline)
+            ds = WindowDataset([load_sequence(seq, 2, size)], 2, model.sources.min_baseline)
             multi = {1.0: [], 1.05: [], 0.0: []}
             single = []
             for i in range(2, len(ds) - 2, 4):

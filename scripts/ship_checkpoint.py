@@ -141,9 +141,9 @@ def main() -> None:
         "(the held-out sequences use the default drive, with its stop)",
         f"- pose noise: prob. {cfg.augment.pose_noise_prob}, delta up to {cfg.augment.pose_noise_max_delta}, "
         f"ID prob. {cfg.augment.identity_prob}, from step {cfg.augment.pose_noise_from_step}",
-        f"- source frames: " + (f"the nearest on each side at least {model.config.source_min_baseline} m "
-                                "from the reference (source_min_baseline), in training and in use"
-                                if model.config.source_min_baseline > 0 else "the adjacent frames"),
+        f"- source frames: " + (f"the nearest on each side at least {model.sources.min_baseline} m "
+                                "from the reference (sources.min_baseline), in training and in use"
+                                if model.sources.min_baseline > 0 else "the adjacent frames"),
         "", "## Validation at the last step (ground-truth poses, AFNet protocol)", "",
         "| depth | AbsRel | RMSE | a1 |", "|---|---|---|---|",
     ]

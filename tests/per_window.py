@@ -24,12 +24,12 @@ def run_per_window(model: AFNet, frames: list, K_image, num_sources: int | None 
 
     frames: list of (uint8 image (H0, W0[, 3]), extrinsics (4, 4) world-to-camera);
     K_image: (3, 3) intrinsics of those images (or (4, 4)); the images are resized to the
-    model's size. min_baseline: default the model's source_min_baseline.
+    model's size. min_baseline: default the model's own (`AFNet.sources`).
     """
     model.eval()
     cfg = model.config
     num_sources = cfg.num_views - 1 if num_sources is None else num_sources
-    min_baseline = cfg.source_min_baseline if min_baseline is None else min_baseline
+    min_baseline = model.sources.min_baseline if min_baseline is None else min_baseline
     device = next(model.parameters()).device
     K_image = np.asarray(K_image, dtype=np.float64)[:3, :3]
     inputs = []

@@ -1,4 +1,4 @@
-"""Source frames chosen by baseline (ModelConfig.source_min_baseline)."""
+"""Source frames chosen by baseline (configs.sources.SourceSelection), in training and in use."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,6 +10,7 @@ from afnet.model import AFNet
 from afnet.sequence import SequenceDepthEstimator, camera_centre, select_sources, window_indices
 from afnet.synthetic import pinhole_intrinsics, tiny_config
 from configs.model import ModelConfig
+from configs.sources import SourceSelection
 from tests.per_window import run_per_window
 
 H, W = 64, 128
@@ -69,10 +70,42 @@ def test_camera_centre_of_world_to_camera_extrinsics():
 
 
 def test_config_rejects_a_negative_baseline():
-    with pytest.raises(ValueError, match="source_min_baseline"):
-        ModelConfig(source_min_baseline=-1.0)
-    with pytest.raises(ConfigError):
-        ModelConfig.from_dict({"source_min_baseline": "far"}, source="x.yaml")
+    with pytest.raises(ValueError, match="min_baseline"):
+        SourceSelection(min_baseline=-1.0)
+    with pytest.raises(ValueError, match="min_baseline"):
+        SourceSelection(min_baseline=float("inf"))
+
+
+def test_the_baseline_is_not_part_of_the_model_config():
+    with pytest.raises(ConfigError, match="source_min_baseline is not part of the model: it is "
+                                          "the sampling policy sources.min_baseline"):
+        ModelConfig.from_dict({"source_min_baseline": 0.7}, source="x.yaml")
+    assert "source_min_baseline" not in ModelConfig.model_fields
+
+
+def test_a_checkpoint_keeps_its_source_selection(tmp_path):
+    """Written now: the `sources` entry; written before SourceSelection: the stored model
+    config's source_min_baseline, the same policy; a run's depth.sources overrides it."""
+    import torch
+
+    from afnet.checkpoint import FORMAT, FORMAT_VERSION, load_checkpoint, load_depth_model, save_checkpoint
+    from configs.run import DepthStageConfig
+
+    model = AFNet(tiny_config(), SourceSelection(min_baseline=0.7))
+    save_checkpoint(model, tmp_path / "now.pt")
+    assert load_checkpoint(tmp_path / "now.pt")[0].sources.min_baseline == 0.7
+    old = {"format": FORMAT, "version": FORMAT_VERSION,
+           "config": {**model.config.model_dump(mode="json"), "source_min_baseline": 0.7},
+           "state_dict": model.state_dict(), "extra": {}}
+    torch.save(old, tmp_path / "old.pt")
+    loaded, _ = load_checkpoint(tmp_path / "old.pt")
+    assert loaded.sources == SourceSelection(min_baseline=0.7) and loaded.config == model.config
+    adjacent = load_depth_model(DepthStageConfig(checkpoint=str(tmp_path / "old.pt"),
+                                                 sources={"min_baseline": 0.0}), torch.device("cpu"))
+    assert adjacent.sources.min_baseline == 0.0
+    switched = load_depth_model(DepthStageConfig(checkpoint=str(tmp_path / "old.pt"), fusion="rule"),
+                                torch.device("cpu"))
+    assert switched.config.fusion == "rule" and switched.sources.min_baseline == 0.7
 
 
 def _frames(n_frames: int, seed: int = 0):
@@ -85,8 +118,7 @@ def test_streaming_and_random_access_equal_per_window_with_a_baseline():
     from pipeline.mapping.depth_stage import DepthStage
 
     torch.manual_seed(0)
-    cfg = tiny_config(source_min_baseline=0.7)
-    model = AFNet(cfg).eval()
+    model = AFNet(tiny_config(), SourceSelection(min_baseline=0.7)).eval()
     images = _frames(len(STOP))
     E = extrinsics_of(STOP)
     frames = [(images[i], E[i]) for i in range(len(STOP))]
@@ -122,8 +154,7 @@ def test_streaming_and_random_access_equal_per_window_with_a_baseline():
 
 
 def test_streaming_cache_stays_bounded_while_the_car_moves():
-    cfg = tiny_config(source_min_baseline=0.7)
-    model = AFNet(cfg).eval()
+    model = AFNet(tiny_config(), SourceSelection(min_baseline=0.7)).eval()
     c = line(np.arange(30) * 0.5)
     E = extrinsics_of(c)
     frames = [(np.zeros((H, W, 3), np.uint8), E[i]) for i in range(30)]

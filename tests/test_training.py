@@ -92,18 +92,30 @@ def test_bad_configs_fail_before_work(tmp_path):
     p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_baseline": 1.0}}))
     with pytest.raises(ConfigError, match=r"unknown model config keys \['source_baseline'\]"):
         TrainConfig.from_yaml(p)
-    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_min_baseline": -1}}))
-    with pytest.raises(ConfigError, match="source_min_baseline: must be a finite number"):
+    p.write_text(yaml.safe_dump({"model": "cpu", "sources": {"min_baseline": -1}}))
+    with pytest.raises(ConfigError, match="sources.min_baseline: must be a finite number"):
         TrainConfig.from_yaml(p)
 
 
 def test_model_overrides_apply_over_the_preset(tmp_path):
     p = tmp_path / "c.yaml"
-    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_min_baseline": 0.0}}))
+    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"max_depth": 80.0}}))
     cfg = TrainConfig.from_yaml(p).model_config_resolved()
-    assert cfg.source_min_baseline == 0.0
+    assert cfg.max_depth == 80.0
     assert cfg.width == 320 and cfg.backbone == "mobilenet_v2"  # the rest from the preset
-    assert TrainConfig(model="cpu").model_config_resolved().source_min_baseline == 0.7
+
+
+def test_source_selection_is_the_training_configs(tmp_path):
+    from configs.sources import SourceSelection
+
+    # The shipped recipe trains on sources at least 0.7 m away; the default is adjacent.
+    assert TrainConfig.from_yaml(REPO / "configs" / "train_cpu.yaml").sources.min_baseline == 0.7
+    assert TrainConfig(model="cpu").sources == SourceSelection(min_baseline=0.0)
+    # A config of before `sources` (the baseline as a model override) means the same.
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_min_baseline": 0.4}}))
+    cfg = TrainConfig.from_yaml(p)
+    assert cfg.sources.min_baseline == 0.4 and cfg.model_overrides == {}
 
 
 def test_data_folder_with_no_usable_frames(tmp_path):

@@ -32,6 +32,7 @@ from afmap_core.provenance import code_version, file_sha256
 from afnet.checkpoint import load_checkpoint, save_checkpoint
 from afnet.loss import afnet_loss
 from afnet.model import AFNet, use_channels_last
+from configs.model import LEGACY_SOURCE_KEY
 from configs.synth import SynthConfig, WorldConfig
 from configs.train import TrainConfig
 from pipeline.data.sequence_spec import open_sequence
@@ -150,7 +151,7 @@ class Trainer:
             repeats.append(drive.repeat)
             if drive.val_frames is not None:
                 self.real_val.append(loaded.frames(*drive.val_frames))
-        return WindowDataset(train, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline,
+        return WindowDataset(train, self.model_cfg.num_views - 1, self.cfg.sources.min_baseline,
                              repeats), val
 
     def _load_real(self, drive, size: tuple[int, int]) -> LoadedSequence:
@@ -164,7 +165,7 @@ class Trainer:
 
     def _build(self, n_train: int) -> None:
         torch.manual_seed(self.cfg.seed)
-        self.model = AFNet(self.model_cfg).to(self.device)
+        self.model = AFNet(self.model_cfg, self.cfg.sources).to(self.device)
         self.init_info = self._init_from() if self.cfg.init_from else None
         if self.cfg.channels_last:
             use_channels_last(self.model)
@@ -229,7 +230,8 @@ class Trainer:
         if not (self.resume and path.exists()):
             return 0
         state = load_training_checkpoint(path)
-        if state.get("model_config") != self.model_cfg.model_dump(mode="json"):
+        stored = {k: v for k, v in (state.get("model_config") or {}).items() if k != LEGACY_SOURCE_KEY}
+        if stored != self.model_cfg.model_dump(mode="json"):
             raise CheckpointError(f"{path}: this training checkpoint is of another model "
                                   "configuration than the config asks for; use another out_dir "
                                   "or --no-resume")
@@ -371,7 +373,7 @@ class Trainer:
         if not val:
             return {}
         self.model.eval()
-        ds = WindowDataset(val, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline)
+        ds = WindowDataset(val, self.model_cfg.num_views - 1, self.cfg.sources.min_baseline)
         per = {"fuse": [], "single": [], "multi": []}
         for i in range(0, len(ds), every):
             b = prepare_batch(torch.utils.data.default_collate([ds[i]]), self.model_cfg,
