@@ -14,8 +14,8 @@ cross-entropy on the plane nearest d*. It teaches the matching to carry depth, s
 that the multi-view decoder is not left to take it from image cues
 (benchmarks/RESULTS_probe.md; scripts/matching_stage.py trains it alone).
 
-Ground truth outside the network's depth range (``depth_range``, the model's
-min_depth..max_depth) can be left out of every term: the soft-argmax over anchors
+Ground truth outside the model's depth range (``model_depth_range``, its
+ModelConfig.min_depth..max_depth) can be left out of every term: the soft-argmax over anchors
 in that range cannot reach it, so such pixels (the synthetic world's far
 facades and hills, 6.6 % of training pixels beyond 60 m, up to 255 m) only add an
 irreducible L1 whose gradient drags every far prediction to the cap.
@@ -88,16 +88,16 @@ def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: t
 
 
 def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0,
-               depth_range: tuple[float, float] | None = None,
+               model_depth_range: tuple[float, float] | None = None,
                multi_samples: torch.Tensor | None = None, volume_weight: float = 0.0,
                plane_depths: torch.Tensor | None = None) -> LossTerms:
     """The paper's loss for one batch.
 
     result: the model output; depth_gt (B, 1, H, W) metres, 0 (or negative /
     non-finite) where there is no ground truth. fused_weight: weight of the d_fuse
-    L1 term (use 0 with fusion "none", where d_fuse is d_multi). depth_range:
-    (lo, hi) metres; ground truth outside [lo, hi] counts as missing (None: all
-    positive ground truth counts). multi_samples: (B,) bool, the samples whose
+    L1 term (use 0 with fusion "none", where d_fuse is d_multi). model_depth_range:
+    (lo, hi) metres, the model's depth range; ground truth outside [lo, hi] counts as
+    missing (None: all positive ground truth counts). multi_samples: (B,) bool, the samples whose
     multi-view L1 term counts (None: all). Samples with perturbed poses can be
     left out of it, so the multi-view branch is never taught to give the right
     depth from wrong poses (which it can only do by ignoring them); the fused,
@@ -107,8 +107,8 @@ def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float 
         raise InputShapeError(f"depth_gt has shape {tuple(depth_gt.shape)}, the prediction "
                               f"{tuple(result.d_multi.shape)}: give ground truth at input resolution")
     depth_gt = torch.nan_to_num(depth_gt, nan=0.0, posinf=0.0, neginf=0.0)
-    if depth_range is not None:
-        lo, hi = depth_range
+    if model_depth_range is not None:
+        lo, hi = model_depth_range
         depth_gt = torch.where((depth_gt >= lo) & (depth_gt <= hi), depth_gt, torch.zeros_like(depth_gt))
     valid = (depth_gt > 0).float()
     valid_multi = valid

@@ -41,7 +41,9 @@ class ModelConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     backbone: Literal["convnext_tiny", "mobilenet_v2"] = "convnext_tiny"
-    #: Depth range in metres of the cost-volume hypotheses and of the anchors.
+    #: The model's depth range in metres: where the cost-volume hypotheses and the
+    #: anchors lie, so what it can predict at all (not the range an evaluation scores,
+    #: DepthProtocol.min_depth/max_depth, nor the one the TSDF fuses, TsdfConfig's).
     min_depth: float = 1.0
     max_depth: float = 60.0
     #: Log-spaced depth hypotheses of the cost volume (released: nlabel 96).

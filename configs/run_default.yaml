@@ -13,8 +13,8 @@ depth:
 tsdf:
   voxel_size: 0.1
   trunc_voxels: 4.0
-  depth_min: 1.0
-  depth_max: 15.0
+  min_depth: 1.0
+  max_depth: 15.0
   block_resolution: 8
   block_count: 60000
   weight_threshold: 1.5

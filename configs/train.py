@@ -134,9 +134,9 @@ class TrainConfig(BaseModel):
     data: DataConfig = Field(default_factory=DataConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
-    loss_in_depth_range: bool = Field(True, description=(
-        "leave ground truth outside the model's min_depth..max_depth out of the loss "
-        "(the anchors cannot reach it; see afnet.loss)"))
+    loss_in_model_depth_range: bool = Field(True, description=(
+        "leave ground truth outside the model's depth range (its min_depth..max_depth) "
+        "out of the loss (the anchors cannot reach it; see afnet.loss)"))
     volume_loss_weight: float = Field(0.0, ge=0, description=(
         "weight of the loss on the cost volume itself (afnet.loss.cost_volume_loss: "
         "soft-argmax log-depth L1 + plane cross-entropy, on the samples the multi-view "
@@ -158,8 +158,15 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="before")
     @classmethod
-    def _legacy_sources(cls, data):
-        """model_overrides.source_min_baseline, as configs had it before `sources`."""
+    def _legacy_keys(cls, data):
+        """Keys as configs had them before: loss_in_depth_range, and
+        model_overrides.source_min_baseline (before `sources`)."""
+        if isinstance(data, dict) and "loss_in_depth_range" in data:
+            if "loss_in_model_depth_range" in data:
+                raise ValueError("loss_in_depth_range is the old name of "
+                                 "loss_in_model_depth_range; give loss_in_model_depth_range only")
+            data = {k: v for k, v in data.items() if k != "loss_in_depth_range"} | {
+                "loss_in_model_depth_range": data["loss_in_depth_range"]}
         if isinstance(data, dict) and isinstance(data.get("model_overrides"), dict) \
                 and LEGACY_SOURCE_KEY in data["model_overrides"]:
             overrides = dict(data["model_overrides"])

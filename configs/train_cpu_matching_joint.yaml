@@ -37,7 +37,7 @@ augment:
   flip_prob: 0.5
   multi_loss: true_poses
 volume_loss_weight: 1.0
-loss_in_depth_range: true
+loss_in_model_depth_range: true
 seed: 0
 threads: 2
 val_every: 600

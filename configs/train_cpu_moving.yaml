@@ -30,7 +30,7 @@ augment:
   identity_prob: 0.1
   pose_noise_from_step: 1000
   photometric: 1.0
-loss_in_depth_range: true
+loss_in_model_depth_range: true
 seed: 0
 threads: 2
 val_every: 300

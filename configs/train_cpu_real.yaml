@@ -53,7 +53,7 @@ augment:
   photometric: 1.5
   flip_prob: 0.5
   multi_loss: true_poses
-loss_in_depth_range: true
+loss_in_model_depth_range: true
 seed: 0
 threads: 2
 val_every: 650

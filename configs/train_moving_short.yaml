@@ -25,7 +25,7 @@ augment:
   pose_noise_max_delta: 0.05
   identity_prob: 0.0
   photometric: 1.0
-loss_in_depth_range: true
+loss_in_model_depth_range: true
 seed: 0
 threads: 2
 val_every: 300

@@ -42,11 +42,11 @@ def main() -> None:
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.max_lr, total_steps=args.steps,
                                                 pct_start=0.1)
     mc = model.config
-    depth_range = (mc.min_depth, mc.max_depth)
+    model_depth_range = (mc.min_depth, mc.max_depth)
     t0 = time.time()
     for step in range(args.steps):
         images, K, E, depth = augmented_batch(data, cfg, mc, step, 123)
-        loss = afnet_loss(model(images, K, E), depth, 1.0, depth_range)
+        loss = afnet_loss(model(images, K, E), depth, 1.0, model_depth_range)
         opt.zero_grad()
         loss.total.backward()
         opt.step()

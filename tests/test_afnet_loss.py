@@ -58,15 +58,15 @@ def test_shape_mismatch_is_reported():
         afnet_loss(_result(), torch.zeros(1, 1, 4, 4))
 
 
-def test_ground_truth_outside_the_depth_range_is_left_out():
+def test_ground_truth_outside_the_model_depth_range_is_left_out():
     # GT 10, 0 (missing), 20, 5 with range 6..15: only the pixel at 10 m counts.
-    terms = afnet_loss(_result(), GT, depth_range=(6.0, 15.0))
+    terms = afnet_loss(_result(), GT, model_depth_range=(6.0, 15.0))
     assert terms.depth_single.item() == pytest.approx(2.0)
     assert terms.depth_multi.item() == pytest.approx(1.0)
     assert terms.depth_fuse.item() == pytest.approx(0.0)
     assert terms.conf_single.item() == pytest.approx(abs(0.5 - 0.8))
     # The bounds themselves count.
-    assert afnet_loss(_result(), GT, depth_range=(5.0, 20.0)).depth_single.item() == pytest.approx(3.0)
+    assert afnet_loss(_result(), GT, model_depth_range=(5.0, 20.0)).depth_single.item() == pytest.approx(3.0)
 
 
 def _volume_case():

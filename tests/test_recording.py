@@ -135,7 +135,7 @@ def test_values_and_time_timeline_read_back(run):
 @pytest.mark.parametrize("encoding", ["png", "uint16", "float32"])
 def test_depth_encodings_read_back_with_one_colour_map_and_range(tmp_path, encoding):
     """Every encoding stores the depth maps and the error map with the colour map and a range
-    that is DEPTH_RANGE / ERROR_RANGE in metres (given in the stored unit), and reads back
+    that is DEPTH_COLORMAP_RANGE / ERROR_COLORMAP_RANGE in metres (given in the stored unit), and reads back
     as metres: exactly for float32, to 1/512 m for the 16-bit ones."""
     from rerun.chunk import RrdReader
 
@@ -161,8 +161,8 @@ def test_depth_encodings_read_back_with_one_colour_map_and_range(tmp_path, encod
                             b.column(f"{arch}:colormap").to_pylist()[0][0])
     turbo, inferno = seen[R.DEPTH_FUSE][2], seen[R.DEPTH_ERROR][2]
     assert turbo != inferno
-    assert seen[R.DEPTH_FUSE][:2] == (unit, [R.DEPTH_RANGE[0] * unit, R.DEPTH_RANGE[1] * unit])
-    assert seen[R.DEPTH_ERROR][:2] == (unit, [R.ERROR_RANGE[0] * unit, R.ERROR_RANGE[1] * unit])
+    assert seen[R.DEPTH_FUSE][:2] == (unit, [R.DEPTH_COLORMAP_RANGE[0] * unit, R.DEPTH_COLORMAP_RANGE[1] * unit])
+    assert seen[R.DEPTH_ERROR][:2] == (unit, [R.ERROR_COLORMAP_RANGE[0] * unit, R.ERROR_COLORMAP_RANGE[1] * unit])
 
 
 def test_compact_defaults_are_smaller(tmp_path):

@@ -118,6 +118,14 @@ def test_source_selection_is_the_training_configs(tmp_path):
     assert cfg.sources.min_baseline == 0.4 and cfg.model_overrides == {}
 
 
+def test_older_key_names_still_read(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump({"model": "cpu", "loss_in_depth_range": False}))
+    assert TrainConfig.from_yaml(p).loss_in_model_depth_range is False
+    for path in sorted((REPO / "configs").glob("train*.yaml")):  # every shipped one reads
+        TrainConfig.from_yaml(path)
+
+
 def test_data_folder_with_no_usable_frames(tmp_path):
     from pipeline.training.samples import WindowDataset
 

@@ -40,7 +40,7 @@ def _render(scene, K, T_w_cam, size):
 def test_fusing_exact_depth_recovers_the_surface(voxel):
     scene = _box_scene()
     K = np.array([[150.0, 0, 159.5], [0, 150.0, 59.5], [0, 0, 1]])
-    tsdf = TsdfMap(TsdfConfig(voxel_size=voxel, depth_max=30.0, weight_threshold=1.5))
+    tsdf = TsdfMap(TsdfConfig(voxel_size=voxel, max_depth=30.0, weight_threshold=1.5))
     for i in range(6):
         T = np.eye(4)
         T[:3, 3] = [0.3 * np.sin(i), 0.0, 0.8 * i]
@@ -62,7 +62,7 @@ def test_masked_pixels_are_not_fused(tmp_path):
     K = np.array([[150.0, 0, 159.5], [0, 150.0, 59.5], [0, 0, 1]])
     T = np.eye(4)
     depth = _render(scene, K, T, (320, 120))
-    tsdf = TsdfMap(TsdfConfig(voxel_size=0.1, depth_max=30.0, weight_threshold=0.5))
+    tsdf = TsdfMap(TsdfConfig(voxel_size=0.1, max_depth=30.0, weight_threshold=0.5))
     mask = np.zeros(depth.shape, bool)
     mask[:, :160] = True  # only the left half
     tsdf.integrate(depth, np.zeros((120, 320, 3), np.uint8), K, T, mask=mask)
@@ -79,3 +79,16 @@ def test_empty_map_saves_empty_files(tmp_path):
     tsdf = TsdfMap(TsdfConfig())
     tsdf.integrate(np.zeros((10, 10), np.float32), np.zeros((10, 10), np.uint8), np.eye(3), np.eye(4))
     assert tsdf.save(tmp_path / "m.ply", tmp_path / "s.ply") == (0, 0)
+
+
+def test_fusion_depth_range_keys_and_their_older_names():
+    from afmap_core.errors import ConfigError
+    from configs.run import RunConfig
+
+    cfg = RunConfig.from_yaml(None, {"tsdf.depth_min": 2.0, "tsdf.depth_max": 20.0})
+    assert (cfg.tsdf.min_depth, cfg.tsdf.max_depth) == (2.0, 20.0)
+    with pytest.raises(ConfigError, match="depth_max is the old name of max_depth"):
+        RunConfig.from_yaml(None, {"tsdf.depth_max": 20.0, "tsdf.max_depth": 20.0})
+    with pytest.raises(ConfigError, match=r"max_depth \(1.0\) must exceed min_depth \(1.0\)"):
+        RunConfig.from_yaml(None, {"tsdf.max_depth": 1.0})
+    assert TsdfConfig(min_depth=0.5).min_depth == 0.5

@@ -11,10 +11,11 @@ scaling (`depth_metrics(..., median_scaling=True)`: the prediction times
 median(gt) / median(pred) over the valid pixels, then clipped; the ratio is
 reported as `scale_ratio`).
 
-Two depth ranges are in play and are kept apart: the protocol's
+Two depth ranges are in play here and are kept apart: the protocol's
 (`DepthProtocol.min_depth/max_depth`, which ground-truth pixels count and where
 predictions are clipped) and the model's (`ModelConfig.min_depth/max_depth`,
-the range its depth hypotheses span: what it can predict at all).
+the range its depth hypotheses span: what it can predict at all). The fusion's
+(`TsdfConfig.min_depth/max_depth`) is a third; docs/conventions.md lists them.
 
 A network predicting at a smaller size (e.g. 320x96) is scored on its depth
 upsampled to the ground truth's size (`to_image_size`, bilinear), never on
@@ -44,7 +45,10 @@ BRANCHES = ("fuse", "single", "multi")
 
 @dataclass(frozen=True)
 class DepthProtocol:
-    """Which pixels count and how predictions are clipped."""
+    """Which pixels count and how predictions are clipped.
+
+    min_depth..max_depth is the protocol's depth range: ground truth inside it (exclusive)
+    is scored and predictions are clipped into it. It is not the model's range."""
 
     name: str
     min_depth: float

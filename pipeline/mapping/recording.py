@@ -106,13 +106,14 @@ _STATUS_LEVEL = {PoseStatus.TRACKED: "INFO", PoseStatus.RECOVERED: "WARN",
 POSE_STATUS_LEGEND = ", ".join(f"{int(s)} {s.name.lower()}" for s in PoseStatus)
 
 #: Every depth view (the three depth maps, in 2D and as the 3D cloud) uses this colour
-#: map over this range (metres), so one colour is one depth in every view: AFNet's
-#: depth range (configs/model.py min_depth..max_depth).
+#: map over this range (metres), so one colour is one depth in every view and every run:
+#: a fixed display range, the one AFNet's protocol scores (1..60 m), whatever the model's
+#: own depth range (ModelConfig.min_depth/max_depth: 1..80 m for the shipped model).
 DEPTH_COLORMAP = "Turbo"
-DEPTH_RANGE = (1.0, 60.0)
+DEPTH_COLORMAP_RANGE = (1.0, 60.0)
 #: The error map |d_fuse - gt| (metres), in its own colour map and fixed range.
 ERROR_COLORMAP = "Inferno"
-ERROR_RANGE = (0.0, 5.0)
+ERROR_COLORMAP_RANGE = (0.0, 5.0)
 
 #: How the depth maps and the error map are stored (`RunRecording(depth_encoding=...)`,
 #: `record.depth_encoding`): "png" 16-bit PNG (rr.EncodedDepthImage) and "uint16" raw 16-bit
@@ -209,8 +210,8 @@ def make_blueprint() -> rrb.Blueprint:
     Top left, the 3D map: the growing TSDF map, the estimated and ground-truth
     trajectories, the LiDAR scan and the current camera (frustum, image, fused
     depth cloud). Top right, the current frame's 2D maps: image, the three depth
-    maps (one colour map, one range: `DEPTH_COLORMAP` over `DEPTH_RANGE`), the
-    three confidences (grey, 0..1) and the depth error (`ERROR_RANGE`). Bottom:
+    maps (one colour map, one range: `DEPTH_COLORMAP` over `DEPTH_COLORMAP_RANGE`), the
+    three confidences (grey, 0..1) and the depth error (`ERROR_COLORMAP_RANGE`). Bottom:
     AbsRel and the pose status over the frames, the run's summary (shown first)
     and the pose-status log.
     """
@@ -466,14 +467,14 @@ class RunRecording:
             img = img.compress(jpeg_quality=int(self._jpeg_quality))
         rec.log(IMAGE, img)
         for entity, d in depths.items():
-            rec.log(entity, self._depth(d, DEPTH_COLORMAP, DEPTH_RANGE))
+            rec.log(entity, self._depth(d, DEPTH_COLORMAP, DEPTH_COLORMAP_RANGE))
         for entity, m in confs.items():
             # 8 bits are all a grey view can show, and a quarter of float32's bytes.
             grey = np.round(np.clip(np.nan_to_num(m), 0.0, 1.0) * 255).astype(np.uint8)
             rec.log(entity, rr.Image(grey, color_model="L"))
         if err is not None:
             # A depth image only for its colour map; it is kept out of the 3D view.
-            rec.log(DEPTH_ERROR, self._depth(err, ERROR_COLORMAP, ERROR_RANGE))
+            rec.log(DEPTH_ERROR, self._depth(err, ERROR_COLORMAP, ERROR_COLORMAP_RANGE))
         if lidar is not None:
             rec.log(LIDAR, rr.Points3D(lidar, radii=rr.Radius.ui_points(1.0)))
         if abs_rel is not None and math.isfinite(float(abs_rel)):

@@ -47,7 +47,7 @@ class TsdfMap:
                   T_w_cam: np.ndarray, mask: np.ndarray | None = None) -> None:
         cfg = self.cfg
         depth = np.asarray(depth, dtype=np.float32)
-        keep = np.isfinite(depth) & (depth >= cfg.depth_min) & (depth <= cfg.depth_max)
+        keep = np.isfinite(depth) & (depth >= cfg.min_depth) & (depth <= cfg.max_depth)
         if mask is not None:
             keep &= np.asarray(mask, dtype=bool)
         depth = np.ascontiguousarray(np.where(keep, depth, 0.0).astype(np.float32))
@@ -62,9 +62,9 @@ class TsdfMap:
         c = o3d.t.geometry.Image(o3c.Tensor(colour, device=self.device))
         Kt = o3c.Tensor(np.asarray(K, dtype=np.float64))
         E = o3c.Tensor(np.linalg.inv(np.asarray(T_w_cam, dtype=np.float64)))
-        blocks = self.grid.compute_unique_block_coordinates(d, Kt, E, 1.0, cfg.depth_max,
+        blocks = self.grid.compute_unique_block_coordinates(d, Kt, E, 1.0, cfg.max_depth,
                                                             cfg.trunc_voxels)
-        self.grid.integrate(blocks, d, c, Kt, Kt, E, 1.0, cfg.depth_max, cfg.trunc_voxels)
+        self.grid.integrate(blocks, d, c, Kt, Kt, E, 1.0, cfg.max_depth, cfg.trunc_voxels)
         self.frames += 1
 
     def point_cloud(self) -> o3d.t.geometry.PointCloud:

@@ -7,7 +7,7 @@ the report: the run folder itself, `runs/*/` (afmap table) or `run/` (afmap
 demo). A run's section has the trajectory top view (estimated, ground truth,
 the final map's points, from above: x right, z forward), a few frames as
 image | fused depth | depth error (the viewer's colour maps and ranges:
-pipeline/mapping/recording.py DEPTH_RANGE, ERROR_RANGE), and links to its recording
+pipeline/mapping/recording.py DEPTH_COLORMAP_RANGE, ERROR_COLORMAP_RANGE), and links to its recording
 and metrics with the command that opens the recording (`afmap view`).
 
 A run without a recording (record.enabled=false) gets its top view from
@@ -30,8 +30,8 @@ import numpy as np
 from afmap_core import kitti_io
 from afmap_core.atomic import write_text
 from pipeline.mapping import recording as R
-from pipeline.mapping.recording import (DEPTH_COLORMAP, DEPTH_RANGE, ERROR_COLORMAP, ERROR_RANGE,
-                                        read_final_geometry)
+from pipeline.mapping.recording import (DEPTH_COLORMAP, DEPTH_COLORMAP_RANGE, ERROR_COLORMAP,
+                                        ERROR_COLORMAP_RANGE, read_final_geometry)
 from slam_adapters.trajectory import read_kitti
 
 #: Frames shown per run (first, middle, last, ...), and runs given a section.
@@ -163,8 +163,8 @@ def _frames_figure(frames: list[dict]):
                 im = f["image"]
                 ax.imshow(im, cmap="gray" if im.ndim == 2 else None)
             else:
-                rng, cmap = ((DEPTH_RANGE, DEPTH_COLORMAP) if kind == "depth"
-                             else (ERROR_RANGE, ERROR_COLORMAP))
+                rng, cmap = ((DEPTH_COLORMAP_RANGE, DEPTH_COLORMAP) if kind == "depth"
+                             else (ERROR_COLORMAP_RANGE, ERROR_COLORMAP))
                 d = np.ma.masked_equal(np.asarray(f[kind], np.float32), 0)
                 m = ax.imshow(d, cmap=cmap.lower(), vmin=rng[0], vmax=rng[1])
                 fig.colorbar(m, ax=ax, fraction=0.03, pad=0.01)

@@ -266,7 +266,8 @@ class Trainer:
         net = self.ddp or self.model
         stand_in = bool(o.fusion_steps) and o.stage1_fused_term == "geometric_mean"
         fused_weight = 0.0 if self.model_cfg.fusion == "none" or (o.fusion_steps and not stand_in) else 1.0
-        depth_range = (self.model_cfg.min_depth, self.model_cfg.max_depth) if cfg.loss_in_depth_range else None
+        model_depth_range = ((self.model_cfg.min_depth, self.model_cfg.max_depth)
+                             if cfg.loss_in_model_depth_range else None)
         total = o.total_steps
         bar = tqdm(range(start, total), initial=start, total=total, desc="train",
                    disable=not (self.progress and self.dist.main), dynamic_ncols=True)
@@ -298,13 +299,13 @@ class Trainer:
             result = net(normalise(images01, self.model_cfg), K, E)
             multi_samples = true_poses.to(self.device) if cfg.augment.multi_loss == "true_poses" else None
             if fusion_stage:
-                loss = afnet_loss(result, depth, 1.0, depth_range)
+                loss = afnet_loss(result, depth, 1.0, model_depth_range)
                 self._fusion_step(loss.depth_fuse)
                 value = float(loss.depth_fuse.detach())
             else:
                 if stand_in:  # stage 1: sqrt(d_s d_m) stands in for the fusion left out
                     result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
-                loss = afnet_loss(result, depth, fused_weight, depth_range, multi_samples,
+                loss = afnet_loss(result, depth, fused_weight, model_depth_range, multi_samples,
                                   cfg.volume_loss_weight, self.model.cost_volume.depths)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.total.backward()
