@@ -202,7 +202,8 @@ def _model_key(cfg, device) -> tuple:
     path = resolve_checkpoint(cfg.checkpoint)
     st = path.stat() if path.is_file() else None
     return (str(path.resolve()), st and st.st_mtime_ns, st and st.st_size,
-            cfg.checkpoint_format, cfg.fusion, str(device))
+            cfg.checkpoint_format, cfg.fusion,
+            cfg.sources, str(device))
 
 
 def worker_model(cfg, device, note: dict, load):
