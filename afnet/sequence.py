@@ -181,7 +181,7 @@ class SequenceDepthEstimator:
 
     The one windowed depth estimator: the mapping run, the depth export, the experiments
     and the benchmarks use it (`pipeline.mapping.depth_stage.DepthStage` is its old name).
-    Frames are camera images, (H0, W0) grey or (H0, W0, 3) RGB uint8 at their own size,
+    model: an AFNet in eval mode. Frames are camera images, (H0, W0) grey or (H0, W0, 3) RGB uint8 at their own size,
     with K_image (3, 3) their intrinsics and (4, 4) world-to-camera extrinsics; each is
     resized to the network's `size` (w, h) (default the model's) with K scaled to match,
     grey replicated to three channels, as the released code feeds them. `sources`
@@ -210,7 +210,7 @@ class SequenceDepthEstimator:
                  size: tuple[int, int] | None = None, sources: SourceSelection | None = None):
         if K_image is None:
             raise AfmapError("SequenceDepthEstimator needs K_image, the (3, 3) intrinsics of the images")
-        self.model = model.eval()
+        self.model = model  # in eval mode: the caller's to set, as it is the caller's model
         self.cfg = model.config
         self.n = n_frames
         self.image_of = image_of
