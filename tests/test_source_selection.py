@@ -108,6 +108,15 @@ def test_a_checkpoint_keeps_its_source_selection(tmp_path):
     assert switched.config.fusion == "rule" and switched.sources.min_baseline == 0.7
 
 
+
+def test_the_shipped_checkpoint_keeps_its_0_7_m_sources():
+    from afnet.checkpoint import load_checkpoint
+    from configs.run import SHIPPED_CHECKPOINT
+
+    model, _ = load_checkpoint(SHIPPED_CHECKPOINT)  # written before SourceSelection
+    assert model.sources == SourceSelection(min_baseline=0.7)
+
+
 def _frames(n_frames: int, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     return [torch.randint(0, 256, (H, W, 3), generator=g, dtype=torch.uint8).numpy()
