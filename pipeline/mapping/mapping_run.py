@@ -4,8 +4,9 @@ run() reads as the stages of ../shared/DESIGN.md:
 
     _claim_output()      the folder is this run's (resume) or new; never another run's
     _run_poses()         the pose source's trajectory -> poses.txt (+ status)
-    _run_frames()        per frame: AFNet depth (or the saved depth of a resumed run),
-                         evaluation against ground truth, TSDF integration, recording
+    _run_frames()        per frame, the stages of frame_stages over a FrameResult:
+                         estimate (AFNet depth, or the saved depth of a resumed run),
+                         evaluate against ground truth, fuse into the TSDF, record
     _export()            map.ply, mesh.ply, metrics.json, manifest.json
 
 Streaming: one frame's images and depth are in memory at a time (plus the few
@@ -33,27 +34,25 @@ from pathlib import Path
 import numpy as np
 
 import afnet.checkpoint
-from afmap_core import kitti_io
 from afmap_core.atomic import write_json
 from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError, DataError
-from afmap_core.geometry import resize_depth, resize_image, transform_points
-from afmap_core.kitti import KittiSequence, frame_name
+from afmap_core.kitti import KittiSequence
 from afmap_core.provenance import file_sha256, package_versions
 from configs.run import RunConfig
-from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
-from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
-from pipeline.mapping.depth_stage import DepthFrame, DepthStage
 from afnet.checkpoint import resolve_checkpoint
-from pipeline.mapping.dynamic_regions import dynamic_region_mask
+from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, mean_metrics
+from pipeline.evaluation.ground_truth import ground_truth_kind
+from pipeline.mapping.depth_stage import DepthStage
+from pipeline.mapping.frame_stages import (DepthCamera, EstimateStage, EvaluateStage, FrameResult,
+                                           FuseStage, RecordStage, StoredDataWarning, status_name)
 from pipeline.mapping.run_outputs import RunFolder, run_key
 from pipeline.mapping.tsdf import TsdfMap
 from slam_adapters.metrics import evaluate
 from slam_adapters.registry import get_pose_source
-from slam_adapters.trajectory import read_kitti, read_status, status_path
+from slam_adapters.trajectory import PoseStatus, read_kitti, read_status, status_path
 from slam_adapters.trajectory_file import TrajectoryFileSource
 
-STATUS_NAMES = {0: "tracked", 1: "recovered", 2: "interpolated", 3: "lost"}
 REPO = Path(__file__).resolve().parents[2]
 #: The code whose change can change a run's outputs: part of the run's identity.
 STAGE_CODE = ("afnet", "slam_adapters", "configs", "pipeline/mapping/depth_stage.py",
@@ -61,11 +60,22 @@ STAGE_CODE = ("afnet", "slam_adapters", "configs", "pipeline/mapping/depth_stage
               "pipeline/evaluation/depth_metrics.py", "afmap_core/kitti.py",
               "afmap_core/kitti_io.py", "afmap_core/calibration.py",
               "pipeline/mapping/dynamic_regions.py", "pipeline/mapping/recording.py",
-              "pipeline/mapping/mapping_run.py", "pipeline/mapping/run_outputs.py")
+              "pipeline/mapping/mapping_run.py", "pipeline/mapping/frame_stages.py",
+              "pipeline/mapping/run_outputs.py")
 
 
-class StoredDataWarning(UserWarning):
-    """A file a previous process stored does not read back; it is computed again."""
+class _Clock:
+    """`with _Clock(timings, name):` adds the block's seconds to timings[name]."""
+
+    def __init__(self, timings: dict[str, float], name: str):
+        self.timings, self.name = timings, name
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.timings[self.name] = self.timings.get(self.name, 0.0) + time.perf_counter() - self.t0
+        return False
 
 
 def code_sha256() -> str:
@@ -245,128 +255,90 @@ class MappingRun:
         return traj
 
     # ------------------------------------------------------------------ frames
-    def _camera_pose(self, traj, t: int) -> np.ndarray:
-        """T_w_cam of the depth camera at frame t."""
-        return self.seq.calib.T_w_cam(traj.poses[t], self.cam)
+    def _clock(self, name: str):
+        """Adds the time of its `with` block to timings[name]."""
+        return _Clock(self.timings, name)
 
-    def _dynamic_mask(self, t: int, size) -> np.ndarray | None:
-        if self.seq.has_dynamic_masks(self.cam):
-            return resize_depth(self.seq.dynamic_mask(t, self.cam).astype(np.uint8), size) > 0
-        return None
+    def _frame_stages(self, traj, size: tuple[int, int]):
+        """-> (camera, estimate, evaluate, fuse, record or None), the stages of every frame."""
+        cfg = self.cfg
+        camera = DepthCamera(self.seq, self.cam, traj, size)
+        depth_stage = None
+        if cfg.depth.source == "network":
+            frames = self.frames
+            depth_stage = DepthStage(self.model, len(frames), lambda i: camera.image(frames[i]),
+                                     camera.K_image,
+                                     lambda i: np.linalg.inv(camera.T_w_cam(frames[i])))
+        estimate = EstimateStage(self.folder, camera, self.frames, depth_stage,
+                                 on_recompute=self._note_recomputed)
+        evaluate = EvaluateStage(camera, self.gt_kind, PROTOCOLS[cfg.evaluation.protocol],
+                                 cfg.evaluation.instance_masks)
+        fuse = FuseStage(TsdfMap(cfg.tsdf), cfg.tsdf)
+        rec = self._open_recording()
+        record = None
+        if rec is not None:
+            record = RecordStage(rec, self.seq, traj, self.frames, cfg.record,
+                                 cfg.poses.split(":")[0], fuse.tsdf)
+        return camera, estimate, evaluate, fuse, record
 
-    def _instance_dynamic_mask(self, t, size, K, gt, depth, traj) -> np.ndarray | None:
-        """Real data: the supplementary's SSIM < 0.7 recipe on user-given instance masks."""
-        folder = self.cfg.evaluation.instance_masks
-        if folder is None:
-            return None
-
-        inst = kitti_io.read_mask_png(self.seq.path / folder / f"{frame_name(t)}.png")
-        inst = resize_depth(inst.astype(np.uint8), size) > 0
-        K_img = self.seq.calib.K(self.cam)
-        neighbours = [s for s in (t - 1, t + 1) if 0 <= s < len(self.seq)]
-        imgs = [resize_image(self.seq.image(s, self.cam), K_img, size)[0] for s in neighbours]
-        T_ref = self._camera_pose(traj, t)
-        T = [np.linalg.inv(self._camera_pose(traj, s)) @ T_ref for s in neighbours]
-        ref = resize_image(self.seq.image(t, self.cam), K_img, size)[0]
-        warp_depth = np.where(gt > 0, gt, depth.d_fuse) if gt is not None else depth.d_fuse
-        return dynamic_region_mask(ref, imgs, T, K, warp_depth, inst)
+    def _note_recomputed(self) -> None:
+        self.process["frames_recomputed"] += 1
 
     def _run_frames(self, traj) -> dict:
+        """Every frame through estimate, evaluate, fuse and record (frame_stages), each
+        timed under its name: depth (the network, or the true depth, on frames not stored
+        yet), evaluation, fusion, recording."""
         from tqdm import tqdm
 
-        cfg = self.cfg
-        protocol = PROTOCOLS[cfg.evaluation.protocol]
-        n = len(self.frames)
-        local = {t: i for i, t in enumerate(self.frames)}
-        K_img = self.seq.calib.K(self.cam)
-        stage = None
-        if cfg.depth.source == "network":
+        if self.cfg.depth.source == "network":
             size = (self.model.config.width, self.model.config.height)
-            stage = DepthStage(self.model, n, lambda i: self.seq.image(self.frames[i], self.cam),
-                               K_img, lambda i: np.linalg.inv(self._camera_pose(traj, self.frames[i])))
         else:
             size = self.seq.image_size(self.cam)
-        tsdf = TsdfMap(cfg.tsdf)
-        rec = self._open_recording()
+        camera, estimate, evaluate, fuse, record = self._frame_stages(traj, size)
+        rec = record.rec if record is not None else None
         per_frame: list[dict] = []
         resumed = computed = 0
         stopped = False
         bar = tqdm(self.frames, desc="depth + fusion", unit="frame", disable=not self.progress,
                    dynamic_ncols=True)
         try:
-            for t in bar:
-                image, K = resize_image(self.seq.image(t, self.cam), K_img, size)
-                depth = self._stored_frame(t, size)
+            for i, t in enumerate(bar):
+                view = camera.view(t)
+                depth = estimate.stored(t)
                 if depth is not None:
                     resumed += 1
                 else:
                     if self.stop_after is not None and computed >= self.stop_after:
                         stopped = True
                         break
-                    t0 = time.perf_counter()
-                    if stage is not None:
-                        depth = stage.estimate(local[t])
-                    else:
-                        d = resize_depth(self.seq.dense_depth(t, self.cam), size)
-                        ones = np.ones_like(d)
-                        depth = DepthFrame(d, d, d, ones, ones, ones)
-                    self.timings["depth"] = self.timings.get("depth", 0.0) + time.perf_counter() - t0
-                    self.folder.write_frame(t, depth)
+                    with self._clock("depth"):
+                        depth = estimate.depth(t)
+                    depth = estimate.store(t, depth)
                     computed += 1
-                    depth = self.folder.read_frame(t, size)  # what is stored is what is used
                 self.process.update(frames_computed=computed, frames_resumed=resumed)
-                T_w_cam = self._camera_pose(traj, t)
-                status = int(traj.status[t])
-                t0 = time.perf_counter()
-                gt = ground_truth_depth(self.seq, self.gt_kind, t, self.cam, K, size)
-                dyn = self._dynamic_mask(t, size)
-                if dyn is None:
-                    dyn = self._instance_dynamic_mask(t, size, K, gt, depth, traj)
-                row = {"frame": t, "status": STATUS_NAMES.get(status, str(status))}
-                for b in BRANCHES:
-                    row[b] = depth_metrics(getattr(depth, f"d_{b}"), gt, protocol) if gt is not None else None
-                    if dyn is not None and gt is not None:
-                        row[f"{b}_dynamic"] = depth_metrics(getattr(depth, f"d_{b}"), gt, protocol, dyn)
-                per_frame.append(row)
-                self.timings["evaluation"] = self.timings.get("evaluation", 0.0) + time.perf_counter() - t0
-                t0 = time.perf_counter()
-                if status != 3:  # a lost frame's pose is a prediction: do not fuse it
-                    mask = None
-                    if cfg.tsdf.min_confidence > 0:
-                        mask = np.maximum(depth.M_single, depth.M_multi) >= cfg.tsdf.min_confidence
-                    if dyn is not None and cfg.tsdf.exclude_dynamic:
-                        mask = ~dyn if mask is None else mask & ~dyn
-                    tsdf.integrate(depth.d_fuse, image, K, T_w_cam, mask)
-                self.timings["fusion"] = self.timings.get("fusion", 0.0) + time.perf_counter() - t0
-                if rec is not None:
-                    t0 = time.perf_counter()
-                    self._record_frame(rec, local[t], image, K, T_w_cam, depth, gt, row, traj, tsdf)
-                    self.timings["recording"] = self.timings.get("recording", 0.0) + time.perf_counter() - t0
-                if self.progress and row["fuse"] is not None:
-                    bar.set_postfix(abs_rel=f"{row['fuse']['abs_rel']:.3f}")
+                with self._clock("evaluation"):
+                    score = evaluate(t, view, depth)
+                    frame = FrameResult(t, i, traj.poses[t], PoseStatus(int(traj.status[t])),
+                                        view, depth, score)
+                    per_frame.append(frame.row)
+                with self._clock("fusion"):
+                    fuse(frame)
+                if record is not None:
+                    with self._clock("recording"):
+                        record(frame)
+                if self.progress and score.metrics["fuse"] is not None:
+                    bar.set_postfix(abs_rel=f"{score.metrics['fuse']['abs_rel']:.3f}")
             bar.close()
         except BaseException:
             if rec is not None:  # Ctrl-C or a failure: keep what was logged beside run.rrd
                 rec.__exit__(RuntimeError, None, None)
             raise
         stats = {"complete": not stopped, "resumed_frames": resumed, "per_frame": per_frame,
-                 "tsdf": tsdf, "rec": rec}
+                 "tsdf": fuse.tsdf, "rec": rec}
         if stopped and rec is not None:
             # Keep the partial recording viewable beside, never as, run.rrd.
             rec.__exit__(RuntimeError, None, None)
         return stats
-
-    def _stored_frame(self, t: int, size):
-        """Frame t's stored depth, or None when it is not stored or does not read back
-        (then it is computed again, with a warning)."""
-        if not self.folder.frame_done(t):
-            return None
-        try:
-            return self.folder.read_frame(t, size)
-        except AfmapError as exc:
-            warnings.warn(f"{exc}; frame {t} is computed again", StoredDataWarning)
-            self.process["frames_recomputed"] += 1
-            return None
 
     # ------------------------------------------------------------------ recording
     def _open_recording(self):
@@ -377,37 +349,6 @@ class MappingRun:
         rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key,
                            **self.cfg.record.recording_options())
         return rec
-
-    def _record_frame(self, rec, i, image, K, T_w_cam, depth, gt, row, traj, tsdf) -> None:
-        """Log frame self.frames[i] (the i-th frame of this run)."""
-        t = self.frames[i]
-        err = None
-        if gt is not None:
-            err = np.where(gt > 0, np.abs(depth.d_fuse - gt), 0.0).astype(np.float32)
-        lidar = None
-        if self.seq.has_lidar:
-            scan = self.seq.scan(t)[:: self.cfg.record.lidar_stride, :3]
-            T_w_velo = traj.poses[t] @ self.seq.calib.require_lidar()
-            lidar = transform_points(T_w_velo, scan)
-        abs_rel = row["fuse"]["abs_rel"] if row.get("fuse") else None
-        rec.log_frame(t, float(self.seq.times[t]), image=image, K=K, T_w_cam=T_w_cam,
-                      d_fuse=depth.d_fuse, d_single=depth.d_single, d_multi=depth.d_multi,
-                      m_single=depth.M_single, m_multi=depth.M_multi, m_warp=depth.M_warp,
-                      depth_error=err, lidar_points=lidar, abs_rel=abs_rel, status=row["status"])
-        upto = self.frames[: i + 1]
-        # The whole ground truth each time: the recording logs it once, as it never changes.
-        gt_poses = self.seq.gt_poses[self.frames] if self.seq.gt_poses is not None else None
-        rec.log_trajectories(traj.poses[upto], gt_poses, name=self.cfg.poses.split(":")[0],
-                             index=t, time=float(self.seq.times[t]))
-        if i % self.cfg.record.map_every == 0 or t == self.frames[-1]:
-            pcd = tsdf.point_cloud()
-            if "positions" in pcd.point and pcd.point.positions.shape[0]:
-                step = -(-pcd.point.positions.shape[0] // self.cfg.record.map_max_points)
-                pts = pcd.point.positions.numpy()[::step]
-                col = (np.clip(pcd.point.colors.numpy()[::step], 0, 1) * 255).astype(np.uint8) \
-                    if "colors" in pcd.point else None
-                del pcd
-                rec.log_map(t, pts, col, time=float(self.seq.times[t]))
 
     # ------------------------------------------------------------------ outputs
     def _export(self, traj, stats) -> None:
@@ -432,8 +373,8 @@ class MappingRun:
     def _metrics(self, traj, per_frame: list[dict]) -> dict:
         out = {"protocol": self.cfg.evaluation.protocol, "ground_truth": self.gt_kind,
                "camera": self.cam, "frames": len(per_frame), "pose_source": self.cfg.poses,
-               "pose_status": {name: int(np.sum(traj.status[self.frames] == code))
-                               for code, name in STATUS_NAMES.items()}}
+               "pose_status": {status_name(s): int(np.sum(traj.status[self.frames] == s))
+                               for s in PoseStatus}}
         out["depth"] = {b: mean_metrics([r[b] for r in per_frame]) for b in BRANCHES}
         if any(f"{b}_dynamic" in r for r in per_frame for b in BRANCHES):
             out["depth_dynamic"] = {b: mean_metrics([r.get(f"{b}_dynamic") for r in per_frame])
