@@ -65,7 +65,7 @@ def main() -> None:
 
     from probe_common import augmented_batch, frozen_setup, heldout_sequences, scores
 
-    cfg, trainer, data, val, model = frozen_setup(args.checkpoint, "fusion_design_probe")
+    cfg, data, model = frozen_setup(args.checkpoint)
     mc = model.config
     lo, hi = mc.min_depth, mc.max_depth
     shipped = model.fusion
@@ -75,7 +75,7 @@ def main() -> None:
     t0 = time.time()
     with torch.no_grad():
         for step in range(args.batches):
-            images, K, E, gt = augmented_batch(data, cfg, mc, step, 777, noise_step=step + 10**6)
+            images, K, E, gt = augmented_batch(data.train, cfg, mc, step, 777, noise_step=step + 10**6)
             model(images, K, E)
             gts.append(torch.where((gt >= lo) & (gt <= hi), gt, torch.zeros_like(gt)))
     records = rec.records
@@ -84,7 +84,7 @@ def main() -> None:
 
     def evaluate(fusion: nn.Module, label: str) -> None:
         model.fusion = fusion.eval()
-        v, held = scores(trainer, model, val, seqs)
+        v, held = scores(cfg, model, data, seqs)
         print(f"{label}: validation", v, "held-out", held, flush=True)
 
     with torch.no_grad():

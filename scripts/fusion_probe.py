@@ -34,7 +34,7 @@ def main() -> None:
     from afnet.loss import afnet_loss
     from probe_common import augmented_batch, frozen_setup, heldout_sequences, scores
 
-    cfg, trainer, data, val, model = frozen_setup(args.checkpoint, "fusion_probe")
+    cfg, data, model = frozen_setup(args.checkpoint)
     params = list(model.fusion.parameters())
     for p in params:
         p.requires_grad_(True)
@@ -45,7 +45,7 @@ def main() -> None:
     depth_range = (mc.min_depth, mc.max_depth)
     t0 = time.time()
     for step in range(args.steps):
-        images, K, E, depth = augmented_batch(data, cfg, mc, step, 123)
+        images, K, E, depth = augmented_batch(data.train, cfg, mc, step, 123)
         loss = afnet_loss(model(images, K, E), depth, 1.0, depth_range)
         opt.zero_grad()
         loss.total.backward()
@@ -54,7 +54,7 @@ def main() -> None:
         if step % 100 == 0:
             print(f"step {step}: loss {float(loss.total.detach()):.3f}, {time.time() - t0:.0f} s", flush=True)
     print(f"fusion-only training: {time.time() - t0:.0f} s for {args.steps} steps")
-    v, held = scores(trainer, model, val, heldout_sequences(mc))
+    v, held = scores(cfg, model, data, heldout_sequences(mc))
     print("validation AbsRel", v)
     print("held-out AbsRel", held)
 

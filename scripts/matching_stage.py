@@ -75,7 +75,7 @@ def volume_loss(logits: torch.Tensor, depth_q: torch.Tensor, log_bins: torch.Ten
 
 def training_data(seeds: list[int], size: tuple[int, int], min_baseline: float):
     from pipeline.training.samples import WindowDataset, load_sequence
-    from pipeline.training.trainer import synthetic_sequence
+    from pipeline.training.training_data import synthetic_sequence
 
     seqs = []
     for seed in seeds:

@@ -35,7 +35,7 @@ def main() -> None:
     from configs.synth import WorldConfig
     from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, depth_metrics
     from pipeline.training.samples import WindowDataset, load_sequence
-    from pipeline.training.trainer import synthetic_sequence
+    from pipeline.training.training_data import synthetic_sequence
 
     cache = REPO / "cache" / "synth"
     seqs = {"default drive": synthetic_sequence(4000, 40, (320, 96), cache, cameras=(2,)),

@@ -16,21 +16,21 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 
 
-def frozen_setup(checkpoint: str, run_name: str):
-    """-> (train config, Trainer, training WindowDataset, validation sequences, frozen eval model)."""
+def frozen_setup(checkpoint: str):
+    """-> (train config, its TrainingData (training windows, validation sequences, held-back
+    real frames), frozen eval model)."""
     from afnet.checkpoint import load_checkpoint
     from configs.train import TrainConfig
-    from pipeline.training.trainer import Trainer
+    from pipeline.training.training_data import prepare_training_data
 
     torch.set_num_threads(2)
     cfg = TrainConfig.from_yaml(REPO / "configs" / "train_cpu.yaml")
-    trainer = Trainer(cfg, REPO / "runs" / run_name, resume=False)
-    data, val = trainer._prepare_data()
+    data = prepare_training_data(cfg, progress=True)
     model, _ = load_checkpoint(checkpoint)
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
-    return cfg, trainer, data, val, model
+    return cfg, data, model
 
 
 def augmented_batch(data, cfg, model_cfg, step: int, seed: int, noise_step: int | None = None):
@@ -46,8 +46,8 @@ def augmented_batch(data, cfg, model_cfg, step: int, seed: int, noise_step: int 
                       torch.device("cpu"))
     rng = np.random.default_rng([seed, step])
     gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-    images01, E = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng,
-                                step if noise_step is None else noise_step)
+    images01, E, _ = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng,
+                                   step if noise_step is None else noise_step)
     images01 = photometric(images01, gen, cfg.augment.photometric)
     return normalise(images01, model_cfg), b["K"], E, b["depth"]
 
@@ -65,12 +65,13 @@ def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40, cache_pre
             for s in seeds]
 
 
-def scores(trainer, model, val, seqs) -> tuple[dict, dict]:
-    """-> (validation AbsRel per branch, held-out AbsRel per branch), rounded to 1e-4."""
+def scores(cfg, model, data, seqs) -> tuple[dict, dict]:
+    """-> (validation AbsRel per branch as the trainer of `cfg` scores it on `data`,
+    held-out AbsRel per branch on `seqs`), rounded to 1e-4."""
     from pipeline.experiments.noise_bench import run_noise_bench
+    from pipeline.training.validation import validate
 
-    trainer.model = model
-    v = trainer._validate(val)
+    v = validate(model, cfg.model_config_resolved(), data.val, data.real_val, torch.device("cpu"))
     bench = run_noise_bench(model, seqs, 2, settings=("0",), progress=False)
     return ({k: round(m["abs_rel"], 4) for k, m in v.items()},
             {b: round(bench.overall["0"][b]["abs_rel"], 4) for b in ("fuse", "single", "multi")})

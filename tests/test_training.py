@@ -164,7 +164,7 @@ def test_kitti_layout_data_with_lidar_ground_truth(tmp_path):
 
 def test_training_world_without_a_stop_gets_its_own_cache(tmp_path):
     from configs.synth import WorldConfig
-    from pipeline.training.trainer import synthetic_sequence
+    from pipeline.training.training_data import synthetic_sequence
 
     kw = dict(seed=3, frames=40, size=(64, 32), cache_dir=tmp_path, cameras=(2,))
     default = synthetic_sequence(**kw)
@@ -196,19 +196,73 @@ def test_pose_noise_begins_at_pose_noise_from_step():
 
 
 def test_extra_worlds_add_the_train_seeds_in_each_world(tmp_path, cache):
-    from pipeline.training.trainer import Trainer
+    from pipeline.training.training_data import prepare_training_data
 
     base = _cfg(tmp_path, cache)
     data = base.model_dump(mode="json")
     data["data"]["synthetic"]["extra_worlds"] = [{"stop": False}]
     cfg = TrainConfig.model_validate(data)
-    one, val_one = Trainer(base, progress=False)._prepare_data()
-    two, val_two = Trainer(cfg, progress=False)._prepare_data()
-    assert len(two.sequences) == 2 * len(one.sequences)  # both cameras, in two worlds
-    assert len(val_two) == len(val_one) == 1             # validation stays in `world`
+    one, two = prepare_training_data(base), prepare_training_data(cfg)
+    assert len(two.train.sequences) == 2 * len(one.train.sequences)  # both cameras, in two worlds
+    assert len(two.val) == len(one.val) == 1                         # validation stays in `world`
     # The drive of each world: the default one and the one without the stop differ.
-    assert np.allclose(two.sequences[0].T_w_cam, one.sequences[0].T_w_cam)
-    assert not np.allclose(two.sequences[0].T_w_cam, two.sequences[-1].T_w_cam)
+    assert np.allclose(two.train.sequences[0].T_w_cam, one.train.sequences[0].T_w_cam)
+    assert not np.allclose(two.train.sequences[0].T_w_cam, two.train.sequences[-1].T_w_cam)
+
+
+def test_prepared_data_holds_the_samples_in_the_documented_order(tmp_path, cache):
+    """prepare_training_data (what Trainer.run trains on) equals the data recomputed
+    sequence by sequence in the order training_data's docstring states: per world, per
+    train seed, per camera; then the real drive's train frames (repeated); validation in
+    `world` on the config's camera; every sample's tensors bit for bit."""
+    from configs.synth import SynthConfig, WorldConfig
+    from pipeline.data.synth import generate_sequence
+    from pipeline.training.samples import WindowDataset, load_sequence
+    from pipeline.training.trainer import Trainer
+    from pipeline.training.training_data import prepare_training_data, synthetic_sequence
+
+    drive = generate_sequence(SynthConfig(seed=13, frames=8, width=192, height=64, cameras=(2,),
+                                          dense_depth=False, dynamic_masks=False),
+                              tmp_path / "kitti", "04", progress=False)
+    real = [{"path": str(drive.path), "train_frames": [0, 5], "val_frames": [5, 8], "poses": "gt",
+             "repeat": 2}]
+    data = _cfg(tmp_path, cache).model_dump(mode="json")["data"]
+    data["synthetic"].update(train_seeds=[11, 14], extra_worlds=[{"stop": False}])
+    data["real"] = real
+    cfg = _cfg(tmp_path, cache, data=data)
+    prepared = prepare_training_data(cfg)
+
+    s, mc = cfg.data.synthetic, cfg.model_config_resolved()
+    size = (mc.width, mc.height)
+    train = [load_sequence(synthetic_sequence(seed, s.frames, size, cache, world=world), cam, size)
+             for world in (WorldConfig(), WorldConfig(stop=False)) for seed in (11, 14) for cam in (2, 3)]
+    whole = load_sequence(drive, 2, size, ground_truth="lidar")
+    train.append(whole.frames(0, 5))
+    expected = WindowDataset(train, mc.num_views - 1, mc.source_min_baseline, [1] * 8 + [2])
+    val = [load_sequence(synthetic_sequence(12, s.frames, size, cache), 2, size)]
+
+    def same(a, b):
+        assert vars(a).keys() == vars(b).keys()
+        for k, v in vars(a).items():
+            np.testing.assert_array_equal(v, vars(b)[k], err_msg=k)
+
+    assert prepared.train.index == expected.index
+    assert len(prepared.train) == 4 * 2 * 5 + 2 * 5
+    for i in range(len(expected)):
+        got, want = prepared.train[i], expected[i]
+        assert got.keys() == want.keys()
+        for k in want:
+            torch.testing.assert_close(got[k], want[k], rtol=0, atol=0, msg=f"sample {i} {k}")
+    assert len(prepared.val) == 1
+    same(prepared.val[0], val[0])
+    assert len(prepared.real_val) == 1
+    same(prepared.real_val[0], whole.frames(5, 8))
+    # The trainer's own path is that function.
+    again = Trainer(cfg, progress=False).prepare_data()
+    assert again.train.index == prepared.train.index
+    for i in range(0, len(expected), 7):
+        for k, v in prepared.train[i].items():
+            torch.testing.assert_close(again.train[i][k], v, rtol=0, atol=0)
 
 
 def test_fusion_stage_trains_only_the_fusion_and_resumes_exactly(tmp_path, cache):
@@ -381,7 +435,6 @@ def test_init_from_may_widen_the_depth_range(tmp_path, cache):
     pt = tmp_path / "a" / "run" / "model.pt"
     cfg = _cfg(tmp_path / "b", cache, steps=1, model=dict(TINY_MODEL, max_depth=80.0), init_from=str(pt))
     trainer = Trainer(cfg, progress=False)
-    trainer._prepare_data()
     trainer._build(1)
     theirs = load_checkpoint(pt)[0].state_dict()
     for k, v in trainer.model.state_dict().items():
@@ -412,11 +465,11 @@ def test_real_drive_frames_train_and_held_back_frames_only_score(tmp_path):
              "repeat": 3}]
     cfg = _cfg(tmp_path, tmp_path / "unused", steps=2, data={"synthetic": None, "real": real},
                augment={"flip_prob": 0.5, "multi_loss": "true_poses"})
-    trainer = Trainer(cfg, progress=False)
-    data, _ = trainer._prepare_data()
+    prepared = Trainer(cfg, progress=False).prepare_data()
+    data = prepared.train
     assert len(data) == 5 * 3 and len(data.sequences[0]) == 5
-    assert len(trainer.real_val) == 1 and len(trainer.real_val[0]) == 3
-    np.testing.assert_array_equal(trainer.real_val[0].T_w_cam, seq.calib.T_w_cam(seq.gt_poses, 2)[5:8])
+    assert len(prepared.real_val) == 1 and len(prepared.real_val[0]) == 3
+    np.testing.assert_array_equal(prepared.real_val[0].T_w_cam, seq.calib.T_w_cam(seq.gt_poses, 2)[5:8])
     summary = Trainer(cfg, progress=False).run()
     assert summary["finished"]
     assert summary["validation"]["real_fuse"]["frames"] == 3

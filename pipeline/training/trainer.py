@@ -1,6 +1,6 @@
 """`Trainer`: one training run of AFNet, resumable, single- or multi-process.
 
-run() reads as the steps: prepare data, build model and optimiser, resume,
+run() reads as the steps: prepare data (training_data), build model and optimiser, resume,
 train with periodic validation and checkpoints, write the final checkpoint and
 a summary. Outputs in `out_dir`:
 
@@ -27,42 +27,19 @@ import yaml
 from afmap_core.atomic import atomic_path, write_json, write_text
 from afmap_core.device import resolve_device
 from afmap_core.errors import CheckpointError, ConfigError
-from afmap_core.kitti import KittiSequence
 from afmap_core.provenance import code_version, file_sha256
 from afnet.checkpoint import load_checkpoint, save_checkpoint
 from afnet.loss import afnet_loss
 from afnet.model import AFNet, use_channels_last
-from configs.synth import SynthConfig, WorldConfig
 from configs.train import TrainConfig
-from pipeline.data.sequence_spec import open_sequence
-from pipeline.data.synth import generate_sequence
-from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, BRANCHES, depth_metrics, mean_metrics
+from pipeline.evaluation.depth_metrics import BRANCHES
 from pipeline.training.augment import photometric
 from pipeline.training.engine import (augment_poses, global_batch_indices, init_distributed,
                                       load_training_checkpoint, normalise, prepare_batch,
                                       save_training_checkpoint)
-from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence, mirror
-from slam_adapters import get_pose_source
-
-
-def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
-                       cameras=(2, 3), progress: bool = False,
-                       world: WorldConfig | None = None) -> KittiSequence:
-    """The generator's sequence for `seed` at `size`, generated once into the cache.
-
-    A world other than the default gets its own cache folder (suffix: a hash of it).
-    """
-
-    w, h = size
-    world = world or WorldConfig()
-    cfg = SynthConfig(seed=seed, frames=frames, width=w, height=h, cameras=tuple(cameras),
-                      lidar=False, world=world)
-    suffix = ""
-    if world != WorldConfig():
-        digest = hashlib.sha256(world.model_dump_json().encode()).hexdigest()[:8]
-        suffix = f"_world{digest}"
-    root = Path(cache_dir) / f"seed{seed}_{w}x{h}_f{frames}{suffix}"
-    return generate_sequence(cfg, root, "00", progress=progress)
+from pipeline.training.samples import LoadedSequence, WindowDataset, mirror
+from pipeline.training.training_data import TrainingData, prepare_training_data
+from pipeline.training.validation import validate
 
 
 def total_training_s(summary: dict) -> float | None:
@@ -102,65 +79,21 @@ class Trainer:
 
     # ------------------------------------------------------------------ steps
     def run(self) -> dict:
-        train_data, val_data = self._prepare_data()
-        self._build(len(train_data))
+        data = self.prepare_data()
+        self._build(len(data.train))
         start = self._resume()
         self._write_config()
         t0 = time.time()
-        final_val = self._train(train_data, val_data, start)
+        final_val = self._train(data.train, data.val, start)
         wall = time.time() - t0
         return self._finish(final_val, wall, start)
 
-    def _prepare_data(self) -> tuple[WindowDataset, list[LoadedSequence]]:
-        size = (self.model_cfg.width, self.model_cfg.height)
-        d = self.cfg.data
-        train, val = [], []
-        if d.synthetic is not None:
-            s = d.synthetic
-            # Rank 0 generates what is missing; the others then read the cache.
-            for rank_pass in ((0,) if self.dist.world == 1 else (0, 1)):
-                if (self.dist.rank == 0) == (rank_pass == 0):
-                    jobs = [(seed, w, train) for w in [s.world, *s.extra_worlds]
-                            for seed in s.train_seeds]
-                    jobs += [(seed, s.world, val) for seed in s.val_seeds]
-                    for seed, world, out in jobs:
-                        seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
-                                                 progress=self.progress and self.dist.main,
-                                                 world=world)
-                        for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):
-                            if out is val and cam != d.camera:
-                                continue
-                            out.append(load_sequence(seq, cam, size))
-                if self.dist.world > 1:
-                    torch.distributed.barrier()
-        if d.kitti is not None:
-            k = d.kitti
-            for names, out in ((k.train_sequences, train), (k.val_sequences, val)):
-                for name in names:
-                    seq = KittiSequence.from_root(k.root, name)
-                    poses = None
-                    if k.poses != "gt":
-                        poses = get_pose_source(k.poses).estimate(seq).poses
-                    out.append(load_sequence(seq, d.camera, size, poses, ground_truth="lidar"))
-        repeats = [1] * len(train)
-        self.real_val = []
-        for drive in d.real:
-            loaded = self._load_real(drive, size)
-            train.append(loaded.frames(*drive.train_frames))
-            repeats.append(drive.repeat)
-            if drive.val_frames is not None:
-                self.real_val.append(loaded.frames(*drive.val_frames))
-        return WindowDataset(train, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline,
-                             repeats), val
-
-    def _load_real(self, drive, size: tuple[int, int]) -> LoadedSequence:
-        """A real drive at the training size with LiDAR ground truth and its pose source's poses."""
-
-        seq = open_sequence(drive.path, progress=False)
-        poses = None
-        if drive.poses != "gt":
-            poses = get_pose_source(drive.poses).estimate(seq).poses
-        return load_sequence(seq, drive.camera, size, poses, ground_truth="lidar")
+    def prepare_data(self) -> TrainingData:
+        """This run's data (training_data.prepare_training_data, in this process group);
+        keeps its real drives' held-back frames for validation."""
+        data = prepare_training_data(self.cfg, self.dist, self.progress)
+        self.real_val = data.real_val
+        return data
 
     def _build(self, n_train: int) -> None:
         torch.manual_seed(self.cfg.seed)
@@ -356,32 +289,10 @@ class Trainer:
         self.fusion_optimizer.step()
         self.fusion_scheduler.step()
 
-    def _validate(self, val: list[LoadedSequence], every: int = 4) -> dict:
+    def _validate(self, val: list[LoadedSequence]) -> dict:
         """AbsRel per branch on the synthetic validation sequences and, as real_<branch>,
-        on the held-back real frames (every one of them, LiDAR ground truth)."""
-        out = self._validate_on(val, every)
-        for name, m in self._validate_on(getattr(self, "real_val", []), 1).items():
-            out[f"real_{name}"] = m
-        return out
-
-    @torch.inference_mode()
-    def _validate_on(self, val: list[LoadedSequence], every: int = 4) -> dict:
-        """AbsRel per branch on every `every`-th frame of `val` (their poses, their
-        ground truth, AFNet protocol at the training size)."""
-        if not val:
-            return {}
-        self.model.eval()
-        ds = WindowDataset(val, self.model_cfg.num_views - 1, self.model_cfg.source_min_baseline)
-        per = {"fuse": [], "single": [], "multi": []}
-        for i in range(0, len(ds), every):
-            b = prepare_batch(torch.utils.data.default_collate([ds[i]]), self.model_cfg,
-                              self.device)
-            r = self.model(normalise(b["images01"], self.model_cfg), b["K"], b["extrinsics"])
-            gt = b["depth"][0, 0].cpu().numpy()
-            for name in per:
-                pred = getattr(r, f"d_{name}")[0, 0].cpu().numpy()
-                per[name].append(depth_metrics(pred, gt, AFNET_PROTOCOL))
-        return {name: mean_metrics(m) for name, m in per.items()}
+        on the held-back real frames (validation.validate)."""
+        return validate(self.model, self.model_cfg, val, getattr(self, "real_val", []), self.device)
 
     def _log_validation(self, step: int, running: float, terms: dict, val: dict) -> None:
         row = {"step": step, "loss": running, **{f"loss_{k}": v for k, v in terms.items()}}
@@ -440,8 +351,6 @@ class Trainer:
 
     def _checksums(self, tensors) -> list[str]:
         """A hash of this process's `tensors`, gathered from every process."""
-        import hashlib
-
         h = hashlib.sha256()
         for v in tensors:
             h.update(v.detach().cpu().contiguous().numpy().tobytes())

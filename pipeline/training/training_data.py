@@ -1,0 +1,132 @@
+"""The data of a training run: a TrainConfig's `data` section -> `TrainingData`.
+
+`prepare_training_data(cfg)` generates (or reads from the cache) the synthetic worlds,
+opens the KITTI sequences and real drives, runs their pose sources, and loads every
+sequence at the model's size (`samples.load_sequence`). The order is fixed, so the same
+config and seeds give the same samples in the same order:
+
+    synthetic   per world (`world`, then each of `extra_worlds`), per train seed, per
+                camera (2 and 3 when the config's camera is one of them): training;
+                per val seed, the config's camera only: validation
+    kitti       the train sequences (training), the val sequences (validation)
+    real        per drive its train frames (training, `repeat` times each) and its
+                val frames (`real_val`, scored but never trained on)
+
+`Trainer` trains on it; the probes in scripts/ take it as the trainer does.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from afmap_core.kitti import KittiSequence
+from configs.model import ModelConfig
+from configs.synth import SynthConfig, WorldConfig
+from configs.train import RealDriveData, TrainConfig
+from pipeline.data.sequence_spec import open_sequence
+from pipeline.data.synth import generate_sequence
+from pipeline.training.engine import DistInfo
+from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence
+from slam_adapters import get_pose_source
+
+
+@dataclass
+class TrainingData:
+    """train: the training windows. val: the validation sequences (synthetic, KITTI).
+    real_val: the held-back frames of the real drives (their own validation, real_*)."""
+
+    train: WindowDataset
+    val: list[LoadedSequence]
+    real_val: list[LoadedSequence] = field(default_factory=list)
+
+
+def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
+                       cameras=(2, 3), progress: bool = False,
+                       world: WorldConfig | None = None) -> KittiSequence:
+    """The generator's sequence for `seed` at `size` = (W, H), generated once into the cache.
+
+    A world other than the default gets its own cache folder (suffix: a hash of it).
+    """
+
+    w, h = size
+    world = world or WorldConfig()
+    cfg = SynthConfig(seed=seed, frames=frames, width=w, height=h, cameras=tuple(cameras),
+                      lidar=False, world=world)
+    suffix = ""
+    if world != WorldConfig():
+        digest = hashlib.sha256(world.model_dump_json().encode()).hexdigest()[:8]
+        suffix = f"_world{digest}"
+    root = Path(cache_dir) / f"seed{seed}_{w}x{h}_f{frames}{suffix}"
+    return generate_sequence(cfg, root, "00", progress=progress)
+
+
+def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequence:
+    """A real drive at the training size `size` = (W, H) with LiDAR ground truth and its
+    pose source's poses (every frame; `drive.train_frames` and `val_frames` cut it)."""
+
+    seq = open_sequence(drive.path, progress=False)
+    poses = None
+    if drive.poses != "gt":
+        poses = get_pose_source(drive.poses).estimate(seq).poses
+    return load_sequence(seq, drive.camera, size, poses, ground_truth="lidar")
+
+
+def windows(sequences: list[LoadedSequence], model_cfg: ModelConfig,
+            repeats: list[int] | None = None) -> WindowDataset:
+    """The (reference, sources) windows of `sequences` for a model of `model_cfg` (its
+    view count and source baseline), as training and validation take them."""
+    return WindowDataset(sequences, model_cfg.num_views - 1, model_cfg.source_min_baseline,
+                         repeats)
+
+
+def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
+                          progress: bool = False) -> TrainingData:
+    """The training windows and validation sequences of `cfg.data` at the size of
+    `cfg`'s model, in the order of this module's docstring.
+
+    dist: the process group of a torchrun run (default one process): rank 0 generates
+    the synthetic worlds that are missing from the cache, the other ranks then read them.
+    progress: the generator's progress bar (shown on rank 0 only).
+    """
+    dist = dist or DistInfo()
+    model_cfg = cfg.model_config_resolved()
+    size = (model_cfg.width, model_cfg.height)
+    d = cfg.data
+    train, val = [], []
+    if d.synthetic is not None:
+        s = d.synthetic
+        for rank_pass in ((0,) if dist.world == 1 else (0, 1)):
+            if dist.main == (rank_pass == 0):
+                jobs = [(seed, w, train) for w in [s.world, *s.extra_worlds]
+                        for seed in s.train_seeds]
+                jobs += [(seed, s.world, val) for seed in s.val_seeds]
+                for seed, world, out in jobs:
+                    seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
+                                             progress=progress and dist.main, world=world)
+                    for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):
+                        if out is val and cam != d.camera:
+                            continue
+                        out.append(load_sequence(seq, cam, size))
+            if dist.world > 1:
+                torch.distributed.barrier()
+    if d.kitti is not None:
+        k = d.kitti
+        for names, out in ((k.train_sequences, train), (k.val_sequences, val)):
+            for name in names:
+                seq = KittiSequence.from_root(k.root, name)
+                poses = None
+                if k.poses != "gt":
+                    poses = get_pose_source(k.poses).estimate(seq).poses
+                out.append(load_sequence(seq, d.camera, size, poses, ground_truth="lidar"))
+    repeats = [1] * len(train)
+    real_val = []
+    for drive in d.real:
+        loaded = load_real_drive(drive, size)
+        train.append(loaded.frames(*drive.train_frames))
+        repeats.append(drive.repeat)
+        if drive.val_frames is not None:
+            real_val.append(loaded.frames(*drive.val_frames))
+    return TrainingData(windows(train, model_cfg, repeats), val, real_val)
