@@ -183,3 +183,41 @@ def test_logged_map_is_thinned_but_map_ply_keeps_every_point(synth_seq, tiny_che
     assert sorted(logged) == [3, 6, 9]
     assert all(0 < n <= 1000 for n in logged.values()), logged
     assert logged[9] >= 1000 // 2  # every k-th point: thinned, not emptied
+
+
+def test_run_names_every_pose_status_and_fuses_no_lost_frame(synth_seq, tmp_path):
+    """metrics.json names each frame's PoseStatus as the status file holds it and counts
+    every status; the fuse stage integrates every frame but a LOST one (its pose is a
+    prediction)."""
+    from configs.mapping import TsdfConfig
+    from pipeline.mapping.depth_stage import DepthFrame
+    from pipeline.mapping.frame_stages import CameraView, FrameResult, FrameScore, FuseStage
+    from pipeline.mapping.mapping_run import MappingRun
+    from slam_adapters.trajectory import PoseStatus, Trajectory
+
+    T, R, I, L = (PoseStatus.TRACKED, PoseStatus.RECOVERED, PoseStatus.INTERPOLATED,
+                  PoseStatus.LOST)
+    given = [T, T, L, L, R, T, I, I, T, L]
+    assert len(given) == len(synth_seq)
+    poses = tmp_path / "poses.txt"
+    Trajectory(synth_seq.gt_poses, np.array(given, dtype=np.int8), source="test").write_kitti(poses)
+    cfg = _cfg("unused", **{"poses": f"file:{poses}", "depth.source": "ground-truth",
+                            "tsdf.voxel_size": 0.2, "record.enabled": False})
+    out = MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()
+    metrics = json.loads(Path(out.paths["metrics"]).read_text())
+    assert [r["status"] for r in metrics["per_frame"]] == [s.name.lower() for s in given]
+    assert metrics["pose_status"] == {"tracked": 4, "recovered": 1, "interpolated": 2, "lost": 3}
+
+    integrated = []
+
+    class Map:
+        def integrate(self, depth, image, K, T_w_cam, mask):
+            integrated.append(T_w_cam)
+
+    d = np.full((4, 6), 5.0, np.float32)
+    view = CameraView(np.zeros((4, 6, 3), np.uint8), np.eye(3), np.eye(4))
+    fuse = FuseStage(Map(), TsdfConfig())
+    for s in PoseStatus:
+        fuse(FrameResult(0, 0, np.eye(4), s, view, DepthFrame(d, d, d, d, d, d),
+                         FrameScore(None, None, {})))
+    assert len(integrated) == len(PoseStatus) - 1
