@@ -2,11 +2,12 @@
 
 `MappingRun._run_frames` calls them in that order for every frame t of the run:
 
-    view  = camera.view(t)                      CameraView: image, K, T_w_cam at the depth size
-    depth = estimate.stored(t) or estimate.compute(t)
-    score = evaluate(view, depth)               FrameScore: ground truth, dynamic mask, metrics
-    frame = FrameResult(t, i, pose, status, view, depth, score)
-    fuse(frame); record(frame)
+    view  = camera.view(t)               CameraView: image, K, T_w_cam at the depth size
+    depth = estimate.stored(t)           DepthFrame as the run folder holds it, or None:
+         or estimate.store(t, estimate.depth(t))   computed, written, read back
+    score = evaluate(t, view, depth)     FrameScore: ground truth, dynamic mask, metrics
+    frame = FrameResult(t, i, T_w_cam0, status, view, depth, score)
+    fuse(frame); record(frame)           the TSDF map; the rerun recording
 
 Each stage reads what the one before it gave; none reaches back into the run. Frames
 and shapes follow docs/conventions.md: `T_w_cam` takes points of the

@@ -65,7 +65,8 @@ STAGE_CODE = ("afnet", "slam_adapters", "configs", "pipeline/mapping/depth_stage
 
 
 class _Clock:
-    """`with _Clock(timings, name):` adds the block's seconds to timings[name]."""
+    """`with _Clock(timings, name):` adds the block's seconds to timings[name] when it ends
+    without an exception (a stage that fails is not timed)."""
 
     def __init__(self, timings: dict[str, float], name: str):
         self.timings, self.name = timings, name
@@ -73,8 +74,9 @@ class _Clock:
     def __enter__(self):
         self.t0 = time.perf_counter()
 
-    def __exit__(self, *exc):
-        self.timings[self.name] = self.timings.get(self.name, 0.0) + time.perf_counter() - self.t0
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.timings[self.name] = self.timings.get(self.name, 0.0) + time.perf_counter() - self.t0
         return False
 
 
@@ -255,8 +257,8 @@ class MappingRun:
         return traj
 
     # ------------------------------------------------------------------ frames
-    def _clock(self, name: str):
-        """Adds the time of its `with` block to timings[name]."""
+    def _clock(self, name: str) -> _Clock:
+        """`with self._clock(name):` adds the block's time to timings[name]."""
         return _Clock(self.timings, name)
 
     def _frame_stages(self, traj, size: tuple[int, int]):
