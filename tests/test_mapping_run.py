@@ -54,26 +54,34 @@ def test_fusing_true_depth_gives_the_true_surfaces(synth_seq, tmp_path):
     assert out.metrics["depth"]["fuse"]["abs_rel"] < 1e-3
 
 
-def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
-    """The recording's pose-status plot and log read as poses.status.txt, frame by frame,
-    for every PoseStatus (a trajectory file whose status file has all four)."""
+def _run_with_every_pose_status(synth_seq, out: Path, **over):
+    """A run with the true poses as a trajectory file whose status file holds every
+    PoseStatus -> (the statuses given, frame by frame; the run's RunOutputs)."""
     from pipeline.mapping.mapping_run import MappingRun
-    from pipeline.mapping.recording import POSE_STATUS, POSE_STATUS_CODE
-    from slam_adapters.trajectory import PoseStatus, Trajectory, read_status, status_path
-    from tests.recording_checks import read_scalars, read_text_logs
+    from slam_adapters.trajectory import PoseStatus, Trajectory
 
     T, R, I, L = (PoseStatus.TRACKED, PoseStatus.RECOVERED, PoseStatus.INTERPOLATED,
                   PoseStatus.LOST)
-    given = np.array([T, T, L, L, R, T, I, I, T, L], dtype=np.int8)
+    given = [T, T, L, L, R, T, I, I, T, L]
     assert len(given) == len(synth_seq)
-    poses = tmp_path / "poses.txt"
-    Trajectory(synth_seq.gt_poses, given.copy(), source="test").write_kitti(poses)
+    poses = out.parent / f"{out.name}_poses.txt"
+    Trajectory(synth_seq.gt_poses, np.array(given, dtype=np.int8), source="test").write_kitti(poses)
     cfg = _cfg("unused", **{"poses": f"file:{poses}", "depth.source": "ground-truth",
-                            "tsdf.voxel_size": 0.2})
+                            "tsdf.voxel_size": 0.2, **over})
+    return given, MappingRun(cfg, synth_seq, out, progress=False).run()
+
+
+def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
+    """The recording's pose-status plot and log read as poses.status.txt, frame by frame,
+    for every PoseStatus."""
+    from pipeline.mapping.recording import POSE_STATUS, POSE_STATUS_CODE
+    from slam_adapters.trajectory import PoseStatus, read_status, status_path
+    from tests.recording_checks import read_scalars, read_text_logs
+
     out = tmp_path / "run"
-    MappingRun(cfg, synth_seq, out, progress=False).run()
+    given, _ = _run_with_every_pose_status(synth_seq, out)
     status = read_status(status_path(out / "poses.txt"), len(synth_seq))
-    np.testing.assert_array_equal(status, given)
+    assert status.tolist() == [int(s) for s in given]
     codes = read_scalars(out / "run.rrd", POSE_STATUS_CODE)
     assert codes == {t: float(s) for t, s in enumerate(status)}
     names = read_text_logs(out / "run.rrd", POSE_STATUS)
@@ -209,3 +217,32 @@ def test_logged_map_is_thinned_but_map_ply_keeps_every_point(synth_seq, tiny_che
     assert sorted(logged) == [3, 6, 9]
     assert all(0 < n <= 1000 for n in logged.values()), logged
     assert logged[9] >= 1000 // 2  # every k-th point: thinned, not emptied
+
+
+def test_run_names_every_pose_status_and_fuses_no_lost_frame(synth_seq, tmp_path):
+    """metrics.json names each frame's PoseStatus as the status file holds it and counts
+    every status; the fuse stage integrates every frame but a LOST one (its pose is a
+    prediction)."""
+    from afnet.model import DepthResult
+    from configs.mapping import TsdfConfig
+    from pipeline.mapping.frame_stages import CameraView, FrameResult, FrameScore, FuseStage
+    from slam_adapters.trajectory import PoseStatus
+
+    given, out = _run_with_every_pose_status(synth_seq, tmp_path / "run", **{"record.enabled": False})
+    metrics = json.loads(Path(out.paths["metrics"]).read_text())
+    assert [r["status"] for r in metrics["per_frame"]] == [s.name.lower() for s in given]
+    assert metrics["pose_status"] == {"tracked": 4, "recovered": 1, "interpolated": 2, "lost": 3}
+
+    integrated = []
+
+    class Map:
+        def integrate(self, depth, image, K, T_w_cam, mask):
+            integrated.append(T_w_cam)
+
+    d = np.full((4, 6), 5.0, np.float32)
+    view = CameraView(np.zeros((4, 6, 3), np.uint8), np.eye(3), np.eye(4))
+    fuse = FuseStage(Map(), TsdfConfig())
+    for s in PoseStatus:
+        fuse(FrameResult(0, 0, np.eye(4), s, view, DepthResult(d, d, d, d, d, d),
+                         FrameScore(None, None, {})))
+    assert len(integrated) == len(PoseStatus) - 1

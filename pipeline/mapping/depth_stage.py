@@ -3,8 +3,8 @@
 `DepthStage` is `afnet.sequence.SequenceDepthEstimator` (random access, `estimate(t)`,
 and streaming, `run(frames)`, over one feature cache) and `DepthFrame` is
 `afnet.model.DepthResult` (one frame as (H, W) numpy arrays, `DepthResult.frame`).
-`pipeline.mapping.mapping_run` still imports them from here; new code imports the
-estimator and the result from `afnet`.
+`pipeline.mapping.mapping_run` still imports `DepthStage` from here (and its STAGE_CODE
+names this file); new code imports the estimator and the result from `afnet`.
 """
 from __future__ import annotations
 
