@@ -124,8 +124,6 @@ def _frames(n_frames: int, seed: int = 0):
 
 
 def test_streaming_and_random_access_equal_per_window_with_a_baseline():
-    from pipeline.mapping.depth_stage import DepthStage
-
     torch.manual_seed(0)
     model = AFNet(tiny_config(), SourceSelection(min_baseline=0.7)).eval()
     images = _frames(len(STOP))
@@ -140,8 +138,8 @@ def test_streaming_and_random_access_equal_per_window_with_a_baseline():
     # Frames 0..9 while frame 5 waits for frame 9; 1 and 0 are its two nearest earlier
     # frames 0.7 m away, which a window at the end could use.
     assert estimator.peak_cached == 10
-    # The mapping run's old name for the same estimator, with its argument order.
-    stage = DepthStage(model, len(STOP), lambda t: images[t], K, lambda t: E[t].numpy())
+    # Random access over the same frames, as the mapping run uses it.
+    stage = SequenceDepthEstimator(model, len(STOP), lambda t: images[t], K, lambda t: E[t].numpy())
     assert [t for t, _ in streamed] == list(range(len(STOP))) == [t for t, _ in per_window]
     for (t, a), (_, b) in zip(streamed, per_window):
         b = b.frame(0)
