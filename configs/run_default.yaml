@@ -7,7 +7,7 @@ depth:
   checkpoint_format: auto
   fusion: checkpoint
   camera: 2
-  sources: null            # the checkpoint's own source frames (shipped: >= 0.7 m away)
+  # sources: {min_baseline: 0.7}   unset: the source frames the checkpoint was trained with
   device: auto
   threads: 0
 tsdf:
