@@ -180,7 +180,7 @@ class SequenceDepthEstimator:
     """AFNet depth of the frames of one sequence, each frame's features computed once.
 
     The one windowed depth estimator: the mapping run, the depth export, the experiments
-    and the benchmarks use it (`pipeline.mapping.depth_stage.DepthStage` is its old name).
+    and the benchmarks use it.
     model: an AFNet in eval mode. Frames are camera images, (H0, W0) grey or (H0, W0, 3) RGB uint8 at their own size,
     with K_image (3, 3) their intrinsics and (4, 4) world-to-camera extrinsics; each is
     resized to the network's `size` (w, h) (default the model's) with K scaled to match,

@@ -1,5 +1,5 @@
 """The mapping run and its stages: the windowed depth estimator
-(`afnet.sequence.SequenceDepthEstimator`; `depth_stage` keeps its old name), the TSDF map
+(`afnet.sequence.SequenceDepthEstimator`), the TSDF map
 (`tsdf`), the rerun recording (`recording`), the resumable run folder (`run_outputs`),
 the run itself (`mapping_run.MappingRun`) and its per-frame stages (`frame_stages`:
 estimate, evaluate, fuse, record over a `FrameResult`), the depth export (`depth_export`) and many runs

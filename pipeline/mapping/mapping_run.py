@@ -41,9 +41,9 @@ from afmap_core.kitti import KittiSequence
 from afmap_core.provenance import file_sha256, package_versions
 from configs.run import RunConfig
 from afnet.checkpoint import resolve_checkpoint
+from afnet.sequence import SequenceDepthEstimator
 from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_kind
-from pipeline.mapping.depth_stage import DepthStage
 from pipeline.mapping.frame_stages import (DepthCamera, EstimateStage, EvaluateStage, FrameResult,
                                            FuseStage, RecordStage, StoredDataWarning, status_name)
 from pipeline.mapping.run_outputs import RunFolder, run_key
@@ -55,8 +55,8 @@ from slam_adapters.trajectory_file import TrajectoryFileSource
 
 REPO = Path(__file__).resolve().parents[2]
 #: The code whose change can change a run's outputs: part of the run's identity.
-STAGE_CODE = ("afnet", "slam_adapters", "configs", "pipeline/mapping/depth_stage.py",
-              "afmap_core/geometry.py", "pipeline/mapping/tsdf.py",
+STAGE_CODE = ("afnet", "slam_adapters", "configs", "afmap_core/geometry.py",
+              "pipeline/mapping/tsdf.py",
               "pipeline/evaluation/depth_metrics.py", "afmap_core/kitti.py",
               "afmap_core/kitti_io.py", "afmap_core/calibration.py",
               "pipeline/mapping/dynamic_regions.py", "pipeline/mapping/recording.py",
@@ -268,9 +268,9 @@ class MappingRun:
         depth_stage = None
         if cfg.depth.source == "network":
             frames = self.frames
-            depth_stage = DepthStage(self.model, len(frames), lambda i: camera.image(frames[i]),
-                                     camera.K_image,
-                                     lambda i: np.linalg.inv(camera.T_w_cam(frames[i])))
+            depth_stage = SequenceDepthEstimator(
+                self.model, len(frames), lambda i: camera.image(frames[i]), camera.K_image,
+                lambda i: np.linalg.inv(camera.T_w_cam(frames[i])))
         estimate = EstimateStage(self.folder, camera, self.frames, depth_stage,
                                  on_recompute=self._note_recomputed)
         evaluate = EvaluateStage(camera, self.gt_kind, PROTOCOLS[cfg.evaluation.protocol],
