@@ -9,6 +9,7 @@ H x W input, h x w = H/4 x W/4):
     [matching_ref, cost] --CostPyramid--> 4 scales --multi decoder--> (B, 64, h, w)
     reference pyramid --single decoder--> (B, 64, h, w)
     both + pyramid[0] --residual exchange--> each branch += Conv(concat)
+                      (exchange "into_multi": the single branch's concat has zeros for multi)
     UNet head -> 256 depth features + 1 confidence; soft-argmax over 512 anchors
     DepthUpsampler (shared by both branches) -> (B, 1, H, W) depths
     fusion (AF | rule | none) -> d_fuse, M_warp
@@ -180,8 +181,12 @@ class AFNet(nn.Module):
         f_multi = self.multi_branch.decoder(cost_feats)
         f_single = self.single_branch.decoder(list(ref.pyramid))
         joint = torch.cat((f_multi, f_single, ref.pyramid[0]), 1)
+        if self.config.exchange == "into_multi":  # single-view: no multi-view feature in
+            seen_by_single = torch.cat((torch.zeros_like(f_multi), f_single, ref.pyramid[0]), 1)
+        else:
+            seen_by_single = joint
         f_multi = f_multi + self.multi_branch.exchange(joint)
-        f_single = f_single + self.single_branch.exchange(joint)
+        f_single = f_single + self.single_branch.exchange(seen_by_single)
 
         d_multi_q, conf_multi_q, feat_multi = self.multi_branch.predict(f_multi, self.depth_anchors)
         d_single_q, conf_single_q, feat_single = self.single_branch.predict(f_single, self.depth_anchors)

@@ -60,6 +60,11 @@ class ModelConfig(BaseModel):
     decoder_channels: tuple[int, int, int] = (64, 128, 256)
     #: Hidden channels of the residual feature exchange between the two branches.
     exchange_channels: int = 128
+    #: Which branches the residual exchange feeds: "both" (the release: each branch adds a
+    #: convolution of [multi, single, backbone] features), or "into_multi" (the single-view
+    #: branch sees no multi-view feature, so its depth does not depend on the poses; the
+    #: multi-view branch still sees the single-view one's). The weights are the same shape.
+    exchange: Literal["both", "into_multi"] = "both"
     #: Width of the UNet heads (channel mode v0: width, width/2, width/4, width/8).
     head_channels: int = 128
     #: Depth-feature channels the UNet heads give to the regressor (one more is the confidence).

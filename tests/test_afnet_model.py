@@ -115,3 +115,26 @@ def test_normalize_image_grey_and_rgb():
     assert torch.equal(normalize_image(grey[:, :, None]), x)
     with pytest.raises(InputShapeError, match="uint8"):
         normalize_image(grey.astype(np.float32))
+
+
+@pytest.mark.parametrize("exchange", ["both", "into_multi"])
+def test_single_view_depth_depends_on_the_poses_only_through_the_exchange(exchange):
+    """exchange "into_multi": the single-view depth is the same whatever the sources' poses
+    (and images); with the release's two-way exchange it moves with them."""
+    torch.manual_seed(0)
+    model = AFNet(tiny_config(fusion="none", exchange=exchange)).eval()
+    images, K, E = _inputs(batch=1)
+    E_far = E.clone()
+    E_far[:, 1:, 2, 3] *= 3.0           # the sources three times as far
+    other_sources = images.clone()
+    other_sources[:, 1:] = torch.randn_like(other_sources[:, 1:])
+    with torch.inference_mode():
+        base = model(images, K, E)
+        far = model(images, K, E_far)
+        other = model(other_sources, K, E)
+    assert not torch.equal(base.d_multi, far.d_multi)  # the multi-view branch matches
+    if exchange == "into_multi":
+        assert torch.equal(base.d_single, far.d_single)
+        assert torch.equal(base.d_single, other.d_single)
+    else:
+        assert not torch.equal(base.d_single, far.d_single)

@@ -138,7 +138,8 @@ class Trainer:
         ours, theirs = self.model_cfg.model_dump(), init.config.model_dump()
         # The depth range sets the anchors and the cost-volume planes, not the shape of any
         # weight: a run may widen it (the anchors are then this config's, not the checkpoint's).
-        free = {"fusion", "min_depth", "max_depth"}
+        # Nor does the exchange's direction (the same weights, another input to one of them).
+        free = {"fusion", "min_depth", "max_depth", "exchange"}
         differ = sorted(k for k in ours if k not in free and ours[k] != theirs.get(k))
         if differ:
             raise CheckpointError(f"{path}: init_from checkpoint is of another model configuration "
