@@ -1,8 +1,14 @@
-"""Reading typed configs from YAML with errors that name the file and each bad key."""
+"""Reading typed configs from YAML with errors that name the file and each bad key.
+
+`load(cls, path, overrides)` is the one way in for every config model: the YAML
+file (optional), then dotted `a.b.c=value` overrides (what `--set` and the
+command-line flags give), then validation; each model's `from_yaml` is a thin
+wrapper over it.
+"""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TypeVar
+from typing import Mapping, TypeVar
 
 import yaml
 from pydantic import BaseModel, ValidationError
@@ -60,3 +66,24 @@ def validate(cls: type[M], data: dict, source: str, what: str) -> M:
         return cls.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(f"{source}: invalid {what}: {validation_problems(exc)}") from None
+
+
+def config_name(cls: type[BaseModel]) -> str:
+    """What error messages call a config of `cls`: its `CONFIG_NAME`, else its class name."""
+    return getattr(cls, "CONFIG_NAME", None) or cls.__name__
+
+
+def load(cls: type[M], path: str | Path | None = None,
+         overrides: Mapping[str, object] | None = None, *, source: str | None = None) -> M:
+    """A `cls` config from YAML `path` (None: the defaults in code) with dotted `overrides`.
+
+    overrides: {"tsdf.voxel_size": 0.05, ...}, applied in order over the file's
+    keys, sections made on the way. A ConfigError names the file (or `source`, else
+    the kind of config) and each bad key; an override that cannot be applied names
+    its key ("setting 'a.b'").
+    """
+    what = config_name(cls)
+    data = read_yaml_mapping(path, what) if path is not None else {}
+    for key, value in (overrides or {}).items():
+        set_dotted(data, key, value, f"setting {key!r}")
+    return validate(cls, data, str(path) if path is not None else (source or what), what)

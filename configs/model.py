@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
 from afmap_core.errors import ConfigError
-from configs.loading import read_yaml_mapping, validate
+from configs.loading import load, validate
 
 PRESET_DIR = Path(__file__).resolve().parent
 
@@ -35,6 +35,7 @@ class ModelConfig(BaseModel):
     ``backbone="convnext_tiny"``.
     """
 
+    CONFIG_NAME: ClassVar[str] = "model config"
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     backbone: Literal["convnext_tiny", "mobilenet_v2"] = "convnext_tiny"
@@ -160,7 +161,7 @@ class ModelConfig(BaseModel):
     @classmethod
     def from_yaml(cls, path: str | Path) -> "ModelConfig":
         """Read a config from YAML; a ConfigError names the file and each bad key."""
-        return cls.from_dict(read_yaml_mapping(path, "model config"), source=str(path))
+        return load(cls, path)
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "model config") -> "ModelConfig":

@@ -340,11 +340,5 @@ def _top_level_lines(path: Path):
             yield i, line.split(":", 1)[0].strip().strip("'\"")
 
 
-def load_yaml(path: str | Path, model: type[BaseModel]) -> BaseModel:
-    """A config model from a YAML file (an empty file gives the defaults)."""
-    data = yaml.safe_load(Path(path).read_text()) or {}
-    return model.model_validate(data)
-
-
 def dump_yaml(cfg: BaseModel) -> str:
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

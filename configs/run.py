@@ -6,12 +6,12 @@ Every field has a default; `configs/run_default.yaml` spells them out and
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from configs.loading import read_yaml_mapping, set_dotted, validate
+from configs.loading import load
 from configs.mapping import TsdfConfig
 from configs.poses import PoseSourceOptions
 
@@ -74,6 +74,7 @@ class RecordConfig(BaseModel):
 
 
 class RunConfig(BaseModel):
+    CONFIG_NAME: ClassVar[str] = "run config"
     model_config = ConfigDict(extra="forbid")
     poses: str = Field("gt", description="gt | orb-stereo | orb-mono | kiss-icp | file:PATH")
     pose_options: PoseSourceOptions = Field(
@@ -89,10 +90,7 @@ class RunConfig(BaseModel):
     @classmethod
     def from_yaml(cls, path: str | Path | None, overrides: dict | None = None) -> "RunConfig":
         """The config of YAML `path` (None: the defaults) with dotted-key `overrides`."""
-        data = read_yaml_mapping(path, "run config") if path is not None else {}
-        for key, value in (overrides or {}).items():
-            set_dotted(data, key, value, f"setting {key!r}")
-        return validate(cls, data, str(path or "run config"), "run config")
+        return load(cls, path, overrides)
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)

@@ -11,13 +11,14 @@ same field of view.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import ClassVar
 
 import yaml
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
                       model_serializer, model_validator)
 
 from afmap_core.errors import ConfigError
-from configs.loading import read_yaml_mapping
+from configs.loading import load
 
 MIN_SIDE, MAX_SIDE = 16, 4096
 KITTI_SIZE = (1241, 376)
@@ -84,6 +85,7 @@ _LATER = ("cruise_min", "curve_radius_m", "building_setback_m", "furniture", "pa
 class SynthConfig(BaseModel):
     """One synthetic sequence: the seed and everything else that shapes its files."""
 
+    CONFIG_NAME: ClassVar[str] = "synth config"
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     seed: int = Field(0, ge=0, le=2**31 - 1)
@@ -172,10 +174,10 @@ def make_synth_config(data: dict, source: str = "synth config") -> SynthConfig:
 
 
 def load_synth_config(path: str | Path, **overrides) -> SynthConfig:
-    """Read a YAML synth config; keyword overrides (not None) replace top-level keys."""
-    data = read_yaml_mapping(path, "synth config")
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    return make_synth_config(data, str(path))
+    """Read a YAML synth config; keyword overrides (not None) replace top-level keys.
+
+    A thin wrapper over `configs.loading.load`, for keyword callers."""
+    return load(SynthConfig, path, {k: v for k, v in overrides.items() if v is not None})
 
 
 def synth_config_to_yaml(cfg: SynthConfig) -> str:

@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from afmap_core.errors import ConfigError
-from configs.loading import read_yaml_mapping, validate
+from configs.loading import load
 from configs.model import ModelConfig, load_preset
 from configs.synth import WorldConfig
 
@@ -123,6 +123,7 @@ class AugmentConfig(BaseModel):
 
 
 class TrainConfig(BaseModel):
+    CONFIG_NAME: ClassVar[str] = "training config"
     model_config = ConfigDict(extra="forbid")
     model: ModelConfig | str = "small"
     model_overrides: dict[str, Any] = Field(default_factory=dict, description=(
@@ -178,6 +179,6 @@ class TrainConfig(BaseModel):
                                      source="training config (model with model_overrides)")
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "TrainConfig":
-        return validate(cls, read_yaml_mapping(path, "training config"), str(path),
-                        "training config")
+    def from_yaml(cls, path: str | Path | None, overrides: dict | None = None) -> "TrainConfig":
+        """The config of YAML `path` with dotted-key `overrides` (configs.loading.load)."""
+        return load(cls, path, overrides)
