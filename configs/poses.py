@@ -7,7 +7,7 @@ for full KITTI resolution (about 1241 x 376).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -17,6 +17,7 @@ from configs.loading import set_dotted
 
 
 class _Options(BaseModel):
+    CONFIG_NAME: ClassVar[str] = "pose source options"
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 

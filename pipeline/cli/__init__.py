@@ -1,68 +1,60 @@
 """`afmap`: the command line of the project, one subcommand per stage.
 
-Each subcommand lives in its own module under `pipeline/cli/commands/` and exposes
-`register(subparsers)`, which adds its parser and sets `func(args) -> int`.
-Modules are imported lazily when their command runs, so `afmap --help` is fast
-and one stage's heavy imports (torch, open3d) never slow another.
+A typer app: each subcommand is a typed function in its own module under
+`pipeline/cli/commands/` (its `register(app)` adds it), built from the shared
+options of `pipeline.cli.options` and the choice sets of the pydantic configs.
+The function only gathers its arguments; `main` runs the command once the whole
+line has parsed, so every command reports errors, Ctrl-C and exit codes the same
+way. The stages that pull torch, open3d, rerun or ray are imported inside the
+commands' run functions, so `afmap --help` and each command's `--help` stay fast.
 """
 from __future__ import annotations
 
-import argparse
-import importlib
 import os
 import shlex
 import sys
+from typing import Annotated
+
+import typer
 
 from afmap_core.errors import AfmapError
+from pipeline.cli import options
+from pipeline.cli.commands import (batch, demo, depth, info, noise_bench, poses, run, synth,
+                                   table, train, view)
 
-# name -> (module, one-line help). Order is the order of the stages.
-COMMANDS: dict[str, tuple[str, str]] = {
-    "info": ("pipeline.cli.commands.info", "describe a KITTI-layout sequence folder"),
-    "synth": ("pipeline.cli.commands.synth", "generate a synthetic KITTI-layout sequence"),
-    "poses": ("pipeline.cli.commands.poses", "estimate camera poses with a pose source and score them"),
-    "train": ("pipeline.cli.commands.train", "train AFNet from a YAML config"),
-    "run": ("pipeline.cli.commands.run", "map a sequence: poses, AFNet depth, TSDF map, rerun recording"),
-    "depth": ("pipeline.cli.commands.depth", "AFNet depth per frame as KITTI depth PNGs, scored on LiDAR"),
-    "table": ("pipeline.cli.commands.table", "the paper's SLAM-pose depth table over sequences"),
-    "noise-bench": ("pipeline.cli.commands.noise_bench", "the paper's synthetic pose-noise benchmark"),
-    "batch": ("pipeline.cli.commands.batch", "many mapping runs on Ray (local, or a cluster with --address)"),
-    "demo": ("pipeline.cli.commands.demo", "generate a synthetic sequence and map it end to end"),
-    "view": ("pipeline.cli.commands.view", "open runs' recordings in rerun's viewer (native, or --web)"),
-}
+try:  # typer >= 0.22 carries its own copy of click
+    from typer._click.exceptions import ClickException
+except ImportError:  # pragma: no cover - older typer on the click package
+    from click.exceptions import ClickException
 
+#: In the order of the stages (and of `afmap --help`).
+COMMAND_MODULES = (info, synth, poses, train, run, depth, table, noise_bench, batch, demo, view)
 
-def _load(module_name: str):
-    try:
-        return importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name == module_name:
-            return None
-        raise
+DESCRIPTION = ("Offline SLAM-plus-depth mapping of KITTI odometry sequences with AFNet. "
+               "Run 'afmap COMMAND --help' for the options of a command; the commands with a "
+               "config take --config, --set KEY=VALUE and --print-config alike.")
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="afmap",
-        description="Offline SLAM-plus-depth mapping of KITTI odometry sequences with AFNet. "
-                    "Run 'afmap COMMAND --help' for the options of a command.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (module_name, help_text) in COMMANDS.items():
-        module = _load(module_name) if only in (None, name) else None
-        if module is not None:
-            module.register(sub)
-        else:
-            p = sub.add_parser(name, help=help_text + ("" if module or only else " (not built yet)"),
-                               description=help_text)
-            p.set_defaults(func=_not_built(name))
-    return parser
+def build_app() -> typer.Typer:
+    """The `afmap` typer app with every command."""
+    app = typer.Typer(name="afmap", help=DESCRIPTION, rich_markup_mode=None,
+                      add_completion=False, pretty_exceptions_enable=False,
+                      context_settings={"help_option_names": ["-h", "--help"]})
+
+    @app.callback()
+    def _afmap(debug: Annotated[bool, typer.Option(
+            "--debug", help="show the full traceback of an error (also AFMAP_DEBUG=1); "
+                            "allowed anywhere on the line")] = False) -> None:
+        """--debug is taken off the line by `main`; declared here for --help."""
+
+    for module in COMMAND_MODULES:
+        module.register(app)
+    return app
 
 
-def _not_built(name: str):
-    def run(args) -> int:
-        print(f"afmap {name}: this stage is not built yet in this version of afmap",
-              file=sys.stderr)
-        return 2
-    return run
+def build_command():
+    """The click command typer makes of the app (what `main` parses with)."""
+    return typer.main.get_command(build_app())
 
 
 def _one_line_warnings() -> None:
@@ -72,52 +64,99 @@ def _one_line_warnings() -> None:
     warnings.formatwarning = lambda message, category, *rest: f"afmap: warning: {message}\n"
 
 
+def _normalise(command, argv: list[str]) -> tuple[str | None, list[str]]:
+    """(the command name, argv with deprecated spellings replaced and several values after
+    one list option, `--set a=1 b=2`, spelt as typer reads them, `--set a=1 --set b=2`)."""
+    name = next((a for a in argv if not a.startswith("-")), None)
+    sub = command.commands.get(name) if name else None
+    if sub is None:
+        return name, argv
+    aliases = {**DEPRECATED["*"], **DEPRECATED.get(name, {})}
+    several = {o for p in sub.params if getattr(p, "multiple", False) for o in p.opts}
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--":
+            out += argv[i:]
+            break
+        flag, eq, value = arg.partition("=")
+        if flag in aliases:
+            print(f"afmap {name}: warning: {flag} is deprecated; use {aliases[flag]}",
+                  file=sys.stderr)
+            arg = flag = aliases[flag] + eq + value
+        i += 1
+        if arg in several:
+            values = []
+            while i < len(argv) and not argv[i].startswith("-"):
+                values.append(argv[i])
+                i += 1
+            if not values and arg == "--set":  # a bare --set sets nothing
+                continue
+            out += [x for v in values for x in (arg, v)] or [arg]
+        else:
+            out.append(arg)
+    return name, out
+
+
+DEPRECATED = options.DEPRECATED_ALIASES
+
+
+def parse(argv: list[str]):
+    """(command name, its run as a callable) for a command line; SystemExit for --help
+    (0) and for a usage error (2, after printing it), as argparse did."""
+    command = build_command()
+    name, argv = _normalise(command, argv)
+    try:
+        job = command.main(args=argv, prog_name="afmap", standalone_mode=False)
+    except ClickException as exc:
+        exc.show()
+        raise SystemExit(exc.exit_code) from None
+    if not callable(job):  # --help (or -h) was printed
+        raise SystemExit(job or 0)
+    return name, job
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # --debug anywhere on the line (or AFMAP_DEBUG=1): show tracebacks instead of one line.
     debug = "--debug" in argv or os.environ.get("AFMAP_DEBUG", "") not in ("", "0")
-    argv = [a for a in argv if a != "--debug"]
-    # Import only the command asked for, unless the user asks for the overview.
-    only = argv[0] if argv and argv[0] in COMMANDS else None
-    parser = build_parser(only)
-    parser.add_argument("--debug", action="store_true",
-                        help="show the full traceback of an error (also AFMAP_DEBUG=1)")
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
+    line = [a for a in argv if a != "--debug"]
+    if not line:
+        build_command().main(args=["--help"], prog_name="afmap", standalone_mode=False)
         return 0
+    name, job = parse(line)
     if not debug:
         _one_line_warnings()
     try:
-        return int(args.func(args) or 0)
+        return int(job() or 0)
     except KeyboardInterrupt:
         if debug:
             raise
         again = shlex.join(["afmap", *argv])
-        if args.command == "run":
+        if name == "run":
             print(f"\nafmap run: interrupted; what was finished is kept. Resume with:\n  {again}",
                   file=sys.stderr)
         else:
-            print(f"\nafmap {args.command}: interrupted. To start again: {again}",
-                  file=sys.stderr)
+            print(f"\nafmap {name}: interrupted. To start again: {again}", file=sys.stderr)
         return 130
     except AfmapError as exc:
         if debug:
             raise
         # One line, even where a message quotes a library's multi-line text.
-        print(f"afmap {args.command}: error: " + " ".join(s.strip() for s in str(exc).splitlines()),
+        print(f"afmap {name}: error: " + " ".join(s.strip() for s in str(exc).splitlines()),
               file=sys.stderr)
         return 1
     except OSError as exc:
         if debug:
             raise
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"afmap {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"afmap {name}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - a bug of ours: one line, the traceback on request
         if debug:
             raise
-        print(f"afmap {args.command}: internal error: {type(exc).__name__}: {exc} "
+        print(f"afmap {name}: internal error: {type(exc).__name__}: {exc} "
               "(a bug in afmap; rerun with --debug for the traceback and report it)",
               file=sys.stderr)
         return 1

@@ -108,29 +108,10 @@ class RunOutcome:
     worker: dict = field(default_factory=dict)    # pid, host, model_cached
 
 
-def add_ray_arguments(p, with_flag: bool = True) -> None:
-    """The Ray options of `afmap batch`, `afmap table` and `afmap noise-bench`."""
-    if with_flag:
-        p.add_argument("--ray", action="store_true",
-                       help="run on Ray (a local Ray in this process unless --address or "
-                            "RAY_ADDRESS names a cluster); one Ray task per run")
-    p.add_argument("--address", default=None,
-                   help="an existing Ray cluster, HOST:PORT of its head (implies --ray; "
-                        "default: RAY_ADDRESS, else a local Ray)")
-    p.add_argument("--cpus-per-run", type=float, default=1.0,
-                   help="CPUs Ray reserves for each run (default 1); torch uses that many threads")
-    p.add_argument("--gpus-per-run", type=float, default=0.0,
-                   help="GPUs Ray reserves for each run (default 0; 0.5 puts two runs on a GPU)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local Ray only: runs at once (default: this machine's CPUs / "
-                        "--cpus-per-run)")
-    p.add_argument("--retries", type=int, default=1,
-                   help="reruns of a run whose worker process died (default 1; the rerun "
-                        "resumes from the run's last finished frame)")
-
-
 def ray_options(args) -> RayOptions | None:
-    """RayOptions from parsed arguments, or None for the sequential path."""
+    """RayOptions from parsed arguments (`ray`, `address`, `cpus_per_run`, `gpus_per_run`,
+    `workers`, `retries`: the Ray options of pipeline.cli.options), or None for the
+    sequential path."""
     if not (getattr(args, "ray", True) or args.address):
         return None
     if args.cpus_per_run <= 0 or args.gpus_per_run < 0 or args.retries < 0:

@@ -6,39 +6,53 @@ failure and where its time went. Exit status 1 when a run failed.
 """
 from __future__ import annotations
 
-import argparse
+import functools
+import inspect
 import json
+import typing
 from pathlib import Path
 
+import typer
+
+from pipeline.cli import options
 from pipeline.cli.commands import table
 
-
-def register(sub) -> None:
-    # The table's own parser as the parent, so both commands take the same options
-    # (pose-source options included) and cannot drift apart.
-    holder = argparse.ArgumentParser(add_help=False).add_subparsers()
-    table.register(holder)
-    parent = holder.choices["table"]
-    p = sub.add_parser(
-        "batch", parents=[parent], conflict_handler="resolve", add_help=True,
-        help="many mapping runs on Ray (a local Ray, or a cluster with --address)",
-        description="Map every sequence with every pose source, one Ray task per (sequence, "
-                    "pose source) run, on a local Ray in this process or on the cluster of "
-                    "--address / RAY_ADDRESS. Each run is an ordinary resumable afmap run in "
-                    "OUT/runs/<sequence>_<source>/: run the same command again after a stop or "
-                    "a lost worker and only the unfinished runs are redone. Writes the SLAM-pose "
-                    "table (OUT/report.md, slam_table.{csv,json}, trajectory plots) and "
-                    "OUT/batch.{md,json}: each run's state, why it failed, where its time went. "
-                    "See docs/ray.md for clusters, GPUs and shared storage.")
-    for action in p._actions:
-        if action.dest == "ray":  # always on here
-            action.help = argparse.SUPPRESS
-    p.set_defaults(func=run, ray=True)
+HELP = ("Map every sequence with every pose source, one Ray task per (sequence, pose source) "
+        "run, on a local Ray in this process or on the cluster of --address / RAY_ADDRESS. Each "
+        "run is an ordinary resumable afmap run in OUT/runs/<sequence>_<source>/: run the same "
+        "command again after a stop or a lost worker and only the unfinished runs are redone. "
+        "Writes the SLAM-pose table (OUT/report.md, slam_table.{csv,json}, trajectory plots) "
+        "and OUT/batch.{md,json}: each run's state, why it failed, where its time went. See "
+        "docs/ray.md for clusters, GPUs and shared storage. The config is the run config of "
+        "every run, as in afmap table.")
 
 
-def run(args: argparse.Namespace) -> int:
+def register(app: typer.Typer) -> None:
+    app.command("batch", help=HELP, epilog=options.POSE_OPTIONS_HELP,
+                short_help="many mapping runs on Ray (local, or a cluster with "
+                           "--address)")(command)
+
+
+@functools.wraps(table.command)
+def command(**params):
+    return options.later(run, {**params, "ray": True})
+
+
+# The table's own typed options, less --ray (always on here), so both commands take the
+# same options and cannot drift apart.
+_hints = typing.get_type_hints(table.command, include_extras=True)
+_signature = inspect.signature(table.command)
+command.__signature__ = _signature.replace(parameters=[
+    p.replace(annotation=_hints[p.name]) for p in _signature.parameters.values()
+    if p.name != "ray"])
+command.__annotations__ = {k: v for k, v in _hints.items() if k != "ray"}
+
+
+def run(args) -> int:
     args.ray = True
-    table.run(args)
+    code = table.run(args)
+    if args.print_config:
+        return code
     out = Path(args.out)
     print((out / "batch.md").read_text())
     runs = json.loads((out / "batch.json").read_text())["runs"]

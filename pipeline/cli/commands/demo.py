@@ -6,34 +6,61 @@ prints where the map, the recording and the report are.
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+from typing import Annotated, Optional
 
-from configs.run import RunConfig
+import typer
+
 from configs.synth import SynthConfig
-from pipeline.cli.commands.run import print_summary
+from pipeline.cli import options
+from pipeline.cli.commands.run import config_with_pose_options, print_summary, split_pose_settings
+from pipeline.cli.options import parse_settings
 from pipeline.data.synth import generate_sequence
 from pipeline.reports.demo import write_demo_report
 
 DEMO_SEED = 4242
+DEMO_POSES = "orb-stereo"
+
+HELP = ("Generate a synthetic sequence (seed %d, held out from training) under OUT/data, then "
+        "run the whole pipeline on it: ORB stereo poses, AFNet depth with the shipped "
+        "checkpoint, TSDF map, rerun recording, metrics. Running it again reuses what is "
+        "already done. The config is the run config of the mapping run (default: poses "
+        "%s, the rest as in afmap run)." % (DEMO_SEED, DEMO_POSES))
+
+Out = options.out("output folder (OUT/data: the sequence, OUT/run: the run)")
+Frames = Annotated[int, typer.Option("--frames", help="frames to generate")]
+Seed = Annotated[int, typer.Option("--seed", help="synthetic world seed")]
+Poses = Annotated[Optional[str], typer.Option(
+    "--poses", metavar=options.POSE_SOURCE_METAVAR, parser=options.pose_source,
+    help=f"pose source (default: the config's, else {DEMO_POSES})")]
 
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "demo", help="generate a synthetic sequence and map it end to end",
-        description="Generate a synthetic sequence (seed %d, held out from training) under "
-                    "OUT/data, then run the whole pipeline on it: ORB stereo poses, AFNet depth "
-                    "with the shipped checkpoint, TSDF map, rerun recording, metrics. Running it "
-                    "again reuses what is already done." % DEMO_SEED)
-    p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
-    p.add_argument("--frames", type=int, default=60, help="frames to generate (default 60)")
-    p.add_argument("--poses", default="orb-stereo", help="pose source (default orb-stereo)")
-    p.add_argument("--seed", type=int, default=DEMO_SEED, help="synthetic world seed")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=run)
+def register(app: typer.Typer) -> None:
+    app.command("demo", help=HELP,
+                short_help="generate a synthetic sequence and map it end to end")(command)
 
 
-def run(args: argparse.Namespace) -> int:
+def command(out: Out = "runs/demo", frames: Frames = 60, poses: Poses = None,
+            seed: Seed = DEMO_SEED, config: options.Config = None,
+            settings: options.Settings = [],  # noqa: B006
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
+    return options.later(run, locals())
+
+
+def effective_config(args):
+    """The run config of the demo's mapping run."""
+    over, pose_items = split_pose_settings(parse_settings(args.settings))
+    if args.poses:
+        over["poses"] = args.poses
+    elif args.config is None and "poses" not in over:
+        over["poses"] = DEMO_POSES
+    return config_with_pose_options(args.config, over, pose_items, None)
+
+
+def run(args) -> int:
+    cfg = effective_config(args)
+    if args.print_config:
+        return options.print_config(cfg)
     from pipeline.mapping.mapping_run import MappingRun
 
     out = Path(args.out)
@@ -42,8 +69,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"[1/2] synthetic sequence: seed {args.seed}, {args.frames} frames, "
           f"{synth.width}x{synth.height}, cameras 0-3 + LiDAR")
     seq = generate_sequence(synth, out / "data", "00", progress=progress)
-    print(f"[2/2] mapping {seq.path} with {args.poses} poses")
-    cfg = RunConfig(poses=args.poses)
+    print(f"[2/2] mapping {seq.path} with {cfg.poses} poses")
     summary = MappingRun(cfg, seq, out / "run", progress=progress).run()
     print_summary(summary)
     report = out / "run" / "report.md"

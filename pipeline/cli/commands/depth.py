@@ -1,11 +1,15 @@
 """`afmap depth`: AFNet depth per frame as KITTI depth PNGs, scored against LiDAR where there is some."""
 from __future__ import annotations
 
-import argparse
+from typing import Annotated, Literal, Optional
+
+import typer
 
 from afmap_core.errors import ConfigError
 from configs.synth import parse_size
-from pipeline.cli.commands.run import add_pose_options, effective_config
+from pipeline.cli import options
+from pipeline.cli.commands.run import effective_config
+from pipeline.cli.options import POSE_OPTIONS_HELP
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.evaluation.depth_metrics import BRANCHES
 
@@ -13,6 +17,7 @@ DESCRIPTION = """\
 Run AFNet on every frame and write one KITTI depth PNG per frame at the input image's full
 resolution (16-bit, metres x 256, 0 = no depth; the network's depth upsampled bilinearly).
 
+\b
 Two inputs:
   --sequence SEQ [--poses SOURCE]   a sequence (KITTI odometry <root>/sequences/NN, a KITTI raw
                                     drive <date>/<date>_drive_NNNN_sync, or synth:SEED:FRAMES:WxH)
@@ -30,6 +35,7 @@ the files. Inputs are checked before anything is written.
 """
 
 EPILOG = """\
+\b
 Examples:
   afmap depth --sequence ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync \
 --poses kiss-icp --camera 2 --out runs/raw_depth
@@ -39,56 +45,52 @@ Examples:
 """
 
 
-def register(sub) -> None:
-    p = sub.add_parser("depth", help="AFNet depth per frame as KITTI depth PNGs at full "
-                                     "resolution, scored against LiDAR",
-                       description=DESCRIPTION, epilog=EPILOG,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--sequence", metavar="SEQ",
-                     help="sequence folder, KITTI raw drive folder, or synth:SEED[:FRAMES[:WxH]]")
-    src.add_argument("--images", metavar="DIR", help="folder of unordered images (single-view)")
-    p.add_argument("--intrinsics", metavar="FILE",
-                   help="with --images: 3x3 K (3 lines of 3 numbers, or 9 numbers) or a KITTI "
-                        "calib file / 'P2: ...' line (--camera picks the line among several)")
-    p.add_argument("--out", required=True, help="output folder (depth/, metrics.*, manifest.json)")
-    p.add_argument("--poses", default=None,
-                   help="pose source: gt | orb-stereo | orb-mono | kiss-icp | file:PATH "
-                        "(default: the config's, gt)")
-    add_pose_options(p)
-    p.add_argument("--config", default=None,
-                   help="run config YAML (its poses, pose_options, depth and frame range are used)")
-    p.add_argument("--checkpoint", default=None, help="AFNet checkpoint (default: the shipped one)")
-    p.add_argument("--fusion", choices=["checkpoint", "af", "guided", "rule", "none"], default=None,
-                   help="fusion of the two branches (default: the checkpoint's own)")
-    p.add_argument("--camera", type=int, default=None,
-                   help="camera fed to the network (default 2; KITTI odometry 06 has 0 and 1 only)")
-    p.add_argument("--size", default=None, metavar="WxH",
-                   help="inference size, multiples of 32 (default: the model's, 320x96 for the "
-                        "shipped one; 640x192 is finer and about 4x slower)")
-    p.add_argument("--branch", choices=BRANCHES, default="fuse",
-                   help="--sequence: which depth is written and scored (default fuse)")
-    p.add_argument("--crop", choices=["garg", "eigen"], default="garg",
-                   help="crop of the KITTI protocol (default garg)")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="any run config value, e.g. first_frame=10 depth.device=cpu, or a "
-                        "pose-source option: poses.deskew=true poses.camera=2")
-    p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=run)
+Out = options.out("output folder (depth/, metrics.*, manifest.json)")
+Images = Annotated[Optional[str], typer.Option(
+    "--images", metavar="DIR", help="folder of unordered images (single-view); instead of "
+                                    "--sequence")]
+Intrinsics = Annotated[Optional[str], typer.Option(
+    "--intrinsics", metavar="FILE",
+    help="with --images: 3x3 K (3 lines of 3 numbers, or 9 numbers) or a KITTI calib file / "
+         "'P2: ...' line (--camera picks the line among several)")]
+Size = Annotated[Optional[str], typer.Option(
+    "--size", metavar="WxH",
+    help="inference size, multiples of 32 (default: the model's, 320x96 for the shipped one; "
+         "640x192 is finer and about 4x slower)")]
+Branch = Annotated[Literal[tuple(BRANCHES)], typer.Option(  # type: ignore[valid-type]
+    "--branch", help="--sequence: which depth is written and scored")]
+Crop = Annotated[Literal["garg", "eigen"], typer.Option(
+    "--crop", help="crop of the KITTI protocol")]
 
 
-def run(args: argparse.Namespace) -> int:
+def register(app: typer.Typer) -> None:
+    app.command("depth", help=DESCRIPTION, epilog=EPILOG + "\n" + POSE_OPTIONS_HELP,
+                short_help="AFNet depth per frame as KITTI depth PNGs at full resolution, "
+                           "scored against LiDAR")(command)
+
+
+def command(out: Out, sequence: options.SequenceOrNone = None, images: Images = None,
+            intrinsics: Intrinsics = None, poses: options.Poses = None,
+            poses_config: options.PosesConfig = None, config: options.Config = None,
+            checkpoint: options.Checkpoint = None, fusion: options.FusionOption = None,
+            camera: options.Camera = None, size: Size = None, branch: Branch = "fuse",
+            crop: Crop = "garg", settings: options.Settings = [],  # noqa: B006
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
+    return options.later(run, locals())
+
+
+def run(args) -> int:
+    if bool(args.sequence) == bool(args.images):
+        raise ConfigError("give one input: --sequence SEQ, or --images DIR with --intrinsics")
     cfg = effective_config(args)
     if args.print_config:
-        print(cfg.to_yaml())
-        return 0
+        return options.print_config(cfg)
     if args.images and not args.intrinsics:
         raise ConfigError("--images needs --intrinsics FILE (a 3x3 K or a KITTI 'P2: ...' line)")
     if args.sequence and args.intrinsics:
         raise ConfigError("--intrinsics goes with --images; a sequence has its own calibration")
     if args.images and (args.poses or args.poses_config
-                        or any(s.startswith("poses") for s in args.set)):
+                        or any(s.startswith("poses") for s in args.settings)):
         raise ConfigError("--images is single-view: unordered images have no poses, so "
                           "--poses / pose options do not apply")
 

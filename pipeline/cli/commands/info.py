@@ -1,25 +1,34 @@
 """`afmap info`: what a KITTI-layout sequence folder or a KITTI raw drive holds."""
 from __future__ import annotations
 
-import argparse
+from typing import Annotated
 
 import numpy as np
+import typer
 
+from pipeline.cli import options
 from pipeline.data.sequence_spec import open_sequence
 
+HELP = ("Print frames, cameras, image sizes, LiDAR, ground truth and stereo baselines of a "
+        "sequence folder <root>/sequences/NN, a KITTI raw drive <date>/<date>_drive_NNNN_sync "
+        "(calibration in the date folder) or a synthetic spec synth:SEED:FRAMES:WxH. It reads "
+        "and has no config: no --config, --set or --print-config here.")
 
-def register(sub) -> None:
-    p = sub.add_parser("info", help="describe a KITTI-layout sequence folder or raw drive",
-                       description="Print frames, cameras, image sizes, LiDAR, ground truth and "
-                                   "stereo baselines of a sequence folder <root>/sequences/NN, "
-                                   "a KITTI raw drive <date>/<date>_drive_NNNN_sync (calibration "
-                                   "in the date folder) or a synthetic spec synth:SEED:FRAMES:WxH.")
-    p.add_argument("sequence", help="a sequence folder, e.g. data/sequences/00, or a raw drive "
-                                    "folder, e.g. raw/2011_09_26/2011_09_26_drive_0001_sync")
-    p.set_defaults(func=run)
+SequenceArgument = Annotated[str, typer.Argument(
+    metavar="SEQUENCE", help="a sequence folder, e.g. data/sequences/00, a raw drive folder, "
+                             "e.g. raw/2011_09_26/2011_09_26_drive_0001_sync, or synth:SEED...")]
 
 
-def run(args: argparse.Namespace) -> int:
+def register(app: typer.Typer) -> None:
+    app.command("info", help=HELP,
+                short_help="describe a KITTI-layout sequence folder or raw drive")(command)
+
+
+def command(sequence: SequenceArgument):
+    return options.later(run, locals())
+
+
+def run(args) -> int:
     seq = open_sequence(args.sequence)
     print(f"sequence   {seq.path}")
     for missing in getattr(seq, "missing", ()):

@@ -7,101 +7,120 @@ has ground truth, prints the trajectory metrics and writes them to
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from pathlib import Path
+from typing import Annotated, Literal, Optional
+
+import typer
 
 from afmap_core.atomic import write_json
 from afmap_core.errors import ConfigError
-from configs.poses import dump_yaml
+from configs.loading import load
+from pipeline.cli import options
+from pipeline.cli.options import parse_settings
 from pipeline.data.sequence_spec import open_sequence
 from slam_adapters.metrics import evaluate
-from slam_adapters.registry import get_pose_source
+from slam_adapters.registry import SOURCES, get_pose_source
 from slam_adapters.trajectory import status_path
 
+HELP = ("Estimate T_w_cam0 for every frame of a sequence with one pose source, write it in "
+        "KITTI format with a per-frame status file, and print ATE / RPE / drift / KITTI segment "
+        "errors against the ground truth when the sequence has poses/NN.txt (or a raw drive's "
+        "oxts/, or a synth: spec's own). The config is the pose source's options (the fields of "
+        "its model in configs/poses.py); --set KEY=VALUE (or poses.KEY=VALUE, as in afmap run) "
+        "and the flags override them.")
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "poses", help="estimate camera poses with a pose source and score them",
-        description="Estimate T_w_cam0 for every frame of a KITTI-layout sequence with one pose "
-                    "source, write it in KITTI format with a per-frame status file, and print "
-                    "ATE / RPE / drift / KITTI segment errors against the ground truth when the "
-                    "sequence has poses/NN.txt.",
-        epilog="Sources: gt (ground truth), orb-stereo (cams 0+1, metric), orb-mono (cam 0; "
-               "scale from --scale-policy), kiss-icp (velodyne/ scans and a Tr calib line), "
-               "file:PATH (KITTI: 12 numbers a line, one pose per frame; indexed KITTI as "
-               "kitti-odom-eval writes it: frame number then the 12, any frames; TUM: 'time "
-               "tx ty tz qx qy qz qw'; spaces or commas, '#' lines are comments; frames the "
-               "file lacks are interpolated, and only the frames it holds are scored). A file: "
-               "trajectory is metric (scored with SE(3)) unless --not-metric or its header "
-               "line '# metric: false' (or its status file's) says it is monocular. "
-               "Example: afmap poses --source orb-stereo --sequence data/sequences/06 "
-               "--out runs/06_orb2.txt")
-    p.add_argument("--source", required=True, metavar="NAME",
-                   help="gt, orb-stereo, orb-mono, kiss-icp or file:PATH")
-    p.add_argument("--sequence", required=True, metavar="DIR",
-                   help="sequence folder <root>/sequences/NN, KITTI raw drive folder "
-                        "<date>/<date>_drive_NNNN_sync (ground truth from its oxts/) or "
-                        "synth:SEED:FRAMES:WxH")
-    p.add_argument("--out", required=True, metavar="FILE",
-                   help="output trajectory (KITTI format); the status goes to FILE's "
-                        "<stem>.status.txt, the metrics to <stem>.metrics.json")
-    p.add_argument("--scale-policy", choices=["depth", "ground-height", "sim3-to-gt", "none"],
-                   help="orb-mono only: metres from the network's single-view depth of the "
-                        "landmarks at each keyframe (depth; options depth_scale.* of --config), "
-                        "from the camera height above the road (ground-height, the default), "
-                        "from a Sim(3) fit to the ground truth (evaluation only), or the map's "
-                        "own unit")
-    p.add_argument("--config", metavar="YAML",
-                   help="options of the source (the fields of its model in configs/poses.py)")
-    p.add_argument("--not-metric", action="store_true",
-                   help="file: sources only: the trajectory is monocular (scored with Sim(3)). "
-                        "Default: the file's '# metric: true|false' header line, else its "
-                        "<stem>.status.txt header, else metric (SE(3))")
-    p.add_argument("--orthonormalize", action="store_true",
-                   help="file: sources only: a pose whose rotation is not a rotation "
-                        "(|R^T R - I| or |det R - 1| above 1e-3) is projected onto the nearest "
-                        "rotation with a warning; default: refused, naming its line")
-    p.add_argument("--devkit", action="store_true",
-                   help="score as the KITTI devkit (and kitti-odom-eval) does: rotation errors "
-                        "acos((trace - 1) / 2), segments starting at frame numbers divisible by "
-                        "10; default: atan2 angles, segments from every 10th scored pose "
-                        "(docs/conventions.md)")
-    p.add_argument("--tum", metavar="FILE", help="also write the trajectory in TUM format")
-    p.add_argument("--print-config", action="store_true",
-                   help="print the source's effective options as YAML and exit")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
+EPILOG = ("Sources: gt (ground truth), orb-stereo (cams 0+1, metric), orb-mono (cam 0; scale "
+          "from --scale-policy), kiss-icp (velodyne/ scans and a Tr calib line), file:PATH "
+          "(KITTI: 12 numbers a line, one pose per frame; indexed KITTI as kitti-odom-eval "
+          "writes it: frame number then the 12, any frames; TUM: 'time tx ty tz qx qy qz qw'; "
+          "spaces or commas, '#' lines are comments; frames the file lacks are interpolated, "
+          "and only the frames it holds are scored). A file: trajectory is metric (scored with "
+          "SE(3)) unless --not-metric or its header line '# metric: false' (or its status "
+          "file's) says it is monocular. Example: afmap poses --poses orb-stereo --sequence "
+          "data/sequences/06 --out runs/06_orb2.txt")
+
+Poses = Annotated[str, typer.Option(
+    "--poses", metavar=options.POSE_SOURCE_METAVAR, parser=options.pose_source,
+    help="the pose source")]
+Out = options.out("output trajectory (KITTI format); the status goes to FILE's "
+                  "<stem>.status.txt, the metrics to <stem>.metrics.json")
+ScalePolicy = Annotated[Optional[Literal["depth", "ground-height", "sim3-to-gt", "none"]],
+                        typer.Option(
+    "--scale-policy",
+    help="orb-mono only: metres from the network's single-view depth of the landmarks at each "
+         "keyframe (depth; options depth_scale.* of --config), from the camera height above "
+         "the road (ground-height, the default), from a Sim(3) fit to the ground truth "
+         "(evaluation only), or the map's own unit")]
+NotMetric = Annotated[bool, typer.Option(
+    "--not-metric",
+    help="file: sources only: the trajectory is monocular (scored with Sim(3)). Default: the "
+         "file's '# metric: true|false' header line, else its <stem>.status.txt header, else "
+         "metric (SE(3))")]
+Orthonormalize = Annotated[bool, typer.Option(
+    "--orthonormalize",
+    help="file: sources only: a pose whose rotation is not a rotation (|R^T R - I| or "
+         "|det R - 1| above 1e-3) is projected onto the nearest rotation with a warning; "
+         "default: refused, naming its line")]
+Devkit = Annotated[bool, typer.Option(
+    "--devkit",
+    help="score as the KITTI devkit (and kitti-odom-eval) does: rotation errors acos((trace - "
+         "1) / 2), segments starting at frame numbers divisible by 10; default: atan2 angles, "
+         "segments from every 10th scored pose (docs/conventions.md)")]
+Tum = Annotated[Optional[str], typer.Option(
+    "--tum", metavar="FILE", help="also write the trajectory in TUM format")]
 
 
-def _options(args) -> dict:
-    import yaml
+def register(app: typer.Typer) -> None:
+    app.command("poses", help=HELP, epilog=EPILOG,
+                short_help="estimate camera poses with a pose source and score them")(command)
 
-    opts = {}
-    if args.config:
-        path = Path(args.config)
-        if not path.is_file():
-            raise ConfigError(f"{path}: config file is missing")
-        opts = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(opts, dict):
-            raise ConfigError(f"{path}: expected a mapping of option names")
-    name = args.source.partition(":")[0]
+
+def command(poses: Poses, sequence: options.Sequence, out: Out,
+            scale_policy: ScalePolicy = None, config: options.Config = None,
+            not_metric: NotMetric = False, orthonormalize: Orthonormalize = False,
+            devkit: Devkit = False, tum: Tum = None, settings: options.Settings = [],  # noqa: B006
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
+    return options.later(run, locals())
+
+
+def _overrides(args) -> dict:
+    """The source's option overrides: --set's (KEY or poses.KEY, as in afmap run), then the
+    flags'."""
+    over = {k.removeprefix("poses."): v for k, v in parse_settings(args.settings).items()}
+    name = args.poses.partition(":")[0]
     if args.scale_policy:
         if name != "orb-mono":
-            raise ConfigError(f"--scale-policy is an option of orb-mono, not of {args.source}")
-        opts["scale_policy"] = args.scale_policy
+            raise ConfigError(f"--scale-policy is an option of orb-mono, not of {args.poses}")
+        over["scale_policy"] = args.scale_policy
     if args.not_metric:
         if name != "file":
-            raise ConfigError(f"--not-metric is an option of file: sources, not of {args.source}")
-        opts["metric"] = False
+            raise ConfigError(f"--not-metric is an option of file: sources, not of {args.poses}")
+        over["metric"] = False
     if args.orthonormalize:
         if name != "file":
             raise ConfigError(f"--orthonormalize is an option of file: sources, not of "
-                              f"{args.source}")
-        opts["orthonormalize"] = True
-    return opts
+                              f"{args.poses}")
+        over["orthonormalize"] = True
+    return over
+
+
+def pose_source(args):
+    """The pose source of --poses with the options of --config, --set and the flags."""
+    name, _, arg = args.poses.partition(":")
+    model = SOURCES[name][0]
+    over = _overrides(args)
+    if model is None:
+        if args.config or over:
+            raise ConfigError(f"pose source {name!r} takes no options; got "
+                              f"{'--config ' + args.config if args.config else ', '.join(over)}")
+        return get_pose_source(args.poses)
+    if name == "file":
+        over = {"path": arg, **over}
+    return get_pose_source(args.poses, config=load(model, args.config, over,
+                                                   source="command line"))
 
 
 def _print_metrics(m: dict) -> None:
@@ -146,15 +165,17 @@ def _print_metrics(m: dict) -> None:
         print("KITTI segment errors  n/a (the path is shorter than 100 m)")
 
 
-def run(args: argparse.Namespace) -> int:
-    source = get_pose_source(args.source, **_options(args))
+def run(args) -> int:
+    source = pose_source(args)
     if args.print_config:
         cfg = getattr(source, "cfg", None)
-        print(dump_yaml(cfg) if cfg is not None else "{}  # this source has no options")
-        return 0
-    seq = open_sequence(args.sequence, progress=not args.no_progress)
+        if cfg is None:
+            print("{}  # this source has no options")
+            return 0
+        return options.print_config(cfg)
+    seq = open_sequence(args.sequence, progress=not args.quiet)
     t0 = time.perf_counter()
-    traj = source.estimate(seq, progress=not args.no_progress)
+    traj = source.estimate(seq, progress=not args.quiet)
     seconds = time.perf_counter() - t0
     out = Path(args.out)
     traj.write_kitti(out)

@@ -1,81 +1,87 @@
 """`afmap synth`: generate a synthetic KITTI-layout sequence."""
 from __future__ import annotations
 
-import argparse
-import sys
+from typing import Annotated, Literal, Optional
+
+import typer
 
 from afmap_core.atomic import write_json
 from afmap_core.errors import ConfigError
-from configs.synth import load_synth_config, make_synth_config, parse_size, synth_config_to_yaml
+from configs.loading import load
+from configs.synth import SynthConfig, parse_size
+from pipeline.cli import options
+from pipeline.cli.options import parse_settings
 from pipeline.data.kitti_raw_writer import write_raw_drive
 from pipeline.data.synth import generate_sequence
 from pipeline.data.synth.generate import RECORD_NAME, synth_record
 
+HELP = ("Render a procedural street (buildings, parked and moving cars, trees, poles, uneven "
+        "ground) with KITTI's sensor rig: grey cams 0/1, colour cams 2/3, a 64-beam LiDAR, at "
+        "10 Hz. Writes DIR/sequences/NAME/ (calib.txt, times.txt, image_0..3, velodyne, plus "
+        "depth_2/3 and dynamic_2/3 ground truth and synth.json) and DIR/poses/NAME.txt. The "
+        "same seed and options give byte-identical files; re-running a finished command does "
+        "nothing; a folder holding another sequence is an error. The config is a synth config "
+        "(configs/synth_*.yaml); --set (e.g. world.trees=0.2) and the options override its keys.")
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "synth", help="generate a synthetic KITTI-layout sequence",
-        description="Render a procedural street (buildings, parked and moving cars, trees, "
-                    "poles, uneven ground) with KITTI's sensor rig: grey cams 0/1, colour cams "
-                    "2/3, a 64-beam LiDAR, at 10 Hz. Writes DIR/sequences/NAME/ "
-                    "(calib.txt, times.txt, image_0..3, velodyne, plus depth_2/3 and "
-                    "dynamic_2/3 ground truth and synth.json) and DIR/poses/NAME.txt. The same "
-                    "seed and options give byte-identical files; re-running a finished "
-                    "command does nothing; a folder holding another sequence is an error.",
-        epilog="example: afmap synth --seed 0 --frames 100 --size 640x192 --out data/synth")
-    p.add_argument("--out", metavar="DIR",
-                   help="KITTI root to write (DIR/sequences/NAME, DIR/poses/NAME.txt); "
-                        "required unless --print-config")
-    p.add_argument("--name", default="00",
-                   help="sequence name (default: 00); with --layout raw the drive number")
-    p.add_argument("--layout", choices=["odometry", "raw"], default="odometry",
-                   help="odometry (default): DIR/sequences/NAME as above; raw: a KITTI raw "
-                        "drive DIR/2011_09_26/2011_09_26_drive_NNNN_sync with calib_*.txt in "
-                        "the date folder, timestamps and OXTS from the ground truth (no "
-                        "depth_2/3 or dynamic_2/3: raw KITTI has no such folders)")
-    p.add_argument("--config", metavar="YAML",
-                   help="a synth config, e.g. configs/synth_demo.yaml; the options below "
-                        "override its keys")
-    p.add_argument("--seed", type=int, help="world seed (default: 0, or the config's)")
-    p.add_argument("--frames", type=int, help="number of frames at 10 Hz (default: 200)")
-    p.add_argument("--size", metavar="WxH",
-                   help="image size, e.g. 1241x376 (KITTI, the default) or 640x192")
-    p.add_argument("--cameras", metavar="LIST",
-                   help="comma-separated cameras to render, e.g. 2,3 (default: 0,1,2,3)")
-    p.add_argument("--no-lidar", action="store_true", help="do not render the LiDAR")
-    p.add_argument("--moving-cars", type=int, metavar="N", help="cars driving along the road")
-    p.add_argument("--print-config", action="store_true",
-                   help="print the effective config as YAML and exit")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
+Out = options.out("KITTI root to write (DIR/sequences/NAME, DIR/poses/NAME.txt); required "
+                  "unless --print-config", required=False)
+Name = Annotated[str, typer.Option(
+    "--name", help="sequence name; with --layout raw the drive number")]
+Layout = Annotated[Literal["odometry", "raw"], typer.Option(
+    "--layout", help="odometry: DIR/sequences/NAME as above; raw: a KITTI raw drive "
+                     "DIR/2011_09_26/2011_09_26_drive_NNNN_sync with calib_*.txt in the date "
+                     "folder, timestamps and OXTS from the ground truth (no depth_2/3 or "
+                     "dynamic_2/3: raw KITTI has no such folders)")]
+Seed = Annotated[Optional[int], typer.Option("--seed", help="world seed (default: 0, or the config's)")]
+Frames = Annotated[Optional[int], typer.Option(
+    "--frames", help="number of frames at 10 Hz (default: 200)")]
+Size = Annotated[Optional[str], typer.Option(
+    "--size", metavar="WxH", help="image size, e.g. 1241x376 (KITTI, the default) or 640x192")]
+Cameras = Annotated[Optional[str], typer.Option(
+    "--cameras", metavar="LIST",
+    help="comma-separated cameras to render, e.g. 2,3 (default: 0,1,2,3)")]
+NoLidar = Annotated[bool, typer.Option("--no-lidar", help="do not render the LiDAR")]
+MovingCars = Annotated[Optional[int], typer.Option(
+    "--moving-cars", metavar="N", help="cars driving along the road")]
 
 
-def effective_config(args: argparse.Namespace):
+def register(app: typer.Typer) -> None:
+    app.command("synth", help=HELP,
+                epilog="example: afmap synth --seed 0 --frames 100 --size 640x192 --out data/synth",
+                short_help="generate a synthetic KITTI-layout sequence")(command)
+
+
+def command(out: Out = None, name: Name = "00", layout: Layout = "odometry",
+            config: options.Config = None, seed: Seed = None, frames: Frames = None,
+            size: Size = None, cameras: Cameras = None, no_lidar: NoLidar = False,
+            moving_cars: MovingCars = None, settings: options.Settings = [],  # noqa: B006
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
+    return options.later(run, locals())
+
+
+def effective_config(args) -> SynthConfig:
     """The SynthConfig the arguments ask for (ConfigError naming the bad value otherwise)."""
 
-    overrides: dict = {"seed": args.seed, "frames": args.frames,
-                       "moving_cars": args.moving_cars}
+    overrides: dict = parse_settings(args.settings)
+    flags: dict = {"seed": args.seed, "frames": args.frames, "moving_cars": args.moving_cars}
     if args.size is not None:
-        overrides["width"], overrides["height"] = parse_size(args.size)
+        flags["width"], flags["height"] = parse_size(args.size)
     if args.cameras is not None:
         try:
-            overrides["cameras"] = [int(c) for c in args.cameras.split(",") if c.strip()]
+            flags["cameras"] = [int(c) for c in args.cameras.split(",") if c.strip()]
         except ValueError:
             raise ConfigError(f"--cameras {args.cameras!r} does not parse; expected a "
                               "comma-separated list such as 2,3") from None
     if args.no_lidar:
-        overrides["lidar"] = False
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    if args.config:
-        return load_synth_config(args.config, **overrides)
-    return make_synth_config(overrides, "command line")
+        flags["lidar"] = False
+    overrides.update({k: v for k, v in flags.items() if v is not None})
+    return load(SynthConfig, args.config, overrides, source="command line")
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args) -> int:
     cfg = effective_config(args)
     if args.print_config:
-        sys.stdout.write(synth_config_to_yaml(cfg))
-        return 0
+        return options.print_config(cfg)
     if not args.out:
         raise ConfigError("--out DIR is required: the KITTI root to write the sequence into")
 
@@ -87,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_raw(cfg, args: argparse.Namespace) -> int:
+def _run_raw(cfg, args) -> int:
     """Generate into a temporary odometry folder, write it as a raw drive, drop the temporary."""
     import json
     import tempfile

@@ -1,56 +1,66 @@
 """`afmap table`: the paper's SLAM-pose depth table over sequences and pose sources."""
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Annotated
 
-from pipeline.cli.commands.run import (add_pose_options, config_with_pose_options, parse_settings,
-                                       split_pose_settings)
+import typer
+
+from pipeline.cli import options
+from pipeline.cli.commands.run import config_with_pose_options, split_pose_settings
+from pipeline.cli.options import POSE_OPTIONS_HELP, parse_settings
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.mapping.batch import add_ray_arguments, open_sequences, ray_options
+from pipeline.mapping.batch import open_sequences, ray_options
 from pipeline.reports.batch import write_batch_summary
 
+HELP = ("Map every sequence with every pose source (one afmap run each, in OUT/runs/), then "
+        "tabulate AbsRel of fused, single-view and multi-view depth per sequence and source "
+        "with each source's ATE. Writes OUT/report.md, slam_table.{csv,json} and a top view of "
+        "the trajectories per sequence. The config is the run config of every run "
+        "(--print-config prints it).")
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "table", help="the paper's SLAM-pose depth table over sequences",
-        description="Map every sequence with every pose source (one afmap run each, in "
-                    "OUT/runs/), then tabulate AbsRel of fused, single-view and multi-view depth "
-                    "per sequence and source with each source's ATE. Writes OUT/report.md, "
-                    "slam_table.{csv,json} and a top view of the trajectories per sequence.")
-    p.add_argument("--sequences", nargs="+", required=True,
-                   help="sequence folders or synth:SEED[:FRAMES[:WxH]] specs")
-    p.add_argument("--poses", nargs="+", default=["gt", "orb-stereo", "orb-mono", "kiss-icp"],
-                   help="pose sources (default: gt orb-stereo orb-mono kiss-icp; also file:PATH)")
-    p.add_argument("--out", required=True, help="report folder")
-    p.add_argument("--config", default=None, help="run config YAML for every run")
-    p.add_argument("--checkpoint", default=None, help="AFNet checkpoint (default: shipped)")
-    p.add_argument("--camera", type=int, default=None, help="camera fed to the network")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="any run config value for every run, e.g. tsdf.voxel_size=0.05, or a "
-                        "pose-source option: poses.deskew=true poses.orb-mono.camera=2")
-    add_pose_options(p)
-    p.add_argument("--record", action="store_true", help="also write each run's rerun recording")
-    p.add_argument("--quiet", action="store_true")
-
-    add_ray_arguments(p)  # --ray / --address: one Ray task per run (pipeline/mapping/batch.py)
-    p.set_defaults(func=run)
+DEFAULT_SOURCES = ["gt", "orb-stereo", "orb-mono", "kiss-icp"]
+Out = options.out("report folder")
+Record = Annotated[bool, typer.Option("--record", help="also write each run's rerun recording")]
 
 
-def run(args: argparse.Namespace) -> int:
-    from pipeline.experiments.slam_table import run_slam_table
-    from pipeline.reports.slam_table import write_table_report
+def register(app: typer.Typer) -> None:
+    app.command("table", help=HELP, epilog=POSE_OPTIONS_HELP,
+                short_help="the paper's SLAM-pose depth table over sequences")(command)
 
-    over, pose_items = split_pose_settings(parse_settings(args.set))
+
+def command(sequences: options.SequenceList, out: Out,
+            poses: options.PoseList = DEFAULT_SOURCES, config: options.Config = None,  # noqa: B006
+            checkpoint: options.Checkpoint = None, camera: options.Camera = None,
+            settings: options.Settings = [], poses_config: options.PosesConfig = None,  # noqa: B006
+            record: Record = False, print_config: options.PrintConfig = False,
+            quiet: options.Quiet = False, ray: options.Ray = False,
+            address: options.Address = None, cpus_per_run: options.CpusPerRun = 1.0,
+            gpus_per_run: options.GpusPerRun = 0.0, workers: options.Workers = None,
+            retries: options.Retries = 1):
+    return options.later(run, locals())
+
+
+def base_config(args):
+    """The run config of every run of the table."""
+    over, pose_items = split_pose_settings(parse_settings(args.settings))
     over["record.enabled"] = args.record
     if args.checkpoint:
         over["depth.checkpoint"] = args.checkpoint
     if args.camera is not None:
         over["depth.camera"] = args.camera
-    base = config_with_pose_options(args.config, over, pose_items, args.poses_config,
+    return config_with_pose_options(args.config, over, pose_items, args.poses_config,
                                     sources=args.poses)
+
+
+def run(args) -> int:
+    base = base_config(args)
+    if args.print_config:
+        return options.print_config(base)
+    from pipeline.experiments.slam_table import run_slam_table
+    from pipeline.reports.slam_table import write_table_report
 
     ray = ray_options(args)
     if ray is None:

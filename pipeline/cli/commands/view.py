@@ -17,7 +17,6 @@ rerun's gRPC proxy) and prints the URL to open; Ctrl-C stops it.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -31,10 +30,13 @@ import time
 import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import typer
 
 from afmap_core.errors import AfmapError, DataError
+from pipeline.cli import options
 from slam_adapters.metrics import umeyama
 
 COMPARE_APP_ID = "afmap-compare"
@@ -46,33 +48,42 @@ RUN_COLOURS = [(230, 90, 30), (40, 120, 230), (200, 40, 160), (230, 200, 30), (3
 GROUND_TRUTH_COLOUR = (40, 200, 80)
 
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "view", help="open runs' recordings in rerun's viewer (native, or --web in the browser)",
-        description="Open the rerun recording (run.rrd) of each RUN_DIR in one viewer, each as "
-                    "its own recording laid out for review: the 3D map with the estimated and "
-                    "ground-truth trajectories and the camera, the image, the three depth maps, "
-                    "the confidences and the depth error, AbsRel and pose status over time, "
-                    "the run's summary. With several runs (e.g. one per pose source of a table) "
-                    "a comparison recording shows their trajectories and maps side by side. "
-                    "RUN_DIR: a run folder, a .rrd file, or a report folder with runs/*/run.rrd.",
-        epilog="Example: afmap view out/table/runs/00_gt out/table/runs/00_orb-mono --web")
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
-                   help="run folder, .rrd file, or report folder with runs inside")
-    p.add_argument("--web", action="store_true",
-                   help="serve the web viewer over HTTP and print its URL instead of opening "
-                        "the native viewer")
-    p.add_argument("--port", type=int, default=9090,
-                   help="HTTP port of the web viewer (--web; default 9090, 0 = a free one)")
-    p.add_argument("--grpc-port", type=int, default=9876,
-                   help="port of the gRPC proxy that streams the recordings (--web; default "
-                        "9876, 0 = a free one)")
-    p.add_argument("--bind", default="127.0.0.1",
-                   help="address to listen on (--web; default 127.0.0.1, this machine only; "
-                        "0.0.0.0 to let others on the network connect)")
-    p.add_argument("--no-compare", action="store_true",
-                   help="do not add the side-by-side comparison recording of several runs")
-    p.set_defaults(func=run)
+HELP = ("Open the rerun recording (run.rrd) of each RUN_DIR in one viewer, each as its own "
+        "recording laid out for review: the 3D map with the estimated and ground-truth "
+        "trajectories and the camera, the image, the three depth maps, the confidences and the "
+        "depth error, AbsRel and pose status over time, the run's summary. With several runs "
+        "(e.g. one per pose source of a table) a comparison recording shows their trajectories "
+        "and maps side by side. RUN_DIR: a run folder, a .rrd file, or a report folder with "
+        "runs/*/run.rrd. It only reads runs and has no config: no --config, --set or "
+        "--print-config here.")
+
+Runs = Annotated[list[str], typer.Argument(
+    metavar="RUN_DIR...", help="run folder, .rrd file, or report folder with runs inside")]
+Web = Annotated[bool, typer.Option(
+    "--web", help="serve the web viewer over HTTP and print its URL instead of opening the "
+                  "native viewer")]
+Port = Annotated[int, typer.Option(
+    "--port", help="HTTP port of the web viewer (--web; 0 = a free one)")]
+GrpcPort = Annotated[int, typer.Option(
+    "--grpc-port", help="port of the gRPC proxy that streams the recordings (--web; 0 = a "
+                        "free one)")]
+Bind = Annotated[str, typer.Option(
+    "--bind", help="address to listen on (--web; 127.0.0.1 is this machine only; 0.0.0.0 lets "
+                   "others on the network connect)")]
+NoCompare = Annotated[bool, typer.Option(
+    "--no-compare", help="do not add the side-by-side comparison recording of several runs")]
+
+
+def register(app: typer.Typer) -> None:
+    app.command("view", help=HELP,
+                epilog="Example: afmap view out/table/runs/00_gt out/table/runs/00_orb-mono --web",
+                short_help="open runs' recordings in rerun's viewer (native, or --web in the "
+                           "browser)")(command)
+
+
+def command(runs: Runs, web: Web = False, port: Port = 9090, grpc_port: GrpcPort = 9876,
+            bind: Bind = "127.0.0.1", no_compare: NoCompare = False):
+    return options.later(run, locals())
 
 
 # ------------------------------------------------------------------ finding recordings
@@ -317,7 +328,7 @@ def recordings_to_open(runs: list[RunRecordingFile], compare: bool, tmp: Path) -
     return rrds
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args) -> int:
     runs = find_recordings(args.runs)
     for r in runs:
         print(f"{r.label}: {r.rrd}")
