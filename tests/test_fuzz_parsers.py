@@ -164,10 +164,11 @@ def check_synth_spec(spec: str) -> None:
 
 
 def check_set_overrides(pairs: list[str]) -> None:
-    from pipeline.cli import build_parser
+    from pipeline.cli import parse
     from pipeline.cli.commands.run import effective_config
-    args = build_parser("run").parse_args(["run", "--sequence", "s", "--out", "o"])
-    args.set = pairs  # as argparse hands them over (it has no say in their text)
+    _, job = parse(["run", "--sequence", "s", "--out", "o"])
+    args = job.args
+    args.settings = pairs  # as the command line hands them over (it has no say in their text)
     effective_config(args)
 
 

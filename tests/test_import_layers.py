@@ -31,8 +31,12 @@ def test_a_broken_contract_is_reported(tmp_path, monkeypatch, capsys):
 
 
 def test_command_line_starts_without_torch_open3d_rerun_or_ray():
-    """`afmap --help` builds every command's parser; the stages load when a command runs."""
-    probe = ("import sys; from pipeline.cli import build_parser; build_parser(); "
+    """`afmap --help` and every command's --help build the whole typer app; the stages load
+    when a command runs."""
+    probe = ("import contextlib, io, sys; from pipeline.cli import build_command, main\n"
+             "for line in [['--help']] + [[c, '--help'] for c in build_command().commands]:\n"
+             "    with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+             "        main(line)\n"
              "print(sorted({'torch', 'open3d', 'rerun', 'ray'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True,
                          check=True).stdout

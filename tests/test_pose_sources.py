@@ -257,8 +257,8 @@ def test_gt_and_sim3_need_ground_truth(tmp_path, seq06):
 # --------------------------------------------------------------------- command line
 def test_afmap_poses_writes_trajectory_status_and_metrics(tmp_path, seq06, capsys):
     out = tmp_path / "06_orb2.txt"
-    rc = afmap(["poses", "--source", "orb-stereo", "--sequence", str(seq06.path), "--out",
-                str(out), "--no-progress"])
+    rc = afmap(["poses", "--poses", "orb-stereo", "--sequence", str(seq06.path), "--out",
+                str(out), "--quiet"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "ATE (se3)" in text and "drift (end point)" in text
@@ -268,11 +268,11 @@ def test_afmap_poses_writes_trajectory_status_and_metrics(tmp_path, seq06, capsy
 
 
 def test_afmap_poses_reports_bad_input(tmp_path, seq06, capsys):
-    rc = afmap(["poses", "--source", "kiss-icp", "--sequence", str(seq06.path), "--out",
+    rc = afmap(["poses", "--poses", "kiss-icp", "--sequence", str(seq06.path), "--out",
                 str(tmp_path / "x.txt")])
     assert rc == 1
     assert "velodyne/" in capsys.readouterr().err
-    rc = afmap(["poses", "--source", "orb-stereo", "--scale-policy", "none", "--sequence",
+    rc = afmap(["poses", "--poses", "orb-stereo", "--scale-policy", "none", "--sequence",
                 str(seq06.path), "--out", str(tmp_path / "x.txt")])
     assert rc == 1
     assert "--scale-policy is an option of orb-mono" in capsys.readouterr().err

@@ -203,8 +203,8 @@ def test_afmap_poses_prints_rpe_mean_and_rmse_and_the_monocular_scale_error(tmp_
     mono[:, :3, 3] *= 0.5  # a monocular map's unit: half a metre
     path = tmp_path / "mono.txt"
     path.write_text("# metric: false\n" + kitti_io.format_poses(mono))
-    rc = afmap(["poses", "--source", f"file:{path}", "--sequence", str(seq), "--out",
-                str(tmp_path / "out.txt"), "--devkit", "--no-progress"])
+    rc = afmap(["poses", "--poses", f"file:{path}", "--sequence", str(seq), "--out",
+                str(tmp_path / "out.txt"), "--devkit", "--quiet"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "metric false (header line 1)" in text

@@ -112,7 +112,7 @@ def parse(argv: list[str]):
     except ClickException as exc:
         exc.show()
         raise SystemExit(exc.exit_code) from None
-    if not callable(job):  # --help (or -h) was printed
+    if not isinstance(job, options.CommandRun):  # --help (or -h) was printed
         raise SystemExit(job or 0)
     return name, job
 

@@ -158,13 +158,23 @@ def print_config(cfg: BaseModel | dict) -> int:
     return 0
 
 
-def later(run: Callable[[SimpleNamespace], int], params: dict) -> Callable[[], int]:
-    """What a typed command function hands back: its run, called by `pipeline.cli.main`
-    once the whole line has parsed (so errors and Ctrl-C are reported the same way)."""
-    args = SimpleNamespace(**params)
-    return lambda: run(args)
+class CommandRun:
+    """What a typed command function hands back: its run and the parsed arguments, called by
+    `pipeline.cli.main` once the whole line has parsed (so errors and Ctrl-C are reported
+    the same way for every command)."""
+
+    def __init__(self, run: Callable[[SimpleNamespace], int], args: SimpleNamespace):
+        self.run, self.args = run, args
+
+    def __call__(self) -> int:
+        return self.run(self.args)
+
+
+def later(run: Callable[[SimpleNamespace], int], params: dict) -> CommandRun:
+    """`run` of the command's parameters (its `locals()`), to be called by `main`."""
+    return CommandRun(run, SimpleNamespace(**params))
 
 
 __all__ = ["Config", "Settings", "PrintConfig", "Quiet", "Poses", "PoseList", "Sequence",
            "SequenceOrNone", "SequenceList", "Checkpoint", "Camera", "FusionOption", "PosesConfig", "out",
-           "parse_settings", "print_config", "config_yaml", "later"]
+           "parse_settings", "print_config", "config_yaml", "later", "CommandRun"]
