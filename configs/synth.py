@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import ClassVar
 
 import yaml
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
+from pydantic import (BaseModel, ConfigDict, Field, field_validator,
                       model_serializer, model_validator)
 
 from afmap_core.errors import ConfigError
-from configs.loading import load
+from configs.loading import load, validate
 
 MIN_SIDE, MAX_SIDE = 16, 4096
 KITTI_SIZE = (1241, 376)
@@ -156,21 +156,9 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(parts[0]), int(parts[1])
 
 
-def _format_errors(exc: ValidationError) -> str:
-    lines = []
-    for err in exc.errors():
-        where = ".".join(str(p) for p in err["loc"]) or "config"
-        msg = err["msg"].removeprefix("Value error, ")
-        lines.append(f"{where}: {msg}")
-    return "; ".join(lines)
-
-
 def make_synth_config(data: dict, source: str = "synth config") -> SynthConfig:
     """SynthConfig from a mapping; ConfigError naming `source` and each bad key otherwise."""
-    try:
-        return SynthConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(f"{source}: {_format_errors(exc)}") from None
+    return validate(SynthConfig, data, source, "synth config")
 
 
 def load_synth_config(path: str | Path, **overrides) -> SynthConfig:

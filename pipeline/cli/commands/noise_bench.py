@@ -24,7 +24,8 @@ HELP = ("Perturb the ground-truth relative poses of every frame's window (delta 
 Out = options.out("report folder")
 CheckpointFormat = Annotated[Optional[options.CheckpointFormat], typer.Option(
     "--checkpoint-format", help="format of --checkpoint (default: the config's, auto)")]
-Protocol = Annotated[Optional[NoiseBenchConfig.model_fields["protocol"].annotation], typer.Option(
+ProtocolName = NoiseBenchConfig.model_fields["protocol"].annotation
+Protocol = Annotated[Optional[ProtocolName], typer.Option(
     "--protocol", help="evaluation protocol (default: the config's, afnet)")]
 Every = Annotated[Optional[int], typer.Option(
     "--every", metavar="N", help="use every N-th frame (default: the config's, 1)")]

@@ -9,7 +9,7 @@ from configs.loading import load
 from configs.poses import pose_config_items, pose_option_overrides
 from configs.run import RunConfig
 from pipeline.cli import options
-from pipeline.cli.options import POSE_OPTIONS_HELP, parse_settings  # noqa: F401 - their old home
+from pipeline.cli.options import POSE_OPTIONS_HELP, parse_settings
 from pipeline.data.sequence_spec import open_sequence
 
 HELP = ("Estimate poses with a pose source, run AFNet on every frame, fuse the depth into a "
