@@ -15,7 +15,7 @@ from configs.poses import MonoOrbConfig
 from configs.run import RunConfig
 from configs.synth import SynthConfig
 from configs.train import TrainConfig
-from pipeline.cli import build_command, main
+from pipeline.cli import build_command, main, parse
 
 #: Each command with a config: the least line it needs, and its config model.
 CONFIG_COMMANDS = {
@@ -92,6 +92,16 @@ def test_poses_is_accepted_by_every_command_with_a_pose_source(command, capsys):
         assert data["poses"] == "kiss-icp"
     elif command == "poses":
         assert "max_range_m" in data       # kiss-icp's options
+
+
+def test_commands_over_many_sequences_take_several_after_one_flag():
+    for command in ("table", "batch", "noise-bench"):
+        for flag in ("--sequences", "--sequence"):
+            _, job = parse([command, flag, "a", "b", "--out", "o", "--set", "seed=1", "every=2"])
+            assert job.args.sequences == ["a", "b"]
+            assert job.args.settings == ["seed=1", "every=2"]
+    _, job = parse(["table", "--sequences", "a", "--poses", "gt", "kiss-icp", "--out", "o"])
+    assert job.args.poses == ["gt", "kiss-icp"]
 
 
 def test_an_unknown_pose_source_is_a_usage_error(capsys):

@@ -81,7 +81,7 @@ Sequence = Annotated[str, _sequence_option()]
 #: --sequence where another input can stand in for it (`afmap depth --images`).
 SequenceOrNone = Annotated[Optional[str], _sequence_option()]
 SequenceList = Annotated[list[str], typer.Option(
-    "--sequences", metavar="SEQ",
+    "--sequences", "--sequence", metavar="SEQ",
     help="sequence folders, KITTI raw drives or synth:SEED[:FRAMES[:WxH]] specs; several "
          "may follow one --sequences")]
 Checkpoint = Annotated[Optional[str], typer.Option(
