@@ -11,13 +11,14 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Optional
 
 import typer
 
 from afmap_core.atomic import write_json
 from afmap_core.errors import ConfigError
 from configs.loading import load
+from configs.poses import MonoOrbConfig
 from pipeline.cli import options
 from pipeline.cli.options import parse_settings
 from pipeline.data.sequence_spec import open_sequence
@@ -47,8 +48,8 @@ Poses = Annotated[str, typer.Option(
     help="the pose source")]
 Out = options.out("output trajectory (KITTI format); the status goes to FILE's "
                   "<stem>.status.txt, the metrics to <stem>.metrics.json")
-ScalePolicy = Annotated[Optional[Literal["depth", "ground-height", "sim3-to-gt", "none"]],
-                        typer.Option(
+ScalePolicyName = MonoOrbConfig.model_fields["scale_policy"].annotation
+ScalePolicy = Annotated[Optional[ScalePolicyName], typer.Option(
     "--scale-policy",
     help="orb-mono only: metres from the network's single-view depth of the landmarks at each "
          "keyframe (depth; options depth_scale.* of --config), from the camera height above "
