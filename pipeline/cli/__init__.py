@@ -66,12 +66,15 @@ def _one_line_warnings() -> None:
 
 def _normalise(command, argv: list[str]) -> tuple[str | None, list[str]]:
     """(the command name, argv with deprecated spellings replaced and several values after
-    one list option, `--set a=1 b=2`, spelt as typer reads them, `--set a=1 --set b=2`)."""
+    one list option, `--set a=1 b=2`, spelt as typer reads them, `--set a=1 --set b=2`).
+
+    Both are done here because click has neither: an option of several values after one
+    flag (argparse's nargs="+"), nor a hidden second name of an option."""
     name = next((a for a in argv if not a.startswith("-")), None)
     sub = command.commands.get(name) if name else None
     if sub is None:
         return name, argv
-    aliases = {**DEPRECATED["*"], **DEPRECATED.get(name, {})}
+    aliases = {**options.DEPRECATED_ALIASES["*"], **options.DEPRECATED_ALIASES.get(name, {})}
     several = {o for p in sub.params if getattr(p, "multiple", False) for o in p.opts}
     out: list[str] = []
     i = 0
@@ -98,8 +101,6 @@ def _normalise(command, argv: list[str]) -> tuple[str | None, list[str]]:
             out.append(arg)
     return name, out
 
-
-DEPRECATED = options.DEPRECATED_ALIASES
 
 
 def parse(argv: list[str]):
