@@ -7,7 +7,7 @@ for full KITTI resolution (about 1241 x 376).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -17,6 +17,7 @@ from configs.loading import set_dotted
 
 
 class _Options(BaseModel):
+    CONFIG_NAME: ClassVar[str] = "pose source options"
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
@@ -338,12 +339,6 @@ def _top_level_lines(path: Path):
     for i, line in enumerate(path.read_text().splitlines(), start=1):
         if line and not line[0].isspace() and not line.startswith("#") and ":" in line:
             yield i, line.split(":", 1)[0].strip().strip("'\"")
-
-
-def load_yaml(path: str | Path, model: type[BaseModel]) -> BaseModel:
-    """A config model from a YAML file (an empty file gives the defaults)."""
-    data = yaml.safe_load(Path(path).read_text()) or {}
-    return model.model_validate(data)
 
 
 def dump_yaml(cfg: BaseModel) -> str:

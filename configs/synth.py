@@ -11,13 +11,14 @@ same field of view.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import ClassVar
 
 import yaml
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
+from pydantic import (BaseModel, ConfigDict, Field, field_validator,
                       model_serializer, model_validator)
 
 from afmap_core.errors import ConfigError
-from configs.loading import read_yaml_mapping
+from configs.loading import load, validate
 
 MIN_SIDE, MAX_SIDE = 16, 4096
 KITTI_SIZE = (1241, 376)
@@ -84,6 +85,7 @@ _LATER = ("cruise_min", "curve_radius_m", "building_setback_m", "furniture", "pa
 class SynthConfig(BaseModel):
     """One synthetic sequence: the seed and everything else that shapes its files."""
 
+    CONFIG_NAME: ClassVar[str] = "synth config"
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     seed: int = Field(0, ge=0, le=2**31 - 1)
@@ -154,28 +156,16 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(parts[0]), int(parts[1])
 
 
-def _format_errors(exc: ValidationError) -> str:
-    lines = []
-    for err in exc.errors():
-        where = ".".join(str(p) for p in err["loc"]) or "config"
-        msg = err["msg"].removeprefix("Value error, ")
-        lines.append(f"{where}: {msg}")
-    return "; ".join(lines)
-
-
 def make_synth_config(data: dict, source: str = "synth config") -> SynthConfig:
     """SynthConfig from a mapping; ConfigError naming `source` and each bad key otherwise."""
-    try:
-        return SynthConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(f"{source}: {_format_errors(exc)}") from None
+    return validate(SynthConfig, data, source, "synth config")
 
 
 def load_synth_config(path: str | Path, **overrides) -> SynthConfig:
-    """Read a YAML synth config; keyword overrides (not None) replace top-level keys."""
-    data = read_yaml_mapping(path, "synth config")
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    return make_synth_config(data, str(path))
+    """Read a YAML synth config; keyword overrides (not None) replace top-level keys.
+
+    A thin wrapper over `configs.loading.load`, for keyword callers."""
+    return load(SynthConfig, path, {k: v for k, v in overrides.items() if v is not None})
 
 
 def synth_config_to_yaml(cfg: SynthConfig) -> str:
