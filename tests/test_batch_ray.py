@@ -22,6 +22,9 @@ ray = pytest.importorskip("ray", reason="Ray is the optional 'batch' extra")
 from configs.run import RunConfig  # noqa: E402
 from configs.synth import SynthConfig  # noqa: E402
 
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 SEEDS = (41, 42, 43, 44)
 WORKER_PIDS: set[int] = set()  # every worker process seen, checked gone at the end

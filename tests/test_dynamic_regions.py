@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from afmap_core.kitti import KittiSequence
 
@@ -35,6 +36,7 @@ def test_moving_car_is_dynamic_and_static_scene_is_not(tmp_path):
     assert found >= 1
 
 
+@pytest.mark.slow
 def test_mapping_run_uses_instance_masks_on_sequences_without_true_masks(tmp_path):
     import json
 

@@ -25,6 +25,9 @@ from hypothesis import strategies as st  # noqa: E402
 
 from afmap_core.errors import AfmapError  # noqa: E402
 
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
+
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "2000"))
 SETTINGS = dict(deadline=None, database=None, derandomize=True,
                 suppress_health_check=list(HealthCheck))

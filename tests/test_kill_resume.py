@@ -22,6 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = 8
 

@@ -16,6 +16,7 @@ from configs.run import SHIPPED_CHECKPOINT, RunConfig
 from configs.synth import SynthConfig
 
 
+@pytest.mark.slow
 def test_network_depth_map_is_near_the_true_surfaces(tmp_path):
     import open3d as o3d
 

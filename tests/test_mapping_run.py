@@ -88,6 +88,7 @@ def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
     assert names == {t: PoseStatus(int(s)).name.lower() for t, s in enumerate(status)}
 
 
+@pytest.mark.slow
 def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
     from pipeline.mapping.mapping_run import MappingRun
     from pipeline.mapping.recording import entities_per_frame

@@ -9,11 +9,15 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from configs.run import RunConfig
 from configs.synth import SynthConfig
 from tests.conftest import require_shared
+
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
 
 
 def test_run_with_released_checkpoint_uses_rule_fusion(tmp_path):

@@ -303,6 +303,7 @@ def _stop_window(seq: KittiSequence) -> np.ndarray:
     ("orb-mono", {"scale_policy": "sim3-to-gt"}, 0.02),  # measured 0.23 %
     ("orb-mono", {"scale_policy": "ground-height"}, 0.02),  # measured 0.18 %
 ])
+@pytest.mark.slow
 def test_every_source_tracks_the_synthetic_street(street, spec, opts, bound):
     gt = street.gt_poses
     stop = _stop_window(street)

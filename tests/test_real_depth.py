@@ -17,6 +17,9 @@ from configs.run import SHIPPED_CHECKPOINT
 from configs.train import TrainConfig
 from tests.conftest import REPO, require_shared
 
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
+
 DRIVE = ("data", "kitti_raw", "2011_09_26", "2011_09_26_drive_0000_sync")
 
 

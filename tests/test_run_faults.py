@@ -124,6 +124,7 @@ def test_image_of_another_size_is_refused_before_work(seq, ckpt, tmp_path):
 
 
 # ---------------------------------------------------------------- 3. checkpoints
+@pytest.mark.slow
 def test_files_that_are_not_checkpoints_give_one_clear_error(seq, tmp_path):
     import pickle
 
@@ -357,6 +358,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_and_prints_the_resume_command(seq, ckpt, cache, tmp_path):
     out = tmp_path / "run"
     args = ["run", "--sequence", SPEC, "--out", str(out), "--checkpoint", str(ckpt),

@@ -17,6 +17,9 @@ import pytest
 from configs.run import SHIPPED_CHECKPOINT
 from configs.synth import SynthConfig
 
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
+
 HELD_OUT_SEEDS = (4000, 4001)
 
 

@@ -46,6 +46,7 @@ def _weights(path):
     return torch.load(path, map_location="cpu", weights_only=True)["model"]
 
 
+@pytest.mark.slow
 def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
     from pipeline.training.trainer import Trainer
 
@@ -285,6 +286,7 @@ def test_prepared_data_holds_the_samples_in_the_documented_order(tmp_path, cache
             torch.testing.assert_close(again.train[i][k], v, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_fusion_stage_trains_only_the_fusion_and_resumes_exactly(tmp_path, cache):
     """optim.fusion_steps: stage 1 leaves the fusion out, stage 2 moves only fusion.* tensors."""
     from pipeline.training.trainer import Trainer
@@ -353,6 +355,7 @@ def test_stage1_geometric_mean_stands_in_for_the_fused_term(tmp_path, cache):
     assert any(not torch.equal(a[k], b[k]) for k in a if not k.startswith("fusion."))
 
 
+@pytest.mark.slow
 def test_fusion_steps_may_change_before_the_fusion_stage_begins(tmp_path, cache):
     """A run stopped in stage 1 resumes with another fusion_steps exactly as a fresh
     run with that value (the fusion schedule is built from the config until it starts)."""
@@ -372,6 +375,7 @@ def test_fusion_steps_may_change_before_the_fusion_stage_begins(tmp_path, cache)
     assert a["fusion_scheduler"]["total_steps"] == 2 == b["fusion_scheduler"]["total_steps"]
 
 
+@pytest.mark.slow
 def test_fusion_only_run_on_a_trained_checkpoint(tmp_path, cache):
     """init_from + steps 0 + fusion_steps: a new fusion fitted to frozen trained branches."""
     from afnet.checkpoint import load_checkpoint
@@ -444,6 +448,7 @@ def test_multi_view_loss_can_leave_out_perturbed_samples():
     assert float(afnet_loss(r, gt, multi_samples=torch.tensor([False, True])).depth_multi) == pytest.approx(10.0)
 
 
+@pytest.mark.slow
 def test_init_from_may_widen_the_depth_range(tmp_path, cache):
     """A run may start from a checkpoint of another depth range: every weight is taken,
     the anchors (and cost-volume planes) are the new range's; the training time of
@@ -471,6 +476,7 @@ def test_init_from_may_widen_the_depth_range(tmp_path, cache):
                 progress=False)._build(1)
 
 
+@pytest.mark.slow
 def test_real_drive_frames_train_and_held_back_frames_only_score(tmp_path):
     """data.real: the train frames are windows of the training data (repeated), the
     held-back frames are scored as real_* and never reach a training window."""
