@@ -43,6 +43,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from bench_afnet import matmul_peak_gflops  # noqa: E402
 
 from afmap_core.geometry import lidar_depth, scale_intrinsics  # noqa: E402
+from configs.loading import load  # noqa: E402
 from configs.run import RunConfig  # noqa: E402
 from configs.synth import SynthConfig, parse_size  # noqa: E402
 from pipeline.evaluation.depth_metrics import KITTI_PROTOCOL  # noqa: E402
@@ -206,7 +207,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         seq, source, what = open_bench_sequence(work)
-        cfg = RunConfig.from_yaml(None, {"depth.device": "cpu", **(
+        cfg = load(RunConfig, None, {"depth.device": "cpu", **(
             {"depth.checkpoint": args.checkpoint} if args.checkpoint else {})})
         cfg = cfg.model_copy(update={"poses": f"file:{poses_file(seq, source, work)}"})
         model = load_depth_model(cfg.depth, torch.device("cpu"))

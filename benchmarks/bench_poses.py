@@ -74,10 +74,11 @@ def row(name: str, seq: KittiSequence, spec: str, opts: dict, r: dict) -> str:
 
 
 def scene(cache: Path, kind: str, seed: int) -> KittiSequence:
-    from configs.synth import load_synth_config
+    from configs.loading import load
+    from configs.synth import SynthConfig
     from pipeline.data.synth import generate_sequence
 
-    cfg = load_synth_config(ROOT / "configs" / f"synth_{kind}.yaml", seed=seed)
+    cfg = load(SynthConfig, ROOT / "configs" / f"synth_{kind}.yaml", {"seed": seed})
     return generate_sequence(cfg, cache, f"{kind}_{seed}", progress=True)
 
 

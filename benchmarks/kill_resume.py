@@ -31,6 +31,7 @@ def main() -> int:
 
     from afnet.checkpoint import save_checkpoint
     from afnet.model import AFNet
+    from configs.loading import load
     from configs.model import ModelConfig
     from configs.run import RunConfig
     from pipeline.data.sequence_spec import open_sequence
@@ -46,7 +47,7 @@ def main() -> int:
         ckpt = root / "tiny.pt"
         save_checkpoint(AFNet(ModelConfig.model_validate(TINY_MODEL)), ckpt)
         ref = root / "ref"
-        MappingRun(RunConfig.from_yaml(None, settings(ckpt)), seq, ref, progress=False).run()
+        MappingRun(load(RunConfig, None, settings(ckpt)), seq, ref, progress=False).run()
         print("| # | stage | kill before | k | result | seconds |")
         print("|---:|---|---|---:|---|---:|")
         bad = 0

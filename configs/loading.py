@@ -2,8 +2,8 @@
 
 `load(cls, path, overrides)` is the one way in for every config model: the YAML
 file (optional), then dotted `a.b.c=value` overrides (what `--set` and the
-command-line flags give), then validation; each model's `from_yaml` is a thin
-wrapper over it.
+command-line flags give), then validation. The CLI, the scripts, the benchmarks and
+the tests all load configs through it.
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ the defaults of the released KITTI model (the authors' configs/kitti.conf:
 ConvNeXt-T, 96 log-spaced depth hypotheses over 1..60 m, 512 regression anchors,
 UNet heads with 257 output channels). Presets live beside this file:
 `afnet_official.yaml` (the released model) and `afnet_small.yaml` (a CPU-sized
-model). Load them with `ModelConfig.from_yaml(path)`; errors name the file and
+model). Load them with `load(ModelConfig, path)`; errors name the file and
 the offending key.
 """
 from __future__ import annotations
@@ -166,11 +166,6 @@ class ModelConfig(BaseModel):
 
     # ---- YAML -------------------------------------------------------------
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "ModelConfig":
-        """Read a config from YAML; a ConfigError names the file and each bad key."""
-        return load(cls, path)
-
-    @classmethod
     def from_dict(cls, data: dict, source: str = "model config") -> "ModelConfig":
         """Validate a plain dict (as stored in our checkpoints); raises ConfigError."""
         return validate(cls, data, source, "model config")
@@ -186,4 +181,4 @@ def load_preset(name: str) -> ModelConfig:
     if not path.exists():
         known = sorted(p.stem.removeprefix("afnet_") for p in PRESET_DIR.glob("afnet_*.yaml"))
         raise ConfigError(f"{path}: no model preset named {name!r}; known presets: {known}")
-    return ModelConfig.from_yaml(path)
+    return load(ModelConfig, path)

@@ -11,7 +11,6 @@ from typing import ClassVar, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from configs.loading import load
 from configs.mapping import TsdfConfig
 from configs.poses import PoseSourceOptions
 from configs.sources import SourceSelection
@@ -90,11 +89,6 @@ class RunConfig(BaseModel):
     record: RecordConfig = Field(default_factory=RecordConfig)
     first_frame: int = Field(0, ge=0)
     last_frame: int | None = Field(None, ge=0, description="inclusive; None = the last frame")
-
-    @classmethod
-    def from_yaml(cls, path: str | Path | None, overrides: dict | None = None) -> "RunConfig":
-        """The config of YAML `path` (None: the defaults) with dotted-key `overrides`."""
-        return load(cls, path, overrides)
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)

@@ -10,7 +10,6 @@ same field of view.
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import ClassVar
 
 import yaml
@@ -18,7 +17,7 @@ from pydantic import (BaseModel, ConfigDict, Field, field_validator,
                       model_serializer, model_validator)
 
 from afmap_core.errors import ConfigError
-from configs.loading import load, validate
+from configs.loading import validate
 
 MIN_SIDE, MAX_SIDE = 16, 4096
 KITTI_SIZE = (1241, 376)
@@ -159,13 +158,6 @@ def parse_size(text: str) -> tuple[int, int]:
 def make_synth_config(data: dict, source: str = "synth config") -> SynthConfig:
     """SynthConfig from a mapping; ConfigError naming `source` and each bad key otherwise."""
     return validate(SynthConfig, data, source, "synth config")
-
-
-def load_synth_config(path: str | Path, **overrides) -> SynthConfig:
-    """Read a YAML synth config; keyword overrides (not None) replace top-level keys.
-
-    A thin wrapper over `configs.loading.load`, for keyword callers."""
-    return load(SynthConfig, path, {k: v for k, v in overrides.items() if v is not None})
 
 
 def synth_config_to_yaml(cfg: SynthConfig) -> str:

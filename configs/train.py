@@ -1,13 +1,11 @@
 """Typed configuration of `afmap train` (one YAML file per training run)."""
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from afmap_core.errors import ConfigError
-from configs.loading import load
 from configs.model import LEGACY_SOURCE_KEY, ModelConfig, load_preset
 from configs.sources import SourceSelection
 from configs.synth import WorldConfig
@@ -202,7 +200,3 @@ class TrainConfig(BaseModel):
         return ModelConfig.from_dict({**base.model_dump(mode="json"), **self.model_overrides},
                                      source="training config (model with model_overrides)")
 
-    @classmethod
-    def from_yaml(cls, path: str | Path | None, overrides: dict | None = None) -> "TrainConfig":
-        """The config of YAML `path` with dotted-key `overrides` (configs.loading.load)."""
-        return load(cls, path, overrides)

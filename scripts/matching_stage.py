@@ -38,6 +38,7 @@ sys.path.insert(0, str(REPO))
 
 from afnet.geometry import relative_poses, scale_intrinsics  # noqa: E402
 from afnet.model import AFNet  # noqa: E402
+from configs.loading import load  # noqa: E402
 from configs.model import ModelConfig  # noqa: E402
 from configs.sources import SourceSelection  # noqa: E402
 
@@ -173,7 +174,7 @@ def main(argv=None) -> int:
     torch.manual_seed(0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = ModelConfig.from_yaml(REPO / "configs" / "afnet_cpu.yaml")
+    base = load(ModelConfig, REPO / "configs" / "afnet_cpu.yaml")
     cfg = base.model_copy(update={"max_depth": args.max_depth})
     model = AFNet(cfg, SourceSelection(min_baseline=args.min_baseline))
     if args.init:

@@ -20,11 +20,12 @@ def frozen_setup(checkpoint: str):
     """-> (train config, its TrainingData (training windows, validation sequences, held-back
     real frames), frozen eval model)."""
     from afnet.checkpoint import load_checkpoint
+    from configs.loading import load
     from configs.train import TrainConfig
     from pipeline.training.training_data import prepare_training_data
 
     torch.set_num_threads(2)
-    cfg = TrainConfig.from_yaml(REPO / "configs" / "train_cpu.yaml")
+    cfg = load(TrainConfig, REPO / "configs" / "train_cpu.yaml")
     data = prepare_training_data(cfg, progress=True)
     model, _ = load_checkpoint(checkpoint)
     model.eval()

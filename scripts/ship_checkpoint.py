@@ -57,12 +57,13 @@ def main() -> None:
     from afmap_core.atomic import atomic_path, write_json, write_text
     from afmap_core.provenance import file_sha256
     from afnet.checkpoint import load_checkpoint
+    from configs.loading import load
     from configs.train import TrainConfig
     from pipeline.evaluation.depth_metrics import BRANCHES
     from pipeline.experiments.noise_bench import run_noise_bench
     from pipeline.experiments.real_frames import score_real, table
 
-    run = Path(args.run or TrainConfig.from_yaml(args.config).out_dir)
+    run = Path(args.run or load(TrainConfig, args.config).out_dir)
     summary = json.loads((run / "summary.json").read_text())
     if not summary.get("finished"):
         sys.exit(f"{run}: the training run has not finished; resume it first")
@@ -70,7 +71,7 @@ def main() -> None:
     with atomic_path(out) as tmp:
         shutil.copyfile(run / "model.pt", tmp)
     model, extra = load_checkpoint(out)
-    cfg = TrainConfig.from_yaml(args.config)
+    cfg = load(TrainConfig, args.config)
     seqs = heldout_sequences(model.config, args.heldout_seeds, args.heldout_frames)
     bench = run_noise_bench(model, seqs, 2, progress=True)
     rows = (run / "metrics.csv").read_text().splitlines()

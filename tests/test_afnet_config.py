@@ -5,6 +5,7 @@ import pytest
 from pydantic import ValidationError
 
 from afmap_core.errors import ConfigError
+from configs.loading import load
 from configs.model import ModelConfig, load_preset
 
 
@@ -45,12 +46,12 @@ def test_yaml_errors_name_the_file(tmp_path):
     path = tmp_path / "m.yaml"
     path.write_text("backbone: convnext_tiny\nmax_depth: -3\n")
     with pytest.raises(ConfigError, match=r"m\.yaml.*max_depth"):
-        ModelConfig.from_yaml(path)
+        load(ModelConfig, path)
     with pytest.raises(ConfigError, match="not found"):
-        ModelConfig.from_yaml(tmp_path / "absent.yaml")
+        load(ModelConfig, tmp_path / "absent.yaml")
 
 
 def test_yaml_round_trip(tmp_path):
     c = ModelConfig(backbone="mobilenet_v2", num_anchors=128, decoder_channels=(32, 64, 128))
     c.to_yaml(tmp_path / "c.yaml")
-    assert ModelConfig.from_yaml(tmp_path / "c.yaml") == c
+    assert load(ModelConfig, tmp_path / "c.yaml") == c

@@ -179,13 +179,13 @@ def check_configs(data: bytes) -> None:
     """The same YAML as each kind of config file: run, synth, train, model."""
     from configs.model import ModelConfig
     from configs.run import RunConfig
-    from configs.synth import load_synth_config
+    from configs.loading import load
+    from configs.synth import SynthConfig
     from configs.train import TrainConfig
     path = _write(data, "config.yaml")
-    for load in (RunConfig.from_yaml, load_synth_config, TrainConfig.from_yaml,
-                 ModelConfig.from_yaml):
+    for cls in (RunConfig, SynthConfig, TrainConfig, ModelConfig):
         try:
-            load(path)
+            load(cls, path)
         except AfmapError:
             pass
 

@@ -134,13 +134,14 @@ def compare(ref: Path, out: Path) -> list[str]:
 
 def kill_and_resume(seq, ckpt: Path, ref: Path, out: Path, point) -> list[str]:
     """Kill a run at `point`, run it again in this process; what differs from `ref`."""
+    from configs.loading import load
     from configs.run import RunConfig
     from pipeline.mapping.mapping_run import MappingRun
 
     r = killed_run(seq.path, out, ckpt, point)
     if r.returncode != -9:
         return [f"{point}: the process was not killed (exit {r.returncode}): {r.stderr[-500:]}"]
-    cfg = RunConfig.from_yaml(None, settings(ckpt))
+    cfg = load(RunConfig, None, settings(ckpt))
     MappingRun(cfg, seq, out, progress=False).run()
     return [f"{point}: {p}" for p in compare(ref, out)]
 
@@ -151,6 +152,7 @@ def setup(tmp_path_factory):
 
     from afnet.checkpoint import save_checkpoint
     from afnet.model import AFNet
+    from configs.loading import load
     from configs.model import ModelConfig
     from configs.run import RunConfig
     from pipeline.data.sequence_spec import open_sequence
@@ -163,7 +165,7 @@ def setup(tmp_path_factory):
     ckpt = root / "tiny.pt"
     save_checkpoint(AFNet(ModelConfig.model_validate(TINY_MODEL)), ckpt)
     ref = root / "ref"
-    MappingRun(RunConfig.from_yaml(None, settings(ckpt)), seq, ref, progress=False).run()
+    MappingRun(load(RunConfig, None, settings(ckpt)), seq, ref, progress=False).run()
     return seq, ckpt, ref
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from afmap_core.errors import CheckpointError, DataError
 from afmap_core.kitti import KittiSequence
+from configs.loading import load
 from configs.run import RunConfig
 from configs.synth import SynthConfig
 from tests.conftest import TINY_MODEL, require_shared
@@ -26,7 +27,7 @@ def synth_seq(tmp_path_factory) -> KittiSequence:
 
 
 def _cfg(ckpt, **over) -> RunConfig:
-    return RunConfig.from_yaml(None, {"depth.checkpoint": str(ckpt), "depth.threads": 1,
+    return load(RunConfig, None, {"depth.checkpoint": str(ckpt), "depth.threads": 1,
                                       "record.map_every": 3, **over})
 
 

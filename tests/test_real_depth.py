@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from configs.run import SHIPPED_CHECKPOINT
+from configs.loading import load
 from configs.train import TrainConfig
 from tests.conftest import REPO, require_shared
 
@@ -29,7 +30,7 @@ def held_back():
     from afnet.checkpoint import load_checkpoint
     from pipeline.experiments.real_frames import score_real
 
-    real = TrainConfig.from_yaml(REPO / "configs" / "train_cpu_real.yaml").data.real[0]
+    real = load(TrainConfig, REPO / "configs" / "train_cpu_real.yaml").data.real[0]
     model, _ = load_checkpoint(SHIPPED_CHECKPOINT)
     return real, score_real(model, drive, *real.val_frames, real.poses, real.camera)
 

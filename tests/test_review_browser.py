@@ -186,12 +186,13 @@ def review_run() -> Path:
 def second_run(review_run) -> Path:
     """The same sequence under another pose source (orb-stereo); its depth is the ground
     truth's, so the run costs no network time: it is here for the side-by-side view."""
+    from configs.loading import load
     from configs.run import RunConfig
     from pipeline.data.sequence_spec import open_sequence
 
     root = _out_root()
     seq = open_sequence(SEQUENCE, cache_dir=root / "cache", progress=False)
-    cfg = RunConfig.from_yaml(None, {"poses": "orb-stereo", "depth.source": "ground-truth"})
+    cfg = load(RunConfig, None, {"poses": "orb-stereo", "depth.source": "ground-truth"})
     _map(cfg, seq, root / "run_orb-stereo")
     return root / "run_orb-stereo"
 
@@ -200,6 +201,7 @@ def second_run(review_run) -> Path:
 def gt_and_mono_runs() -> tuple[Path, Path]:
     """gt and orb-mono (its default scale policy) runs of MONO_SEQUENCE, fused from the
     ground-truth depth (no network time): what a reviewer compares."""
+    from configs.loading import load
     from configs.run import RunConfig
     from pipeline.data.sequence_spec import open_sequence
 
@@ -207,7 +209,7 @@ def gt_and_mono_runs() -> tuple[Path, Path]:
     seq = open_sequence(MONO_SEQUENCE, cache_dir=root / "cache", progress=False)
     runs = []
     for source in ("gt", "orb-mono"):
-        cfg = RunConfig.from_yaml(None, {"poses": source, "depth.source": "ground-truth"})
+        cfg = load(RunConfig, None, {"poses": source, "depth.source": "ground-truth"})
         _map(cfg, seq, root / "mono_pair" / f"run_{source}")
         runs.append(root / "mono_pair" / f"run_{source}")
     return runs[0], runs[1]

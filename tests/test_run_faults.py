@@ -20,6 +20,7 @@ import pytest
 
 from afmap_core.errors import AfmapError, CheckpointError, ConfigError, DataError
 from afmap_core.kitti import KittiSequence
+from configs.loading import load
 from configs.run import RunConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def ckpt(tiny_checkpoint) -> Path:
 
 
 def cfg_of(ckpt, **over) -> RunConfig:
-    return RunConfig.from_yaml(None, {"depth.checkpoint": str(ckpt), "depth.threads": 1,
+    return load(RunConfig, None, {"depth.checkpoint": str(ckpt), "depth.threads": 1,
                                       "record.map_every": 4, **over})
 
 

@@ -64,14 +64,15 @@ def test_orb_stereo_on_a_held_out_synthetic_scene(tmp_path, kind):
     """Issue 20's bound: drift at most 1.5 % with no frame lost, on seed 905 (not looked at
     while the landmark rule was chosen). Measured 0.48 % (highway, 186 m at 114 km/h; 2.10 %
     before the rule) and 0.13 % (traffic)."""
-    from configs.synth import load_synth_config
+    from configs.loading import load
+    from configs.synth import SynthConfig
     from pipeline.data.synth import generate_sequence
     from slam_adapters.metrics import drift
     from slam_adapters.registry import get_pose_source
     from slam_adapters.trajectory import PoseStatus
 
     root = Path(__file__).resolve().parents[1]
-    cfg = load_synth_config(root / "configs" / f"synth_{kind}.yaml", seed=905)
+    cfg = load(SynthConfig, root / "configs" / f"synth_{kind}.yaml", {"seed": 905})
     seq = generate_sequence(cfg, tmp_path, kind, progress=False)
     traj = get_pose_source("orb-stereo").estimate(seq, progress=False)
     assert traj.count(PoseStatus.LOST) == 0

@@ -14,7 +14,8 @@ import pytest
 from afmap_core.errors import ConfigError, DataError
 from afmap_core.geometry import lidar_depth, scale_intrinsics
 from afmap_core.kitti import KittiSequence
-from configs.synth import SynthConfig, load_synth_config, make_synth_config
+from configs.loading import load
+from configs.synth import SynthConfig, make_synth_config
 from pipeline.cli import main
 from pipeline.data.synth import build_world, generate_sequence, synth_record
 from pipeline.data.synth.world import ego_heights
@@ -56,7 +57,7 @@ def test_yaml_configs_load():
     paths = sorted((ROOT / "configs").glob("synth_*.yaml"))
     assert paths
     for path in paths:
-        cfg = load_synth_config(path)
+        cfg = load(SynthConfig, path)
         assert cfg.frames > 0
 
 

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from configs.synth import SynthConfig, WorldConfig, load_synth_config
+from configs.loading import load
+from configs.synth import SynthConfig, WorldConfig
 from pipeline.data.synth import build_world
 from pipeline.data.synth.generate import synth_record
 
@@ -43,7 +44,7 @@ def test_the_default_world_is_unchanged():
 
 
 def _scene(kind: str, seed: int, frames: int = 40):
-    cfg = load_synth_config(ROOT / "configs" / f"synth_{kind}.yaml", seed=seed, frames=frames)
+    cfg = load(SynthConfig, ROOT / "configs" / f"synth_{kind}.yaml", {"seed": seed, "frames": frames})
     return cfg, build_world(cfg)
 
 

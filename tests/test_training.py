@@ -13,6 +13,7 @@ import torch
 import yaml
 
 from afmap_core.errors import CheckpointError, ConfigError, DataError
+from configs.loading import load
 from configs.train import TrainConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -83,25 +84,25 @@ def test_bad_configs_fail_before_work(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump({"optim": {"steps": 10, "lerning_rate": 1}}))
     with pytest.raises(ConfigError, match=r"optim.lerning_rate: Extra inputs"):
-        TrainConfig.from_yaml(p)
+        load(TrainConfig, p)
     p.write_text(yaml.safe_dump({"optim": {"max_lr": -1}}))
     with pytest.raises(ConfigError, match=r"optim.max_lr"):
-        TrainConfig.from_yaml(p)
+        load(TrainConfig, p)
     p.write_text(yaml.safe_dump({"data": {"synthetic": None, "kitti": None}}))
     with pytest.raises(ConfigError, match="'synthetic', 'kitti' or 'real'"):
-        TrainConfig.from_yaml(p)
+        load(TrainConfig, p)
     p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_baseline": 1.0}}))
     with pytest.raises(ConfigError, match=r"unknown model config keys \['source_baseline'\]"):
-        TrainConfig.from_yaml(p)
+        load(TrainConfig, p)
     p.write_text(yaml.safe_dump({"model": "cpu", "sources": {"min_baseline": -1}}))
     with pytest.raises(ConfigError, match="sources.min_baseline: must be a finite number"):
-        TrainConfig.from_yaml(p)
+        load(TrainConfig, p)
 
 
 def test_model_overrides_apply_over_the_preset(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"max_depth": 80.0}}))
-    cfg = TrainConfig.from_yaml(p).model_config_resolved()
+    cfg = load(TrainConfig, p).model_config_resolved()
     assert cfg.max_depth == 80.0
     assert cfg.width == 320 and cfg.backbone == "mobilenet_v2"  # the rest from the preset
 
@@ -110,21 +111,21 @@ def test_source_selection_is_the_training_configs(tmp_path):
     from configs.sources import SourceSelection
 
     # The shipped recipe trains on sources at least 0.7 m away; the default is adjacent.
-    assert TrainConfig.from_yaml(REPO / "configs" / "train_cpu.yaml").sources.min_baseline == 0.7
+    assert load(TrainConfig, REPO / "configs" / "train_cpu.yaml").sources.min_baseline == 0.7
     assert TrainConfig(model="cpu").sources == SourceSelection(min_baseline=0.0)
     # A config of before `sources` (the baseline as a model override) means the same.
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_min_baseline": 0.4}}))
-    cfg = TrainConfig.from_yaml(p)
+    cfg = load(TrainConfig, p)
     assert cfg.sources.min_baseline == 0.4 and cfg.model_overrides == {}
 
 
 def test_older_key_names_still_read(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump({"model": "cpu", "loss_in_depth_range": False}))
-    assert TrainConfig.from_yaml(p).loss_in_model_depth_range is False
+    assert load(TrainConfig, p).loss_in_model_depth_range is False
     for path in sorted((REPO / "configs").glob("train*.yaml")):  # every shipped one reads
-        TrainConfig.from_yaml(path)
+        load(TrainConfig, path)
 
 
 def test_data_folder_with_no_usable_frames(tmp_path):

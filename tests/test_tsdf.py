@@ -83,12 +83,13 @@ def test_empty_map_saves_empty_files(tmp_path):
 
 def test_fusion_depth_range_keys_and_their_older_names():
     from afmap_core.errors import ConfigError
+    from configs.loading import load
     from configs.run import RunConfig
 
-    cfg = RunConfig.from_yaml(None, {"tsdf.depth_min": 2.0, "tsdf.depth_max": 20.0})
+    cfg = load(RunConfig, None, {"tsdf.depth_min": 2.0, "tsdf.depth_max": 20.0})
     assert (cfg.tsdf.min_depth, cfg.tsdf.max_depth) == (2.0, 20.0)
     with pytest.raises(ConfigError, match="depth_max is the old name of max_depth"):
-        RunConfig.from_yaml(None, {"tsdf.depth_max": 20.0, "tsdf.max_depth": 20.0})
+        load(RunConfig, None, {"tsdf.depth_max": 20.0, "tsdf.max_depth": 20.0})
     with pytest.raises(ConfigError, match=r"max_depth \(1.0\) must exceed min_depth \(1.0\)"):
-        RunConfig.from_yaml(None, {"tsdf.max_depth": 1.0})
+        load(RunConfig, None, {"tsdf.max_depth": 1.0})
     assert TsdfConfig(min_depth=0.5).min_depth == 0.5

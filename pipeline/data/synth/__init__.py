@@ -16,7 +16,7 @@ Configuration: `configs.synth.SynthConfig` (YAML: `configs/synth_*.yaml`).
 """
 from __future__ import annotations
 
-from configs.synth import SynthConfig, load_synth_config
+from configs.synth import SynthConfig
 from pipeline.data.synth import render
 from pipeline.data.synth.generate import VERSION, check_target, generate_sequence, synth_record
 from pipeline.data.synth.world import MovingCar, World, build_world
@@ -29,5 +29,5 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["SynthConfig", "load_synth_config", "generate_sequence", "build_world", "World",
+__all__ = ["SynthConfig", "generate_sequence", "build_world", "World",
            "MovingCar", "Renderer", "SensorFrame", "check_target", "synth_record", "VERSION"]
