@@ -5,6 +5,7 @@ Every field has a default; `configs/run_default.yaml` spells them out and
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import ClassVar, Literal
 
@@ -16,7 +17,23 @@ from configs.poses import PoseSourceOptions
 from configs.sources import SourceSelection
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED_CHECKPOINT = REPO / "checkpoints" / "afnet_cpu.pt"
+SHIPPED_NAME = "afnet_cpu.pt"
+#: Where a wheel (a non-editable install) puts the shipped checkpoint: pyproject's
+#: [tool.setuptools.data-files] installs checkpoints/afnet_cpu.pt under the environment.
+INSTALLED_CHECKPOINTS = Path("share") / "afmap" / "checkpoints"
+
+
+def shipped_checkpoint(prefix: str | Path = sys.prefix) -> Path:
+    """The shipped checkpoint: the checkout's checkpoints/ (a clone, an editable install),
+    else the copy installed under `prefix`/share/afmap/checkpoints; the checkout's path when
+    neither holds it (the not-found error then names it)."""
+    for folder in (REPO / "checkpoints", Path(prefix) / INSTALLED_CHECKPOINTS):
+        if (folder / SHIPPED_NAME).is_file():
+            return folder / SHIPPED_NAME
+    return REPO / "checkpoints" / SHIPPED_NAME
+
+
+SHIPPED_CHECKPOINT = shipped_checkpoint()
 
 
 class DepthStageConfig(BaseModel):
