@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -186,6 +185,7 @@ def main(argv=None) -> int:
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=1e-2)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=max(args.steps, 1), pct_start=0.1)
     start = 0
+    wall_before = 0.0  # seconds of training before this process (a resumed run)
     last = out / "last.pt"
     if last.exists():
         state = torch.load(last, weights_only=True)
@@ -193,6 +193,8 @@ def main(argv=None) -> int:
         opt.load_state_dict(state["opt"])
         sched.load_state_dict(state["sched"])
         start = state["step"]
+        wall_before = float(state.get("wall_s", 0.0))
+    t0 = time.time()
     if not args.eval_only and start < args.steps:
         a, b = (int(v) for v in args.seeds.split("-"))
         data_size = tuple(int(v) for v in args.data_size.split("x"))
@@ -202,7 +204,6 @@ def main(argv=None) -> int:
         mean = torch.tensor(cfg.image_mean).view(1, 1, 3, 1, 1)
         std = torch.tensor(cfg.image_std).view(1, 1, 3, 1, 1)
         model.train()
-        t0 = time.time()
         with open(out / "log.csv", "a", newline="") as fh:
             log = csv.writer(fh)
             for step in range(start, args.steps):
@@ -233,11 +234,19 @@ def main(argv=None) -> int:
                           f"{(time.time() - t0) / (step + 1 - start):.2f} s/step", flush=True)
                     tmp = out / "last.pt.tmp"
                     torch.save({"model": model.state_dict(), "opt": opt.state_dict(),
-                                "sched": sched.state_dict(), "step": step + 1}, tmp)
+                                "sched": sched.state_dict(), "step": step + 1,
+                                "wall_s": wall_before + time.time() - t0}, tmp)
                     tmp.replace(last)
         print(f"trained {args.steps - start} steps in {time.time() - t0:.0f} s")
     from afnet.checkpoint import save_checkpoint
-    save_checkpoint(model, out / "model.pt", {"matching_stage": vars(args)})
+    # What a later run's init_from reads of this one (its steps and wall time, so that the
+    # training time of a checkpoint built on it counts this stage too).
+    saved = torch.load(last, weights_only=True) if last.exists() else {}
+    wall = float(saved.get("wall_s", 0.0))
+    summary = {"finished": int(saved.get("step", 0)) >= args.steps, "steps": int(saved.get("step", 0)),
+               "wall_time_s": wall,
+               "total_training_s": wall, "stage": "matching (scripts/matching_stage.py)"}
+    save_checkpoint(model, out / "model.pt", {"matching_stage": vars(args), "train_summary": summary})
     ew, eh = (int(v) for v in args.eval_size.split("x"))
     if (ew, eh) != (cfg.width, cfg.height):
         model.config = cfg.model_copy(update={"width": ew, "height": eh})
