@@ -11,6 +11,15 @@ SHARED = Path(os.environ.get("AFMAP_SHARED", REPO.parent / "shared"))
 KITTI = SHARED / "data" / "kitti_odometry"
 
 
+def pytest_configure(config) -> None:
+    """Under pytest-xdist (`-n N`), each worker gets its share of the cores for torch and
+    OpenMP (set before any test module imports torch), so N workers do not oversubscribe
+    the machine; a run without xdist is left as it is."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if workers:
+        os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
+
+
 def require_shared(*parts: str) -> Path:
     """Path under ../shared, or skip the test naming the missing path."""
     path = SHARED.joinpath(*parts)
