@@ -4,6 +4,10 @@
 PYTHON ?= python3
 VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
+# Test processes (pytest-xdist; each file's tests in one process, so module fixtures are
+# built once). 2 fits this machine's two cores; PYTEST_WORKERS=0 runs in one process.
+PYTEST_WORKERS ?= 2
+PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
@@ -31,12 +35,12 @@ demo: $(STAMP)
 	$(VENV)/bin/afmap demo --out runs/demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PYTEST_PARALLEL)
 
 # The edit loop: every test but those marked slow (the shipped checkpoint's figures, the
 # browser, Ray, training runs, fuzzing, whole-sequence pose sources).
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" $(PYTEST_PARALLEL)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
