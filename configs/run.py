@@ -12,6 +12,7 @@ from typing import ClassVar, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+from afmap_core.errors import DataError
 from configs.mapping import TsdfConfig
 from configs.poses import PoseSourceOptions
 from configs.sources import SourceSelection
@@ -106,6 +107,15 @@ class RunConfig(BaseModel):
     record: RecordConfig = Field(default_factory=RecordConfig)
     first_frame: int = Field(0, ge=0)
     last_frame: int | None = Field(None, ge=0, description="inclusive; None = the last frame")
+
+    def frame_ids(self, n_frames: int, where: Path | str | None = None) -> list[int]:
+        """The frames first_frame..last_frame of a sequence of `n_frames`; a DataError
+        naming `where` (the sequence) when they do not lie inside it."""
+        last = n_frames - 1 if self.last_frame is None else self.last_frame
+        if not 0 <= self.first_frame <= last < n_frames:
+            raise DataError(f"frames {self.first_frame}..{last} are not inside the sequence "
+                            f"(0..{n_frames - 1})", where)
+        return list(range(self.first_frame, last + 1))
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)

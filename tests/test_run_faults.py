@@ -384,3 +384,10 @@ def test_debug_shows_the_traceback(tmp_path):
     r = cli(["run", "--sequence", "synth:1:0", "--out", str(tmp_path / "o"), "--debug"],
             cwd=tmp_path)
     assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
+
+
+def test_frame_range_outside_the_sequence_names_it():
+    cfg = load(RunConfig, None, {"first_frame": 5, "last_frame": 40})
+    with pytest.raises(DataError, match=r"seq/00: frames 5\.\.40 are not inside the sequence \(0\.\.11\)"):
+        cfg.frame_ids(12, "seq/00")
+    assert load(RunConfig, None, {"first_frame": 3}).frame_ids(6) == [3, 4, 5]

@@ -315,11 +315,7 @@ class SequenceDepthExport(DepthExport):
         self.cfg, self.seq, self.model = cfg, sequence, model
         self.size, self.branch = size, branch
         self.cam = cfg.depth.camera
-        last = len(sequence) - 1 if cfg.last_frame is None else cfg.last_frame
-        if not 0 <= cfg.first_frame <= last < len(sequence):
-            raise DataError(f"frames {cfg.first_frame}..{last} are not inside the sequence "
-                            f"(0..{len(sequence) - 1})", sequence.path)
-        self.frame_ids = list(range(cfg.first_frame, last + 1))
+        self.frame_ids = cfg.frame_ids(len(sequence), sequence.path)
         self.note = f"{branch} depth with poses from {cfg.poses}"
 
     def check(self) -> None:

@@ -139,11 +139,7 @@ class MappingRun:
         #: The process's peak RSS (MB) when each stage ended (finds the stage that grows).
         self.peak_rss_mb: dict[str, float] = {}
         self.cam = cfg.depth.camera
-        last = len(sequence) - 1 if cfg.last_frame is None else cfg.last_frame
-        if not 0 <= cfg.first_frame <= last < len(sequence):
-            raise DataError(f"frames {cfg.first_frame}..{last} are not inside the sequence "
-                            f"(0..{len(sequence) - 1})", sequence.path)
-        self.frames = list(range(cfg.first_frame, last + 1))
+        self.frames = cfg.frame_ids(len(sequence), sequence.path)
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunSummary:
