@@ -144,7 +144,15 @@ class GuidedFusion(nn.Module):
     ``use_features``, the branches' depth features (detached, reduced by a 1x1
     conv, upsampled from H/4). Its three 3x3 layers are dilated 1, 2, 4 (a 15 px
     receptive field). Needs FusionInputs.K and T_src_ref (and the features).
+
+    A window with no baseline (every source's camera centre within
+    ``NO_BASELINE_M`` of the reference's: identity poses, a car standing still)
+    resolves no depth by matching whatever the images show, so there the fused
+    depth is the single-view depth (w = 0), by rule rather than learned.
     """
+
+    #: Source-to-reference camera distance (m) below which a source adds no parallax.
+    NO_BASELINE_M = 1e-3
 
     def __init__(self, config, use_features: bool = True):
         super().__init__()
@@ -185,6 +193,10 @@ class GuidedFusion(nn.Module):
             cues.append(F.interpolate(self.reduce(feats), size=x.d_multi.shape[-2:], mode="bilinear",
                                       align_corners=False))
         w = torch.sigmoid(self.blend(torch.cat(cues, 1)))
+        # Camera centre of each source in the reference frame: -R^T t of T_src_ref.
+        R, t = x.T_src_ref[..., :3, :3], x.T_src_ref[..., :3, 3:]
+        baseline = (R.transpose(-1, -2) @ t).squeeze(-1).norm(dim=-1).amax(dim=1)  # (B,)
+        w = w * (baseline >= self.NO_BASELINE_M).to(w.dtype).view(-1, 1, 1, 1)
         return w * x.d_multi + (1 - w) * x.d_single, M_warp
 
 

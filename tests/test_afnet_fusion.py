@@ -128,3 +128,25 @@ def test_guided_fusion_shapes_bounds_and_needs_context():
     assert ((d_fuse >= lo - 1e-4) & (d_fuse <= hi + 1e-4)).all()
     d_fuse.mean().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in fusion.parameters())
+
+
+def test_guided_fusion_falls_back_on_single_view_without_a_baseline():
+    # Identity poses (the benchmark's ID, a car standing still): matching resolves no
+    # depth, so the fused depth is the single-view one exactly; a window whose second
+    # sample has a 0.5 m baseline is blended as before.
+    from afnet.fusion import GuidedFusion
+    from configs.model import ModelConfig
+
+    torch.manual_seed(0)
+    config = ModelConfig(backbone="mobilenet_v2", fusion="guided", depth_feature_channels=8, num_views=3)
+    fusion = GuidedFusion(config).eval()
+    x = _inputs()
+    T = torch.eye(4).repeat(2, 2, 1, 1)
+    T[1, :, 0, 3] = -0.5
+    T[0, 1, 0, 3] = 5e-4  # under a millimetre: still no baseline
+    x.K, x.T_src_ref = _K().repeat(2, 1, 1).double(), T.double()
+    x.feat_single, x.feat_multi = torch.randn(2, 8, H // 4, W // 4), torch.randn(2, 8, H // 4, W // 4)
+    with torch.no_grad():
+        d_fuse, _ = fusion(x)
+    assert torch.equal(d_fuse[0], x.d_single[0])
+    assert (d_fuse[1] - x.d_single[1]).abs().max() > 1e-3
