@@ -50,6 +50,9 @@ def main() -> None:
     ap.add_argument("--init-config", nargs="*", default=[],
                     help="for a run with init_from: the training configs that made that checkpoint, "
                          "first run first (their commands go first in the provenance)")
+    ap.add_argument("--first-command", default=None,
+                    help="for a recipe whose first stage is not `afmap train` (e.g. scripts/matching_stage.py): "
+                         "that stage's command line, put first in the provenance")
     args = ap.parse_args()
 
     from probe_common import heldout_sequences
@@ -83,8 +86,9 @@ def main() -> None:
             real[drive.path]["table"] = table(r)
     prov = {
         "checkpoint": str(out), "sha256": file_sha256(out), "bytes": out.stat().st_size,
-        "command": " && ".join(f".venv/bin/afmap train --config {c}"
-                               for c in [*args.init_config, args.config]),
+        "command": " && ".join([*([args.first_command] if args.first_command else []),
+                                *(f".venv/bin/afmap train --config {c}"
+                                  for c in [*args.init_config, args.config])]),
         "train_config": cfg.model_dump(mode="json"),
         "model_config": model.config.model_dump(mode="json"),
         "parameters": sum(p.numel() for p in model.parameters()),
@@ -128,7 +132,7 @@ def main() -> None:
           if "fusion" in prov["stage_steps"] and not prov["init_from"] else []),
         *([f"- {prov['stage_steps']['fusion']} steps of the fusion module alone on the frozen branches "
            f"of that checkpoint"] if prov["init_from"] and "fusion" in prov["stage_steps"] else []),
-        *([f"- real drives: " + "; ".join(
+        *(["- real drives: " + "; ".join(
             f"{d.path} frames {d.train_frames[0]}-{d.train_frames[1] - 1} trained on (x{d.repeat}, {d.poses} "
             "poses), " + (f"frames {d.val_frames[0]}-{d.val_frames[1] - 1} held back" if d.val_frames else
                           "none held back") for d in cfg.data.real)] if cfg.data.real else []),
@@ -142,7 +146,7 @@ def main() -> None:
         "(the held-out sequences use the default drive, with its stop)",
         f"- pose noise: prob. {cfg.augment.pose_noise_prob}, delta up to {cfg.augment.pose_noise_max_delta}, "
         f"ID prob. {cfg.augment.identity_prob}, from step {cfg.augment.pose_noise_from_step}",
-        f"- source frames: " + (f"the nearest on each side at least {model.sources.min_baseline} m "
+        "- source frames: " + (f"the nearest on each side at least {model.sources.min_baseline} m "
                                 "from the reference (sources.min_baseline), in training and in use"
                                 if model.sources.min_baseline > 0 else "the adjacent frames"),
         "", "## Validation at the last step (ground-truth poses, AFNet protocol)", "",
