@@ -84,13 +84,14 @@ def test_fused_no_worse_than_either_branch_at_every_setting(bench):
 
 # Issue 17's bounds for a multi-view branch that matches across views. The shipped
 # checkpoint (checkpoints/README.md) does not meet them yet: its multi-view branch
-# still leans on the image cues it shares with the single-view branch.
-MULTI_VIEW_NOT_YET = ("held out the multi-view branch of the shipped checkpoint trails single-view "
-                      "(0.0814 against 0.0784) and hardly moves with 5 % pose noise (0.0814 -> 0.0820); "
-                      "benchmarks/RESULTS_probe.md shows what its cost volume resolves")
+# matches (ID costs it 16 %) but its depth is still mostly from image cues.
+MULTI_VIEW_NOT_YET = ("held out the multi-view branch of the shipped checkpoint leads single-view but not "
+                      "by 15 % (0.0790 against 0.0883) and moves +1.8 % at delta 0.05 (+16 % at ID); "
+                      "a pure matcher with its errors would move +24 % at delta 0.05 "
+                      "(scripts/evaluate_candidate.py, benchmarks/RESULTS_probe.md)")
 
 
-@pytest.mark.xfail(strict=False, reason="held-out fused 0.0773 (issue 17 asks <= 0.07); " + MULTI_VIEW_NOT_YET)
+@pytest.mark.xfail(strict=False, reason="held-out fused 0.0785 (issue 17 asks <= 0.07); " + MULTI_VIEW_NOT_YET)
 def test_fused_abs_rel_at_most_0_07_on_held_out_seeds(bench):
     m = _abs_rel(bench[0])
     assert m["fuse"] <= 0.07, m
@@ -113,7 +114,7 @@ def test_multi_view_depth_reacts_to_the_poses(bench):
     assert res.overall["ID"]["multi"]["abs_rel"] >= 1.5 * exact
 
 
-@pytest.mark.xfail(strict=False, reason="R-Rel fused 0.0819 against 0.95 x 0.0858 = 0.0815 for multi-view; "
+@pytest.mark.xfail(strict=False, reason="R-Rel fused 0.0845 against 0.95 x 0.0868 = 0.0825 for multi-view; "
                    + MULTI_VIEW_NOT_YET)
 def test_fused_r_rel_well_below_multi_view(bench):
     res, _ = bench
