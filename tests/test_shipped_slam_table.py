@@ -1,0 +1,60 @@
+"""The paper's SLAM-pose table with the shipped checkpoint on two held-out synthetic sequences.
+
+Issue 17: the multi-view depth orders the pose sources by their trajectory error
+whenever two sources' ATEs differ by 3x or more (ground truth, ATE 0, against every
+other source included): a branch that matches across views is hurt more by worse
+poses. Seeds 4300/4301, 100 frames (training used 1000-1023), the four pose sources
+of `afmap table`; benchmarks/RESULTS_reports.md has the same table from the CLI.
+"""
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from configs.run import SHIPPED_CHECKPOINT, RunConfig
+
+#: Minutes-scale module: left out of the fast tier (`make test-fast`).
+pytestmark = pytest.mark.slow
+
+SEQUENCES = ("synth:4300:100", "synth:4301:100")
+SOURCES = ("gt", "orb-stereo", "orb-mono", "kiss-icp")
+
+
+@pytest.fixture(scope="module")
+def table(synth_cache, tmp_path_factory):
+    if not SHIPPED_CHECKPOINT.is_file():
+        pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
+    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.experiments.slam_table import run_slam_table
+
+    seqs = [(s, open_sequence(s, cache_dir=synth_cache, progress=False, wait=True)) for s in SEQUENCES]
+    base = RunConfig.model_validate({"record": {"enabled": False}})
+    return run_slam_table(seqs, list(SOURCES), tmp_path_factory.mktemp("slam_table"), base, progress=False)
+
+
+def _pairs_out_of_order(table, label: str, branch: str) -> list:
+    cells = {s: table.cells[(label, s)] for s in SOURCES}
+    assert all(not c.error for c in cells.values()), {s: c.error for s, c in cells.items()}
+    out = []
+    for a, b in itertools.combinations(SOURCES, 2):
+        better, worse = sorted((a, b), key=lambda s: cells[s].ate)
+        if cells[worse].ate >= 3 * cells[better].ate and cells[worse].ate > 0:
+            if not cells[better].abs_rel(branch) < cells[worse].abs_rel(branch):
+                out.append((better, worse, cells[better].ate, cells[worse].ate,
+                            cells[better].abs_rel(branch), cells[worse].abs_rel(branch)))
+    return out
+
+
+@pytest.mark.parametrize("label", SEQUENCES)
+def test_multi_view_depth_follows_the_trajectory_error(table, label):
+    # Some pair differs 3x in ATE on each sequence (ground truth against any source).
+    assert _pairs_out_of_order(table, label, "multi") == []
+
+
+@pytest.mark.parametrize("label", SEQUENCES)
+def test_single_view_depth_does_not_see_the_poses(table, label):
+    # The one-way exchange: the single-view branch gets no multi-view feature, so its
+    # depth is the same under every pose source, to the last bit.
+    values = {table.cells[(label, s)].abs_rel("single") for s in SOURCES}
+    assert len(values) == 1, values
