@@ -2,10 +2,11 @@
 # preset at 320x96, chosen by measurement (benchmarks/bench_train_step.py):
 # 1.0 s per training step of batch 4 on the two cores, against 1.8 s at
 # 416x128 and 13 s at 640x192. MobileNetV2 backbone (the paper's light model)
-# with narrower heads, 48 depth hypotheses and 128 anchors over 1..60 m (the first
-# run of the shipped recipe, configs/train_cpu.yaml; the second,
-# configs/train_cpu_real.yaml, widens the range to 1..80 m with model_overrides, so
-# the shipped checkpoint's stored config says max_depth 80). Which frames are a
+# with narrower heads, 48 depth hypotheses and 128 anchors over 1..60 m. The shipped
+# recipe's stages (configs/train_cpu_oneway_long.yaml lists them) set, with
+# model_overrides, the range 1..80 m, the one-way exchange and the guided fusion, so
+# the shipped checkpoint's stored config says max_depth 80, exchange into_multi and
+# fusion guided. Which frames are a
 # window's sources is not part of the model: the training configs say it (sources:
 # min_baseline 0.7 for the shipped model, chosen on the validation seeds 9000/9001,
 # where the synthetic car brakes and stands still) and the checkpoint stores it.

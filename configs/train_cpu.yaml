@@ -1,3 +1,5 @@
+# (Since 2026-12-16 evening the shipped checkpoint is the one-way recipe of
+# configs/train_cpu_oneway_long.yaml; this run is the first of the recipe before it, a13b6d80.)
 # The first of the two training runs of the shipped checkpoint
 # (checkpoints/afnet_cpu.pt; the second is configs/train_cpu_fusion.yaml, which
 # fits the guided fusion to this run's frozen branches). On its own, with its AF

@@ -1,4 +1,5 @@
-# Experiment (issue 17, not a shipped recipe): train_cpu_matching_joint.yaml with the
+# Stage 2 of the shipped recipe (configs/train_cpu_oneway_long.yaml lists all four; first an
+# experiment of issue 17): train_cpu_matching_joint.yaml with the
 # one-way exchange (model exchange: into_multi: the single-view branch sees no
 # multi-view feature), everything else the same. The joint stage after
 # scripts/matching_stage.py. It starts from that script's model (backbone, matching

@@ -1,3 +1,5 @@
+# (Since 2026-12-16 evening the shipped checkpoint is the one-way recipe of
+# configs/train_cpu_oneway_long.yaml; this run is the second of the recipe before it, a13b6d80.)
 # Third run of the shipped recipe (issue 17): real images and a depth range to 80 m.
 #   .venv/bin/afmap train --config configs/train_cpu.yaml        # 5000 joint steps, synthetic, 1..60 m (86.5 min)
 #   .venv/bin/afmap train --config configs/train_cpu_real.yaml   # this run
