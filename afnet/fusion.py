@@ -193,9 +193,8 @@ class GuidedFusion(nn.Module):
             cues.append(F.interpolate(self.reduce(feats), size=x.d_multi.shape[-2:], mode="bilinear",
                                       align_corners=False))
         w = torch.sigmoid(self.blend(torch.cat(cues, 1)))
-        # Camera centre of each source in the reference frame: -R^T t of T_src_ref.
-        R, t = x.T_src_ref[..., :3, :3], x.T_src_ref[..., :3, 3:]
-        baseline = (R.transpose(-1, -2) @ t).squeeze(-1).norm(dim=-1).amax(dim=1)  # (B,)
+        # A source's camera centre in the reference frame is -R^T t, whose length is |t|.
+        baseline = x.T_src_ref[..., :3, 3].norm(dim=-1).amax(dim=1)  # (B,) metres
         w = w * (baseline >= self.NO_BASELINE_M).to(w.dtype).view(-1, 1, 1, 1)
         return w * x.d_multi + (1 - w) * x.d_single, M_warp
 
