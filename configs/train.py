@@ -112,6 +112,9 @@ class AugmentConfig(BaseModel):
         "training steps with the true poses only, before pose noise and ID samples begin "
         "(so the multi-view branch first learns to match)"))
     photometric: float = Field(1.0, ge=0, le=3)
+    grey_prob: float = Field(0.0, ge=0, le=1, description=(
+        "per sample, every view turned grey (the luma of a grey camera, replicated to three "
+        "channels), so that the network also reads KITTI's grey cameras 0/1"))
     flip_prob: float = Field(0.0, ge=0, le=1, description=(
         "per sample, mirror every view left-right (images, depth, cx and the poses "
         "mirrored alike, so the geometry stays consistent)"))

@@ -434,6 +434,37 @@ def test_mirror_keeps_projection_consistent():
     assert same[0] is images and same[3] is E
 
 
+def test_grey_augmentation_is_what_a_grey_camera_feeds_the_network():
+    """A sample picked by the grey augmentation is, in every view, the image OpenCV's grey
+    conversion gives (what slam_adapters.base.grey_image and KITTI's cameras 0/1 give),
+    replicated to three channels as afnet.model.normalize_image feeds grey; the others are
+    untouched, and the share picked follows the probability."""
+    import cv2
+
+    from pipeline.training.augment import greyscale
+
+    rng = np.random.default_rng(5)
+    u8 = rng.integers(0, 256, (6, 3, 3, 8, 10), dtype=np.uint8)
+    images = torch.from_numpy(u8).float() / 255
+    out = greyscale(images, torch.Generator().manual_seed(1), 0.5)
+    picked = [b for b in range(6) if not torch.equal(out[b], images[b])]
+    assert 0 < len(picked) < 6
+    for b in range(6):
+        if b not in picked:
+            assert torch.equal(out[b], images[b])
+            continue
+        for n in range(3):
+            rgb = np.ascontiguousarray(u8[b, n].transpose(1, 2, 0))
+            want = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255
+            for c in range(3):
+                assert np.abs(out[b, n, c].numpy() - want).max() <= 0.5 / 255 + 1e-6
+    assert greyscale(images, torch.Generator(), 0.0) is images
+    many = greyscale(torch.rand(2000, 1, 3, 1, 1) * 0.5 + torch.tensor([0.0, 0.5, 0.0]).view(1, 1, 3, 1, 1),
+                     torch.Generator().manual_seed(2), 0.3)
+    share = float((many[:, 0, 0] == many[:, 0, 1]).float().mean())
+    assert 0.26 < share < 0.34
+
+
 def test_multi_view_loss_can_leave_out_perturbed_samples():
     from afnet.loss import afnet_loss
     from afnet.model import DepthResult

@@ -2,8 +2,10 @@
 
 The same global change (brightness, contrast, gamma, colour balance) is applied
 to every view of a sample, plus a small independent brightness change per view,
-like the exposure changes between real frames. Geometry is never changed, so
-poses and intrinsics stay valid.
+like the exposure changes between real frames; and, with some probability per
+sample, every view turned grey (the luma of KITTI's grey cameras 0/1, replicated to
+three channels as the network is fed them). Geometry is never changed, so poses and
+intrinsics stay valid.
 """
 from __future__ import annotations
 
@@ -32,3 +34,22 @@ def photometric(images: torch.Tensor, generator: torch.Generator, strength: floa
     x = x.clamp(0, 1) ** gamma
     x = x * brightness * colour * per_view
     return x.clamp(0, 1)
+
+
+#: ITU-R BT.601 luma, the weights of OpenCV's COLOR_RGB2GRAY (what slam_adapters.base.grey_image
+#: and a grey KITTI camera give the network).
+LUMA = (0.299, 0.587, 0.114)
+
+
+def greyscale(images: torch.Tensor, generator: torch.Generator, prob: float) -> torch.Tensor:
+    """images (B, N, 3, H, W) float in [0, 1] -> the same shape, each sample's views turned
+    grey (luma replicated to 3 channels) with probability `prob`, the others unchanged."""
+    if prob <= 0:
+        return images
+    B = images.shape[0]
+    pick = torch.rand(B, generator=generator, device=images.device) < prob
+    if not bool(pick.any()):
+        return images
+    w = torch.tensor(LUMA, dtype=images.dtype, device=images.device).view(1, 1, 3, 1, 1)
+    grey = (images * w).sum(dim=2, keepdim=True).expand_as(images)
+    return torch.where(pick.view(B, 1, 1, 1, 1), grey, images)

@@ -34,7 +34,7 @@ from afnet.model import AFNet, use_channels_last
 from configs.model import LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
 from pipeline.evaluation.depth_metrics import BRANCHES
-from pipeline.training.augment import photometric
+from pipeline.training.augment import greyscale, photometric
 from pipeline.training.engine import (augment_poses, global_batch_indices, init_distributed,
                                       load_training_checkpoint, normalise, prepare_batch,
                                       save_training_checkpoint)
@@ -229,7 +229,8 @@ class Trainer:
             if cfg.augment.flip_prob > 0:
                 flip = torch.from_numpy(rng.random(images01.shape[0]) < cfg.augment.flip_prob)
                 images01, depth, K, E = mirror(images01, depth, K, E, flip.to(self.device))
-            images01 = photometric(images01.cpu(), gen, cfg.augment.photometric).to(self.device)
+            images01 = photometric(images01.cpu(), gen, cfg.augment.photometric)
+            images01 = greyscale(images01, gen, cfg.augment.grey_prob).to(self.device)
             result = net(normalise(images01, self.model_cfg), K, E)
             multi_samples = true_poses.to(self.device) if cfg.augment.multi_loss == "true_poses" else None
             if fusion_stage:
