@@ -35,6 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--camera", type=int, default=2)
     p.add_argument("--protocol", default="kitti", choices=["kitti", "kitti-eigen"])
     p.add_argument("--size", default=None, metavar="WxH", help="inference size (default: the model's)")
+    p.add_argument("--grey", action="store_true", help="feed the colour frames converted to grey")
     p.add_argument("--json", help="write the figures here")
     p.add_argument("--pictures", help="write image | depth | LiDAR pictures here (PNG)")
     args = p.parse_args(argv)
@@ -45,9 +46,9 @@ def main(argv=None) -> int:
     from configs.synth import parse_size
 
     size = parse_size(args.size) if args.size else None
-    result = score_real(model, args.drive, *args.frames, args.poses, args.camera, args.protocol, size)
+    result = score_real(model, args.drive, *args.frames, args.poses, args.camera, args.protocol, size, args.grey)
     print(f"{args.checkpoint} on {args.drive} frames {args.frames[0]}..{args.frames[1] - 1}, "
-          f"poses {args.poses}, protocol {args.protocol}, size {size or (model.config.width, model.config.height)}")
+          f"poses {args.poses}{', grey' if args.grey else ''}, protocol {args.protocol}, size {size or (model.config.width, model.config.height)}")
     print(table(result))
     if args.pictures:
         draw(result, Path(args.pictures))

@@ -22,6 +22,7 @@ from pipeline.evaluation.depth_metrics import (BRANCHES, PROTOCOLS, depth_metric
                                                scale_ratio_summary, to_image_size)
 from pipeline.evaluation.ground_truth import ground_truth_depth
 from slam_adapters import get_pose_source
+from slam_adapters.base import grey_image
 
 #: The real KITTI raw excerpt beside the checkout (../shared; AFMAP_SHARED elsewhere).
 DEFAULT_DRIVE = (Path(os.environ.get("AFMAP_SHARED", Path(__file__).resolve().parents[3] / "shared"))
@@ -29,8 +30,11 @@ DEFAULT_DRIVE = (Path(os.environ.get("AFMAP_SHARED", Path(__file__).resolve().pa
 
 
 def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "kiss-icp", camera: int = 2,
-               protocol: str = "kitti", size: tuple[int, int] | None = None) -> dict:
-    """-> {"frames": [...], branch: {"raw": metrics, "median_scaled": metrics}, "constant_median": metrics,
+               protocol: str = "kitti", size: tuple[int, int] | None = None, grey: bool = False) -> dict:
+    """grey: feed the network the colour frames converted to grey (as KITTI's grey cameras 0/1 and the
+    ORB sources see them), to measure the colour-to-grey gap on the same LiDAR.
+
+    -> {"frames": [...], branch: {"raw": metrics, "median_scaled": metrics}, "constant_median": metrics,
     "depth": {t: (H, W) fused depth at full resolution}, "gt": {t: (H, W) LiDAR depth}}."""
 
     seq = open_sequence(str(drive), progress=False)
@@ -38,7 +42,10 @@ def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "ki
     T_w_cam = seq.calib.T_w_cam(T_w_cam0, camera)
     K_img = seq.calib.K(camera)
     # size: inference at another size than the training one
-    stage = SequenceDepthEstimator(model, len(seq), lambda t: seq.image(t, camera), K_img,
+    def image(t):
+        return grey_image(seq, t, camera) if grey else seq.image(t, camera)
+
+    stage = SequenceDepthEstimator(model, len(seq), image, K_img,
                                    lambda t: np.linalg.inv(T_w_cam[t]), size=size)
     proto = PROTOCOLS[protocol]
     rows = {b: {"raw": [], "median_scaled": []} for b in BRANCHES}
@@ -62,7 +69,7 @@ def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "ki
         out[b] = {k: mean_metrics(v) for k, v in rows[b].items()}
         out[b]["median_scaled"]["scale_ratio"] = scale_ratio_summary(rows[b]["median_scaled"])["median"]
     out["depth"], out["gt"] = fused, gts
-    out["images"] = {t: seq.image(t, camera) for t in range(first, stop)}
+    out["images"] = {t: image(t) for t in range(first, stop)}
     return out
 
 
