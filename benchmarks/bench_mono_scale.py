@@ -1,7 +1,7 @@
 """orb-mono's metric scale without ground truth (issue 20): `scale_policy: depth` (the
 network's single-view depth of the landmarks) beside `ground-height`, unaligned.
 
-    nice -n 19 .venv/bin/python benchmarks/bench_mono_scale.py [--only NAME ...]
+    nice -n 19 .venv/bin/python benchmarks/bench_mono_scale.py [--only NAME ...] [--checkpoint PT]
 
 For each sequence and policy: ATE after Sim(3) (what the printed figures used to be),
 ATE after SE(3) (no scale fit) and the unaligned scale error (path length over the
@@ -119,6 +119,8 @@ def main() -> int:
     ap.add_argument("--only", nargs="+", help="sequences whose name contains one of these")
     ap.add_argument("--threads", type=int, default=1,
                     help="depth_scale.threads (torch threads of the network; default 1)")
+    ap.add_argument("--checkpoint", default=None,
+                    help="the depth policy's network (depth_scale.checkpoint; default the shipped one)")
     ap.add_argument("--policies", nargs="+", default=[p for p, _ in POLICIES],
                     choices=[p for p, _ in POLICIES])
     args = ap.parse_args()
@@ -136,7 +138,10 @@ def main() -> int:
             if label not in args.policies:
                 continue
             if label == "depth":
-                opts = {**opts, "depth_scale": {"threads": args.threads}}
+                ds = {"threads": args.threads}
+                if args.checkpoint:
+                    ds["checkpoint"] = args.checkpoint
+                opts = {**opts, "depth_scale": ds}
             t = time.perf_counter()
             try:
                 traj = get_pose_source("orb-mono", **opts).estimate(seq, progress=False)

@@ -90,6 +90,10 @@ class OptimConfig(BaseModel):
         "their final weights in eval mode. With it the first stage leaves the fusion out "
         "(d_fuse = d_multi, no fused loss term). 0 = one joint stage (the paper)"))
     fusion_max_lr: float = Field(2e-3, gt=0, lt=1)
+    freeze_norm_statistics: bool = Field(False, description=(
+        "BatchNorm layers keep their running statistics (eval mode) while the weights train: "
+        "for a short fine-tune of a converged checkpoint, whose statistics a few hundred "
+        "batches of another mix (e.g. grey_prob) would otherwise replace"))
     stage1_fused_term: Literal["none", "geometric_mean"] = Field("none", description=(
         "with fusion_steps: the fused L1 term of stage 1. 'none' leaves it out; "
         "'geometric_mean' puts sqrt(d_s d_m) in its place (what a jointly trained AF "

@@ -434,6 +434,30 @@ def test_mirror_keeps_projection_consistent():
     assert same[0] is images and same[3] is E
 
 
+def test_frozen_norm_statistics_keep_the_running_statistics_while_weights_train(tmp_path, cache):
+    """optim.freeze_norm_statistics: every BatchNorm's running mean and variance stay as
+    they were while the convolutions (and the BatchNorms' own scale and shift) move; without
+    it the statistics move too."""
+    from pipeline.training.trainer import Trainer
+
+    ends = {}
+    for frozen in (True, False):
+        optim = {"batch_size": 2, "steps": 2, "max_lr": 1e-3, "freeze_norm_statistics": frozen}
+        t = Trainer(_cfg(tmp_path / str(frozen), cache, optim=optim), progress=False)
+        t._build(1)
+        start = {k: v.clone() for k, v in t.model.state_dict().items()}
+        t.run()
+        ends[frozen] = (start, _weights(tmp_path / str(frozen) / "run" / "last.pt"))
+    start, end = ends[True]
+    stats = [k for k in start if k.endswith(("running_mean", "running_var"))]
+    assert stats
+    for k in stats:
+        torch.testing.assert_close(end[k], start[k], rtol=0, atol=0, msg=k)
+    assert any(not torch.equal(end[k], start[k]) for k in start if k.endswith("weight"))
+    start, end = ends[False]
+    assert any(not torch.equal(end[k], start[k]) for k in stats)
+
+
 def test_grey_augmentation_is_what_a_grey_camera_feeds_the_network():
     """A sample picked by the grey augmentation is, in every view, the image OpenCV's grey
     conversion gives (what slam_adapters.base.grey_image and KITTI's cameras 0/1 give),

@@ -218,6 +218,10 @@ class Trainer:
                 net = self._enter_fusion_stage()
             else:
                 self.model.train()
+                if o.freeze_norm_statistics:
+                    for m in self.model.modules():
+                        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                            m.eval()
             idx = global_batch_indices(len(data), o.batch_size * self.dist.world, step, cfg.seed)
             mine = idx[self.dist.rank::self.dist.world]
             batch = torch.utils.data.default_collate([data[int(i)] for i in mine])
