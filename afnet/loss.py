@@ -37,7 +37,9 @@ from .validation import InputShapeError
 
 @dataclass
 class LossTerms:
-    """Scalar tensors: total = depth_single + depth_multi + fused_weight * depth_fuse + conf_single + conf_multi."""
+    """Scalar tensors: total = depth_single + depth_multi + fused_weight * depth_fuse + conf_single + conf_multi
+    (+ volume_weight * volume; + the training config's photometric_weight * photometric, which the
+    trainer adds)."""
 
     total: torch.Tensor
     depth_single: torch.Tensor
@@ -46,6 +48,7 @@ class LossTerms:
     conf_single: torch.Tensor
     conf_multi: torch.Tensor
     volume: torch.Tensor | None = None
+    photometric: torch.Tensor | None = None  # the self-supervised term (afnet.photometric), when trained
 
     def as_floats(self) -> dict[str, float]:
         return {k: float(v.detach()) for k, v in self.__dict__.items() if v is not None}

@@ -50,9 +50,19 @@ class RealDriveData(BaseModel):
     repeat: int = Field(1, ge=1, description=(
         "each training window is drawn this many times per epoch (a few real frames "
         "beside thousands of synthetic ones)"))
+    supervision: Literal["lidar", "photometric"] = Field("lidar", description=(
+        "'lidar': the scans projected into the camera are the depth ground truth; "
+        "'photometric': no depth ground truth is read (the drive may have no LiDAR): its "
+        "windows train by rebuilding the reference image from its sources with the predicted "
+        "depth and the poses (afnet.photometric, weight photometric_weight), so the poses "
+        "must be metric (gt, kiss-icp); such a drive has no val_frames"))
 
     @model_validator(mode="after")
     def _frames(self) -> "RealDriveData":
+        if self.supervision == "photometric" and self.val_frames is not None:
+            raise ValueError("a drive with supervision 'photometric' has no depth ground truth to "
+                             "score val_frames on: leave val_frames out (frames outside "
+                             "train_frames are never trained on)")
         for name in ("train_frames", "val_frames"):
             r = getattr(self, name)
             if r is not None and not 0 <= r[0] < r[1]:
@@ -143,6 +153,10 @@ class TrainConfig(BaseModel):
     loss_in_model_depth_range: bool = Field(True, description=(
         "leave ground truth outside the model's depth range (its min_depth..max_depth) "
         "out of the loss (the anchors cannot reach it; see afnet.loss)"))
+    photometric_weight: float = Field(0.0, ge=0, description=(
+        "weight of the self-supervised photometric term (afnet.photometric) on the windows of "
+        "real drives with supervision 'photometric', for each branch's depth (single, multi, "
+        "fused), on the samples whose poses were left unperturbed"))
     volume_loss_weight: float = Field(0.0, ge=0, description=(
         "weight of the loss on the cost volume itself (afnet.loss.cost_volume_loss: "
         "soft-argmax log-depth L1 + plane cross-entropy, on the samples the multi-view "
@@ -190,6 +204,10 @@ class TrainConfig(BaseModel):
                              "init_from (the trained branches) and optim.fusion_steps > 0")
         if self.data.synthetic is None and self.data.kitti is None and not self.data.real:
             raise ValueError("data needs 'synthetic', 'kitti' or 'real'")
+        photometric = [d.path for d in self.data.real if d.supervision == "photometric"]
+        if photometric and self.photometric_weight <= 0:
+            raise ValueError(f"data.real {photometric} train by the photometric term only, but "
+                             "photometric_weight is 0: give it a weight (e.g. 1.0)")
         if self.model_overrides:
             unknown = sorted(set(self.model_overrides) - set(ModelConfig.model_fields))
             if unknown:

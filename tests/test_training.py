@@ -557,3 +557,37 @@ def test_real_drive_frames_train_and_held_back_frames_only_score(tmp_path):
     assert summary["validation"]["real_fuse"]["frames"] == 3
     with pytest.raises(ValueError, match="overlap"):
         _cfg(tmp_path, tmp_path, data={"synthetic": None, "real": [dict(real[0], val_frames=[4, 8])]})
+
+
+def test_photometric_drive_trains_without_depth_ground_truth(tmp_path):
+    """data.real with supervision 'photometric': a drive without LiDAR or depth is read
+    without ground truth, every frame with sources is a training window, and the trainer
+    adds the photometric term (logged as loss_photometric, positive) for it; the config
+    refuses such a drive without photometric_weight or with val_frames."""
+    from configs.synth import SynthConfig
+    from pipeline.data.synth import generate_sequence
+    from pipeline.training.trainer import Trainer
+
+    seq = generate_sequence(SynthConfig(seed=14, frames=8, width=192, height=64, cameras=(2,),
+                                        dense_depth=False, lidar=False, dynamic_masks=False),
+                            tmp_path / "kitti", "05", progress=False)
+    real = [{"path": str(seq.path), "train_frames": [0, 6], "poses": "gt", "repeat": 2,
+             "supervision": "photometric"}]
+    cfg = _cfg(tmp_path, tmp_path / "unused", steps=2, data={"synthetic": None, "real": real},
+               photometric_weight=1.0, val_every=2)
+    prepared = Trainer(cfg, progress=False).prepare_data()
+    data = prepared.train
+    assert len(data) == 6 * 2 and data.sequences[0].self_supervised
+    assert not data.sequences[0].depth.any() and prepared.real_val == []
+    sample = data[0]
+    assert bool(sample["self_supervised"]) and not sample["depth"].any()
+    summary = Trainer(cfg, progress=False).run()
+    assert summary["finished"]
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    header, last = rows[0].split(","), rows[-1].split(",")
+    assert float(last[header.index("loss_photometric")]) > 0
+    with pytest.raises(ValueError, match="photometric_weight"):
+        _cfg(tmp_path, tmp_path, data={"synthetic": None, "real": real})
+    with pytest.raises(ValueError, match="val_frames"):
+        _cfg(tmp_path, tmp_path, data={"synthetic": None, "real": [dict(real[0], val_frames=[6, 8])]},
+             photometric_weight=1.0)

@@ -11,6 +11,8 @@ Tensors (one sample; a batch adds a leading B):
     extrinsics  (N, 4, 4) float32 world-to-camera E = inv(T_w_cam)
     depth       (1, H, W) float32 metres, 0 invalid
     dynamic     (1, H, W) bool, dynamic-object pixels (all False when unknown)
+    self_supervised  () bool: a frame of a drive without depth ground truth, trained by the
+                photometric term (afnet.photometric) alone; its depth is all 0
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ class LoadedSequence:
     dynamic: np.ndarray     # (F, H, W) bool
     K: np.ndarray           # (3, 3) at (H, W)
     T_w_cam: np.ndarray     # (F, 4, 4)
+    self_supervised: bool = False  # no depth ground truth: the photometric term trains it
 
     def __len__(self) -> int:
         return len(self.images)
@@ -47,7 +50,7 @@ class LoadedSequence:
                             f"of {self.name}")
         sl = slice(first, stop)
         return LoadedSequence(f"{self.name}[{first}:{stop}]", self.images[sl], self.depth[sl],
-                              self.dynamic[sl], self.K, self.T_w_cam[sl])
+                              self.dynamic[sl], self.K, self.T_w_cam[sl], self.self_supervised)
 
 
 def mirror(images: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor,
@@ -76,8 +79,9 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
                   progress: bool = False) -> LoadedSequence:
     """Read every frame of camera `cam` resized to `size` = (W, H).
 
-    ground_truth: "dense" (synthetic depth_<cam>/), "lidar" (projected scans) or
-    "auto" (dense when present, else LiDAR). poses default to the ground truth.
+    ground_truth: "dense" (synthetic depth_<cam>/), "lidar" (projected scans),
+    "auto" (dense when present, else LiDAR) or "none" (no depth read: a self-supervised
+    sequence, depth all 0). poses default to the ground truth.
     """
     seq.require_camera(cam)
     if poses_w_cam0 is None:
@@ -85,11 +89,13 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
             raise DataError("training needs poses: the sequence has no ground truth and no "
                             "pose source was given", seq.path)
         poses_w_cam0 = seq.gt_poses
-    if ground_truth not in ("auto", "dense", "lidar"):
-        raise ValueError(f"ground_truth must be 'dense', 'lidar' or 'auto', got {ground_truth!r}")
-    ground_truth = ground_truth_kind(seq, cam, ground_truth)
-    if ground_truth == "none":
-        seq.require_lidar()  # training needs some: the error names the LiDAR it would read
+    if ground_truth not in ("auto", "dense", "lidar", "none"):
+        raise ValueError(f"ground_truth must be 'dense', 'lidar', 'auto' or 'none', got {ground_truth!r}")
+    self_supervised = ground_truth == "none"
+    if not self_supervised:
+        ground_truth = ground_truth_kind(seq, cam, ground_truth)
+        if ground_truth == "none":
+            seq.require_lidar()  # training needs some: the error names the LiDAR it would read
     w, h = size
     n = len(seq)
     images = np.empty((n, h, w, 3), np.uint8)
@@ -106,14 +112,15 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
             img = np.repeat(img[..., None], 3, axis=2)
         img_s, K = resize_image(img, seq.calib.K(cam), (w, h))
         images[i] = img_s
-        depth[i] = ground_truth_depth(seq, ground_truth, i, cam, K, (w, h))
+        if not self_supervised:
+            depth[i] = ground_truth_depth(seq, ground_truth, i, cam, K, (w, h))
         if seq.has_dynamic_masks(cam):
             dynamic[i] = resize_depth(seq.dynamic_mask(i, cam).astype(np.uint8), (w, h)) > 0
-    if int((depth > 0).sum()) == 0:
+    if not self_supervised and int((depth > 0).sum()) == 0:
         raise DataError(f"no usable frames: no frame of camera {cam} has any valid "
                         "ground-truth depth", seq.path)
     return LoadedSequence(seq.path.name, images, depth, dynamic, K,
-                          seq.calib.T_w_cam(poses_w_cam0, cam))
+                          seq.calib.T_w_cam(poses_w_cam0, cam), self_supervised)
 
 
 class WindowDataset(torch.utils.data.Dataset):
@@ -132,7 +139,7 @@ class WindowDataset(torch.utils.data.Dataset):
         self.min_baseline = min_baseline
         repeats = repeats or [1] * len(sequences)
         self.index = [(s, t) for s, seq in enumerate(sequences) for t in range(len(seq))
-                      if len(seq) > num_sources and (seq.depth[t] > 0).any()
+                      if len(seq) > num_sources and (seq.self_supervised or (seq.depth[t] > 0).any())
                       for _ in range(repeats[s])]
         if not self.index:
             raise DataError("no usable frames: no sequence has a frame with valid depth and "
@@ -156,4 +163,5 @@ class WindowDataset(torch.utils.data.Dataset):
             "extrinsics": torch.from_numpy(E),
             "depth": torch.from_numpy(seq.depth[t][None].copy()),
             "dynamic": torch.from_numpy(seq.dynamic[t][None].copy()),
+            "self_supervised": torch.tensor(seq.self_supervised),
         }

@@ -31,6 +31,7 @@ from afmap_core.provenance import code_version, file_sha256
 from afnet.checkpoint import load_checkpoint, save_checkpoint
 from afnet.loss import afnet_loss
 from afnet.model import AFNet, use_channels_last
+from afnet.photometric import photometric_loss
 from configs.model import LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
 from pipeline.evaluation.depth_metrics import BRANCHES
@@ -233,6 +234,7 @@ class Trainer:
             if cfg.augment.flip_prob > 0:
                 flip = torch.from_numpy(rng.random(images01.shape[0]) < cfg.augment.flip_prob)
                 images01, depth, K, E = mirror(images01, depth, K, E, flip.to(self.device))
+            clean01 = images01  # the photometric term rebuilds the images before colour changes
             images01 = photometric(images01.cpu(), gen, cfg.augment.photometric)
             images01 = greyscale(images01, gen, cfg.augment.grey_prob).to(self.device)
             result = net(normalise(images01, self.model_cfg), K, E)
@@ -246,6 +248,11 @@ class Trainer:
                     result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
                 loss = afnet_loss(result, depth, fused_weight, model_depth_range, multi_samples,
                                   cfg.volume_loss_weight, self.model.cost_volume.depths)
+                if cfg.photometric_weight > 0:
+                    selfsup = b["self_supervised"] & true_poses.to(self.device)
+                    loss.photometric = sum(photometric_loss(clean01, E, K, d, selfsup)
+                                           for d in (result.d_single, result.d_multi, result.d_fuse))
+                    loss.total = loss.total + cfg.photometric_weight * loss.photometric
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.total.backward()
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)

@@ -65,14 +65,16 @@ def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir:
 
 
 def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequence:
-    """A real drive at the training size `size` = (W, H) with LiDAR ground truth and its
-    pose source's poses (every frame; `drive.train_frames` and `val_frames` cut it)."""
+    """A real drive at the training size `size` = (W, H) with LiDAR ground truth (none with
+    supervision 'photometric') and its pose source's poses (every frame;
+    `drive.train_frames` and `val_frames` cut it)."""
 
     seq = open_sequence(drive.path, progress=False)
     poses = None
     if drive.poses != "gt":
         poses = get_pose_source(drive.poses).estimate(seq).poses
-    return load_sequence(seq, drive.camera, size, poses, ground_truth="lidar")
+    gt = "none" if drive.supervision == "photometric" else "lidar"
+    return load_sequence(seq, drive.camera, size, poses, ground_truth=gt)
 
 
 def windows(sequences: list[LoadedSequence], model_cfg: ModelConfig, sources: SourceSelection,
