@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -121,6 +122,8 @@ def main() -> int:
                     help="depth_scale.threads (torch threads of the network; default 1)")
     ap.add_argument("--checkpoint", default=None,
                     help="the depth policy's network (depth_scale.checkpoint; default the shipped one)")
+    ap.add_argument("--depth-option", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="further depth_scale options, e.g. min_corner_ratio=0")
     ap.add_argument("--policies", nargs="+", default=[p for p, _ in POLICIES],
                     choices=[p for p, _ in POLICIES])
     args = ap.parse_args()
@@ -141,6 +144,9 @@ def main() -> int:
                 ds = {"threads": args.threads}
                 if args.checkpoint:
                     ds["checkpoint"] = args.checkpoint
+                for kv in args.depth_option:
+                    k, v = kv.split("=", 1)
+                    ds[k] = yaml.safe_load(v)
                 opts = {**opts, "depth_scale": ds}
             t = time.perf_counter()
             try:

@@ -28,6 +28,8 @@ def main() -> None:
     ap.add_argument("--channels-last", action="store_true",
                     help="2D convolutions in channels_last (afnet.model.use_channels_last)")
     ap.add_argument("--bf16", action="store_true", help="forward under torch.autocast(bfloat16)")
+    ap.add_argument("--compile", action="store_true",
+                    help="the model under torch.compile (inductor; compile time reported apart)")
     args = ap.parse_args()
 
     from afnet.loss import afnet_loss
@@ -53,23 +55,27 @@ def main() -> None:
 
     if args.channels_last:
         use_channels_last(model)
+    run = torch.compile(model) if args.compile else model
 
     def step():
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-            r = model(images, K, E)
+            r = run(images, K, E)
         loss = afnet_loss(r, gt)
         opt.zero_grad()
         loss.total.backward()
         opt.step()
 
     model.train()
-    step()  # warm-up
+    t = time.perf_counter()
+    step()  # warm-up (and compilation)
+    print(f"first step {time.perf_counter() - t:.1f} s")
     times = []
     for _ in range(args.steps):
         t = time.perf_counter()
         step()
         times.append(time.perf_counter() - t)
     # Counted last: a step under FlopCounterMode runs far slower and would skew timing.
+    run = model  # FlopCounterMode does not see inside a compiled graph
     with FlopCounterMode(display=False) as fc:
         step()
     gflop = fc.get_total_flops() / 1e9
@@ -79,7 +85,8 @@ def main() -> None:
           f"{gflop:.1f} GFLOP/step, {s:.3f} s/step (best of {args.steps}), "
           f"{gflop/s:.1f} GFLOP/s = {100*gflop/s/PEAK:.0f}% of {PEAK:.0f} peak, "
           f"threads {torch.get_num_threads()}"
-          f"{', channels_last' if args.channels_last else ''}{', bf16 autocast' if args.bf16 else ''}")
+          f"{', channels_last' if args.channels_last else ''}{', bf16 autocast' if args.bf16 else ''}"
+          f"{', torch.compile' if args.compile else ''}")
 
 
 if __name__ == "__main__":

@@ -101,8 +101,14 @@ class DepthScaleConfig(_Options):
        too near (synthetic highways: -33..-46 % -> -3..-9 %), but where the network
        compresses depth (near points too far, as on the grey KITTI 06 images) it runs away
        (06: +115 %);
-    3. of those, the half the network is most confident about (`confidence_quantile`);
-    4. each median drops log-ratios more than `outlier_mad` scaled median absolute
+    3. landmarks on an image edge rather than a corner are dropped (`min_corner_ratio`: the
+       smaller over the larger eigenvalue of the image's structure tensor at the landmark).
+       Along a lane line or a kerb, which runs towards the focus of expansion, the tracker
+       cannot see the motion along the edge, so the triangulated depth there is far too large
+       (synthetic highway seed 901: 94 % of the landmarks nearer than 40 m, at 2.5 times
+       their true depth) while the network's depth there is right;
+    4. of those, the half the network is most confident about (`confidence_quantile`);
+    5. each median drops log-ratios more than `outlier_mad` scaled median absolute
        deviations (at least 5 %) from the median (moving cars, wrong matches).
 
     The scale applied is the median of the last `window` keyframe scales of the current
@@ -125,6 +131,10 @@ class DepthScaleConfig(_Options):
                                        "selected ones are dropped (0: keep all)")
     outlier_mad: float = Field(3.0, gt=0, description="log-ratio outlier cut, in (scaled) "
                                "median absolute deviations")
+    min_corner_ratio: float = Field(0.1, ge=0, lt=1, description="landmarks whose structure "
+                                    "tensor (7x7 window) has a smaller-to-larger eigenvalue "
+                                    "ratio below this lie on an edge, not a corner, and are "
+                                    "dropped (0: keep all)")
     min_points: int = Field(30, ge=5, description="a keyframe with fewer usable landmarks "
                             "gives no scale estimate")
     window: int = Field(10, ge=1, description="keyframe scales in the running median")

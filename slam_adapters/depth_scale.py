@@ -67,6 +67,22 @@ def scale_from_ratios(net_depth: np.ndarray, map_depth: np.ndarray, cfg: DepthSc
     return float(np.exp(s)), kept
 
 
+def corner_ratio(image: np.ndarray, xy: np.ndarray, block: int = 7) -> np.ndarray:
+    """(N,) smaller over larger eigenvalue of the structure tensor of the (H, W) grey or
+    (H, W, 3) RGB uint8 `image` over a block x block window at the pixels xy (N, 2): near 0
+    on a straight edge, where the motion along the edge cannot be tracked; near 1 at a corner
+    or a blob."""
+    import cv2
+
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    H, W = grey.shape
+    ev = cv2.cornerEigenValsAndVecs(grey, block, 3)
+    px = np.clip(np.round(np.asarray(xy)).astype(int), 0, [W - 1, H - 1])
+    l1, l2 = ev[px[:, 1], px[:, 0], 0], ev[px[:, 1], px[:, 0], 1]
+    big = np.maximum(np.abs(l1), np.abs(l2))
+    return np.where(big > 0, np.minimum(np.abs(l1), np.abs(l2)) / np.maximum(big, 1e-12), 0.0)
+
+
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(N,) values of the (h, w) map `image` at pixel positions uv (N, 2) (pixel centres at
     integers); NaN outside."""
@@ -129,5 +145,7 @@ class DepthScaler:
         h, w = depth.shape
         sx, sy = w / W, h / H
         uv = np.stack([sx * (xy[:, 0] + 0.5) - 0.5, sy * (xy[:, 1] + 0.5) - 0.5], axis=1)
-        return scale_from_ratios(sample_bilinear(depth, uv), points_cam[:, 2], self.cfg,
-                                 sample_bilinear(conf, uv), self.far_limit_m)
+        net, z = sample_bilinear(depth, uv), points_cam[:, 2].astype(np.float64)
+        if self.cfg.min_corner_ratio > 0:  # edges: the map's depth there is not to be trusted
+            z = np.where(corner_ratio(img, xy) >= self.cfg.min_corner_ratio, z, np.nan)
+        return scale_from_ratios(net, z, self.cfg, sample_bilinear(conf, uv), self.far_limit_m)

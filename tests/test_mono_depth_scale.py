@@ -16,7 +16,7 @@ from configs.run import SHIPPED_CHECKPOINT
 from afmap_core.errors import CheckpointError
 from afmap_core.kitti import KittiSequence
 from pipeline.data.kitti_writer import SequenceWriter
-from slam_adapters.depth_scale import sample_bilinear, scale_from_ratios
+from slam_adapters.depth_scale import DepthScaler, corner_ratio, sample_bilinear, scale_from_ratios
 from slam_adapters.metrics import ate, drift, scale_error
 from slam_adapters.registry import get_pose_source
 from slam_adapters.trajectory import PoseStatus
@@ -64,6 +64,53 @@ def test_sample_bilinear_interpolates_and_marks_outside():
     out = sample_bilinear(depth, np.array([[0.0, 0.0], [1.5, 0.5], [3.0, 2.0], [3.5, 1.0]]))
     assert out[:3] == pytest.approx([0.0, 3.5, 11.0])
     assert np.isnan(out[3])
+
+
+def test_corner_ratio_tells_edges_from_corners():
+    """A lane line (a bright band) gives edge pixels along its sides and corners at its end."""
+    img = np.full((80, 120), 60, np.uint8)
+    img[30:50, 10:70] = 200  # the band ends at column 70
+    rng = np.random.default_rng(0)
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    r = corner_ratio(img, np.array([[40.0, 30.0], [25.0, 49.0], [70.0, 30.0], [70.0, 49.0]]))
+    assert r[:2].max() < 0.05  # along the long sides
+    assert r[2:].min() > 0.2  # the band's corners
+    rgb = np.repeat(img[..., None], 3, axis=2)
+    assert corner_ratio(rgb, np.array([[40.0, 30.0]])) == pytest.approx(r[:1], abs=1e-6)
+
+
+class _DepthOf:
+    """A stand-in for the network: depth 20 m everywhere, confidence 1, at 320x96."""
+
+    class config:
+        width, height, max_depth = 320, 96, 80.0
+
+
+def test_keyframe_scale_drops_landmarks_on_edges(monkeypatch):
+    """Landmarks on an edge that runs towards the focus of expansion are triangulated too far
+    (the tracker cannot see the motion along the edge); with `min_corner_ratio` they do not
+    reach the scale, without it they pull it down."""
+    img = np.full((96, 320), 60, np.uint8)
+    for x0 in range(20, 300, 40):  # chequered blocks: corners
+        img[10:30, x0:x0 + 20] = 200
+    img[60:64, 0:320] = 220  # a long line: an edge
+    K = np.array([[160.0, 0, 160], [0, 160, 48], [0, 0, 1]])
+    scaler = DepthScaler(DepthScaleConfig(confidence_quantile=0.0, min_points=20), _DepthOf(), lambda i: img, K)
+    monkeypatch.setattr(scaler, "_network", lambda im: (np.full((96, 320), 20.0, np.float32),
+                                                        np.ones((96, 320), np.float32)))
+    corners = np.array([[x0 + dx, y] for x0 in range(20, 300, 40) for dx in (0, 19)
+                        for y in (10, 29)], np.float64)
+    edges = np.array([[x, 60.0] for x in range(10, 310, 4)])
+    xy = np.concatenate([corners, edges])
+    z = np.concatenate([np.full(len(corners), 10.0), np.full(len(edges), 30.0)])  # 2 m a unit
+    points = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+    s, n = scaler.keyframe_scale(0, points, xy)
+    assert s == pytest.approx(2.0, rel=1e-6) and n == len(corners)
+    off = DepthScaler(DepthScaleConfig(confidence_quantile=0.0, min_corner_ratio=0.0, min_points=20),
+                      _DepthOf(), lambda i: img, K)
+    monkeypatch.setattr(off, "_network", scaler._network)
+    s_all, _ = off.keyframe_scale(0, points, xy)
+    assert s_all < 1.0  # the edge landmarks, the majority, set it
 
 
 def test_depth_policy_names_a_missing_checkpoint(tmp_path):
