@@ -124,6 +124,8 @@ def main() -> int:
                     help="the depth policy's network (depth_scale.checkpoint; default the shipped one)")
     ap.add_argument("--depth-option", nargs="+", default=[], metavar="KEY=VALUE",
                     help="further depth_scale options, e.g. min_corner_ratio=0")
+    ap.add_argument("--mono-option", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="further orb-mono options, e.g. min_corner_ratio=0.1")
     ap.add_argument("--policies", nargs="+", default=[p for p, _ in POLICIES],
                     choices=[p for p, _ in POLICIES])
     args = ap.parse_args()
@@ -148,6 +150,9 @@ def main() -> int:
                     k, v = kv.split("=", 1)
                     ds[k] = yaml.safe_load(v)
                 opts = {**opts, "depth_scale": ds}
+            for kv in args.mono_option:
+                k, v = kv.split("=", 1)
+                opts = {**opts, k: yaml.safe_load(v)}
             t = time.perf_counter()
             try:
                 traj = get_pose_source("orb-mono", **opts).estimate(seq, progress=False)

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from configs.poses import DepthScaleConfig
+from slam_adapters.features import corner_ratio
 
 
 def _robust_log_median(r: np.ndarray, k: float) -> tuple[float, int]:
@@ -65,22 +66,6 @@ def scale_from_ratios(net_depth: np.ndarray, map_depth: np.ndarray, cfg: DepthSc
         if sure.sum() >= cfg.min_points:
             s, kept = _robust_log_median(r[sure], cfg.outlier_mad)
     return float(np.exp(s)), kept
-
-
-def corner_ratio(image: np.ndarray, xy: np.ndarray, block: int = 7) -> np.ndarray:
-    """(N,) smaller over larger eigenvalue of the structure tensor of the (H, W) grey or
-    (H, W, 3) RGB uint8 `image` over a block x block window at the pixels xy (N, 2): near 0
-    on a straight edge, where the motion along the edge cannot be tracked; near 1 at a corner
-    or a blob."""
-    import cv2
-
-    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    H, W = grey.shape
-    ev = cv2.cornerEigenValsAndVecs(grey, block, 3)
-    px = np.clip(np.round(np.asarray(xy)).astype(int), 0, [W - 1, H - 1])
-    l1, l2 = ev[px[:, 1], px[:, 0], 0], ev[px[:, 1], px[:, 0], 1]
-    big = np.maximum(np.abs(l1), np.abs(l2))
-    return np.where(big > 0, np.minimum(np.abs(l1), np.abs(l2)) / np.maximum(big, 1e-12), 0.0)
 
 
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:

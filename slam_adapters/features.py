@@ -205,3 +205,17 @@ def unoccupied(candidates: np.ndarray, occupied: list[np.ndarray], shape: tuple[
         taken[c[:, 1], c[:, 0]] = True
     c = np.clip(np.round(candidates / cell).astype(np.int64), 0, lim)
     return ~taken[c[:, 1], c[:, 0]]
+
+
+def corner_ratio(image: np.ndarray, xy: np.ndarray, block: int = 7) -> np.ndarray:
+    """(N,) smaller over larger eigenvalue of the structure tensor of the (H, W) grey or
+    (H, W, 3) RGB uint8 `image` over a block x block window at the pixels xy (N, 2): near 0
+    on a straight edge, where the motion along the edge cannot be tracked; near 1 at a corner
+    or a blob."""
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    H, W = grey.shape
+    ev = cv2.cornerEigenValsAndVecs(grey, block, 3)
+    px = np.clip(np.round(np.asarray(xy)).astype(int), 0, [W - 1, H - 1])
+    l1, l2 = ev[px[:, 1], px[:, 0], 0], ev[px[:, 1], px[:, 0], 1]
+    big = np.maximum(np.abs(l1), np.abs(l2))
+    return np.where(big > 0, np.minimum(np.abs(l1), np.abs(l2)) / np.maximum(big, 1e-12), 0.0)

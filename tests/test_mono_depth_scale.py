@@ -16,7 +16,8 @@ from configs.run import SHIPPED_CHECKPOINT
 from afmap_core.errors import CheckpointError
 from afmap_core.kitti import KittiSequence
 from pipeline.data.kitti_writer import SequenceWriter
-from slam_adapters.depth_scale import DepthScaler, corner_ratio, sample_bilinear, scale_from_ratios
+from slam_adapters.depth_scale import DepthScaler, sample_bilinear, scale_from_ratios
+from slam_adapters.features import corner_ratio
 from slam_adapters.metrics import ate, drift, scale_error
 from slam_adapters.registry import get_pose_source
 from slam_adapters.trajectory import PoseStatus
