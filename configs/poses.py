@@ -181,6 +181,10 @@ class MonoOrbConfig(_Options):
         "fractions of the image, where the camera height is measured")
     ground_min_score: float = Field(0.5, gt=0, lt=1, description="correlation the aligned road "
                                     "patch needs for a height measurement to count")
+    ground_max_baseline: float = Field(3.0, gt=0, description="the road height is measured "
+                                       "between the keyframe and the current frame unless their "
+                                       "distance exceeds this many camera heights (fast driving), "
+                                       "then between the previous frame and the current one")
     ground_window: int = Field(7, ge=1, description="keyframes in the running median of the "
                                "ground-height scale")
     bundle_adjustment: bool = Field(True, description="windowed bundle adjustment at each "

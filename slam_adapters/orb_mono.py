@@ -30,7 +30,8 @@ the landmarks the keyframe observes (`depth_scale.DepthScaler`, options
 current map's keyframe scales, a new map after a loss starting a new history.
 'ground-height' measures the camera's height above the road at each keyframe
 (`ground_plane.road_height`: the road patch ahead aligned between the previous
-keyframe and this one by the plane homography) and scales the frame-to-frame
+keyframe and this one by the plane homography; between the previous frame and this one
+when the keyframes lie more than `ground_max_baseline` camera heights apart) and scales the frame-to-frame
 motion by `camera_height_m / height`, a running median over keyframes; frames
 before the first estimate wait for it.
 """
@@ -133,6 +134,7 @@ class MonoOrbOdometry:
         self.cand_desc = np.zeros((0, 32), np.uint8)
         self.init: _InitState | None = None
         self.prev_image: np.ndarray | None = None
+        self.prev_pose: np.ndarray | None = None
         self.heights: list[float] = []  # camera height per keyframe, map units
         self.n_keyframes = 0
         self.n_inits = 0
@@ -310,6 +312,7 @@ class MonoOrbOdometry:
             return index, T, PoseStatus.LOST
         kf.last_xy[:] = np.nan
         kf.last_xy[res.landmark_idx] = res.xy
+        self.prev_pose = st.T_w_last.copy()  # the previous frame's, for the road height
         self._follow_candidates(image)
         if np.isfinite(res.motion_px) and res.motion_px < tc.stationary_px:
             return index, st.T_w_last.copy(), st.hold()
@@ -343,6 +346,7 @@ class MonoOrbOdometry:
         """Make the current frame a keyframe; returns its pose (bundle-adjusted)."""
         cfg = self.cfg
         kf = self.keyframe
+        T_tracked = T_w_c.copy()
         ids = [kf.ids[res.landmark_idx]]
         xy = [res.xy]
         alive = np.nonzero(np.isfinite(self.cand_last[:, 0]))[0]
@@ -371,8 +375,13 @@ class MonoOrbOdometry:
         if cfg.scale_policy == "ground-height":
             rec = self.map.record(kf.index)
             T_old = kf.T_w_c if rec is None else rec.T_w_c
-            h = road_height(kf.image, image, self.K, invert(T_old) @ T_w_c, self.ground_roi,
-                            cfg.ground_min_score)
+            earlier, T_e_c = kf.image, invert(T_old) @ T_w_c
+            if (self.heights and self.prev_pose is not None and index - kf.index > 1
+                    and np.linalg.norm(T_e_c[:3, 3])
+                    > cfg.ground_max_baseline * float(np.median(self.heights[-cfg.ground_window:]))):
+                # A long baseline (fast driving): the previous frame's view of the road instead.
+                earlier, T_e_c = self.prev_image, invert(self.prev_pose) @ T_tracked
+            h = road_height(earlier, image, self.K, T_e_c, self.ground_roi, cfg.ground_min_score)
             if h is not None:
                 self.heights.append(h)
         # Candidates short of parallax wait for the next keyframe, anchors kept.
