@@ -51,7 +51,8 @@ def _cell_scores(a: np.ndarray, b: np.ndarray, valid: np.ndarray, cols: int,
     xs = np.linspace(0, W, cols + 1).astype(int)[:-1]
 
     def sums(x: np.ndarray) -> np.ndarray:
-        return np.add.reduceat(np.add.reduceat(x, ys, axis=0), xs, axis=1).ravel().astype(np.float64)
+        cell_sums = np.add.reduceat(np.add.reduceat(x, ys, axis=0), xs, axis=1)
+        return cell_sums.ravel().astype(np.float64)
 
     av, bv = a * valid, b * valid
     n, size = sums(valid), sums(np.ones_like(valid))
@@ -65,8 +66,8 @@ def _cell_scores(a: np.ndarray, b: np.ndarray, valid: np.ndarray, cols: int,
 
 
 def road_height(earlier: np.ndarray, current: np.ndarray, K: np.ndarray, T_e_c: np.ndarray,
-                roi: tuple[int, int, int, int], min_score: float = 0.5, cells: tuple[int, int] = (4, 2),
-                min_gain: float = 0.1) -> float | None:
+                roi: tuple[int, int, int, int], min_score: float = 0.5,
+                cells: tuple[int, int] = (4, 2), min_gain: float = 0.1) -> float | None:
     """Height of the current camera above the road, in the unit of T_e_c's translation.
 
     earlier, current: (H, W) uint8 grey images; T_e_c: (4, 4) pose of the current camera in

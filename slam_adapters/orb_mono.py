@@ -30,10 +30,10 @@ the landmarks the keyframe observes (`depth_scale.DepthScaler`, options
 current map's keyframe scales, a new map after a loss starting a new history.
 'ground-height' measures the camera's height above the road at each keyframe
 (`ground_plane.road_height`: the road patch ahead aligned between the previous
-keyframe and this one by the plane homography; between the previous frame and this one
-when the keyframes lie more than `ground_max_baseline` camera heights apart) and scales the frame-to-frame
-motion by `camera_height_m / height`, a running median over keyframes; frames
-before the first estimate wait for it.
+keyframe and this one by the plane homography; between the previous frame and this
+one when the keyframes lie more than `ground_max_baseline` camera heights apart) and
+scales the frame-to-frame motion by `camera_height_m / height`, a running median over
+keyframes; frames before the first estimate wait for it.
 """
 from __future__ import annotations
 
@@ -376,9 +376,9 @@ class MonoOrbOdometry:
             rec = self.map.record(kf.index)
             T_old = kf.T_w_c if rec is None else rec.T_w_c
             earlier, T_e_c = kf.image, invert(T_old) @ T_w_c
-            if (self.heights and self.prev_pose is not None and index - kf.index > 1
-                    and np.linalg.norm(T_e_c[:3, 3])
-                    > cfg.ground_max_baseline * float(np.median(self.heights[-cfg.ground_window:]))):
+            h_now = float(np.median(self.heights[-cfg.ground_window:])) if self.heights else None
+            if (h_now is not None and self.prev_pose is not None and index - kf.index > 1
+                    and np.linalg.norm(T_e_c[:3, 3]) > cfg.ground_max_baseline * h_now):
                 # A long baseline (fast driving): the previous frame's view of the road instead.
                 earlier, T_e_c = self.prev_image, invert(self.prev_pose) @ T_tracked
             h = road_height(earlier, image, self.K, T_e_c, self.ground_roi, cfg.ground_min_score)

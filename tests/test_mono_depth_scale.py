@@ -96,7 +96,8 @@ def test_keyframe_scale_drops_landmarks_on_edges(monkeypatch):
         img[10:30, x0:x0 + 20] = 200
     img[60:64, 0:320] = 220  # a long line: an edge
     K = np.array([[160.0, 0, 160], [0, 160, 48], [0, 0, 1]])
-    scaler = DepthScaler(DepthScaleConfig(confidence_quantile=0.0, min_points=20), _DepthOf(), lambda i: img, K)
+    cfg = DepthScaleConfig(confidence_quantile=0.0, min_points=20)
+    scaler = DepthScaler(cfg, _DepthOf(), lambda i: img, K)
     monkeypatch.setattr(scaler, "_network", lambda im: (np.full((96, 320), 20.0, np.float32),
                                                         np.ones((96, 320), np.float32)))
     corners = np.array([[x0 + dx, y] for x0 in range(20, 300, 40) for dx in (0, 19)
@@ -107,8 +108,8 @@ def test_keyframe_scale_drops_landmarks_on_edges(monkeypatch):
     points = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
     s, n = scaler.keyframe_scale(0, points, xy)
     assert s == pytest.approx(2.0, rel=1e-6) and n == len(corners)
-    off = DepthScaler(DepthScaleConfig(confidence_quantile=0.0, min_corner_ratio=0.0, min_points=20),
-                      _DepthOf(), lambda i: img, K)
+    off = DepthScaler(cfg.model_copy(update={"min_corner_ratio": 0.0}), _DepthOf(),
+                      lambda i: img, K)
     monkeypatch.setattr(off, "_network", scaler._network)
     s_all, _ = off.keyframe_scale(0, points, xy)
     assert s_all < 1.0  # the edge landmarks, the majority, set it
