@@ -28,35 +28,32 @@ from slam_adapters.rotations import so3_exp
 RATIOS = np.exp(np.linspace(np.log(0.03), np.log(8.0), 28))
 PITCHES = np.radians(np.arange(-1.0, 1.01, 0.25))
 FINE = np.exp(np.linspace(-0.12, 0.12, 9))
+# The second, finer round of the joint search: +-1.5 % of the ratio, +-0.125 deg of pitch.
+FINER = np.exp(np.linspace(-0.015, 0.015, 5))
+FINER_PITCHES = np.radians(np.arange(-0.125, 0.126, 0.0625))
 
 
-def _zncc(a: np.ndarray, b: np.ndarray, valid: np.ndarray) -> float:
-    """Zero-mean normalised cross-correlation of a and b over the valid (0/1 float) pixels."""
-    n = float(valid.sum())
-    if n < 0.5 * valid.size:
-        return -1.0
-    sa, sb = float((a * valid).sum()), float((b * valid).sum())
-    sab = float((a * b * valid).sum()) - sa * sb / n
-    saa = float((a * a * valid).sum()) - sa * sa / n
-    sbb = float((b * b * valid).sum()) - sb * sb / n
-    return sab / np.sqrt(saa * sbb) if saa > 0 and sbb > 0 else -1.0
+def _cell_grid(shape: tuple[int, int], cols: int, rows: int):
+    """(row starts, column starts, pixels per cell (rows * cols,)) of a rows x cols grid."""
+    H, W = shape
+    y_edges = np.linspace(0, H, rows + 1).astype(int)
+    x_edges = np.linspace(0, W, cols + 1).astype(int)
+    size = np.outer(np.diff(y_edges), np.diff(x_edges)).ravel()
+    return y_edges[:-1], x_edges[:-1], size
 
 
-def _cell_scores(a: np.ndarray, b: np.ndarray, valid: np.ndarray, cols: int,
-                 rows: int) -> np.ndarray:
-    """(rows * cols,) ZNCC of a and b over each cell of a rows x cols grid of the patch, as
-    `_zncc` per cell (-1 where fewer than half a cell's pixels are valid)."""
-    H, W = a.shape
-    ys = np.linspace(0, H, rows + 1).astype(int)[:-1]
-    xs = np.linspace(0, W, cols + 1).astype(int)[:-1]
+def _cell_scores(a: np.ndarray, b: np.ndarray, valid: np.ndarray, grid) -> np.ndarray:
+    """(rows * cols,) zero-mean normalised cross-correlation of a and b over the valid (0/1
+    float) pixels of each cell of `grid` (`_cell_grid`) (-1 where fewer than half a cell's
+    pixels are valid or either side is flat)."""
+    ys, xs, size = grid
 
     def sums(x: np.ndarray) -> np.ndarray:
         cell_sums = np.add.reduceat(np.add.reduceat(x, ys, axis=0), xs, axis=1)
         return cell_sums.ravel().astype(np.float64)
 
     av, bv = a * valid, b * valid
-    n, size = sums(valid), sums(np.ones_like(valid))
-    sa, sb = sums(av), sums(bv)
+    n, sa, sb = sums(valid), sums(av), sums(bv)
     with np.errstate(divide="ignore", invalid="ignore"):
         sab = sums(av * b) - sa * sb / n
         saa = sums(av * a) - sa * sa / n
@@ -95,7 +92,7 @@ def road_height(earlier: np.ndarray, current: np.ndarray, K: np.ndarray, T_e_c: 
     R = T_e_c[:3, :3]
     tn = t / np.linalg.norm(t)
     ones = np.ones(earlier.shape[:2], np.uint8)
-    cols, rows = cells
+    cell_grid = _cell_grid(patch.shape, *cells)
 
     def scores(ratio: float, pitch: float) -> np.ndarray:
         n = so3_exp(np.array([pitch, 0.0, 0.0])) @ np.array([0.0, 1.0, 0.0])
@@ -104,7 +101,7 @@ def road_height(earlier: np.ndarray, current: np.ndarray, K: np.ndarray, T_e_c: 
                                      | cv2.WARP_INVERSE_MAP)
         valid = cv2.warpPerspective(ones, H, (w, h), flags=cv2.INTER_NEAREST
                                     | cv2.WARP_INVERSE_MAP).astype(np.float32)
-        return _cell_scores(patch, warped.astype(np.float32), valid, cols, rows)
+        return _cell_scores(patch, warped.astype(np.float32), valid, cell_grid)
 
     coarse = np.array([scores(r, 0.0) for r in RATIOS])  # (ratios, cells)
     still = scores(1e-3, 0.0)  # no translation to speak of
@@ -122,7 +119,7 @@ def road_height(earlier: np.ndarray, current: np.ndarray, K: np.ndarray, T_e_c: 
     # The ratio and the road's pitch trade off against each other (a valley along a diagonal
     # that a search of one after the other stops short in: 10 % off on a flat rendered road),
     # so both are searched together, on the road cells' mean score, then finer.
-    for fine, pitches in ((FINE, PITCHES), (FINE[2:7:1] ** 0.25, PITCHES[2:7] / 4)):
+    for fine, pitches in ((FINE, PITCHES), (FINER, FINER_PITCHES)):
         grid = [(ratio * f, pitch + a) for f in fine for a in pitches]
         s = np.array([scores(r, a)[use].mean() for r, a in grid])
         k = int(np.argmax(s))
