@@ -5,7 +5,10 @@ The world options added for them draw nothing at their defaults and are left out
 config dumps, so a default world is the same world, with the same synth.json and cache
 keys, as before they existed: the hash below was taken with the generator before the
 options were added (the whole 4-frame sequence's files were compared byte for byte then
-as well: identical).
+as well: identical). The world's coordinates are hashed rounded to 1e-6: their last bits
+differ between CPUs (the same generator gave another exact hash on an Intel Xeon with
+AVX-512 than on the AMD EPYC where the first hash was taken; on the Xeon the generator of
+before the options, commit 8ccd682~1, gives the same arrays to the bit as today's).
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ from pipeline.data.synth import build_world
 from pipeline.data.synth.generate import synth_record
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_WORLD_SHA256 = "c21e7c4058df1cfafd0c2bfe59c7779dca28ad870d9fcab560631e8b2289e65b"
+DEFAULT_WORLD_SHA256 = "27e762902fffd22aa528fbd8b6c69f38ff99a50f7e9c066784378e1df45a1a26"
 
 
 def _world_hash(cfg: SynthConfig) -> str:
@@ -30,7 +33,10 @@ def _world_hash(cfg: SynthConfig) -> str:
     h = hashlib.sha256()
     for a in (w.static.vertices, w.static.triangles, w.poses(), *[c.T_M_car for c in w.cars],
               w.exposure, w.sun):
-        h.update(np.ascontiguousarray(a).tobytes())
+        a = np.ascontiguousarray(a)
+        if a.dtype.kind == "f":
+            a = np.round(a, 6) + 0.0  # + 0.0: no negative zeros
+        h.update(a.tobytes())
     h.update(json.dumps(synth_record(cfg), sort_keys=True).encode())
     return h.hexdigest()
 
