@@ -12,7 +12,8 @@ h x w the feature resolution, H/4 x W/4 of the input):
     ) -> cost     (B, D, h, w)        one matching cost per depth plane
 
 Steps, with the released code's semantics: every reference pixel is
-back-projected at each of D log-spaced depths (``log_depth_bins``), moved into
+back-projected at each of D log-spaced depths (``log_depth_bins``; or, with the
+model's depth_planes "inverse", depths uniform in 1/d, ``inverse_depth_bins``), moved into
 each source camera and projected (computed as A d + b with A = K R inv(K) x and
 b = K t, the same product the release evaluates in another order); source
 features are sampled there (bilinear, align_corners=True, zeros outside, and any
@@ -41,6 +42,23 @@ def log_depth_bins(min_depth: float, max_depth: float, num: int) -> torch.Tensor
     """(num,) float32 depths uniformly spaced in log space over [min_depth, max_depth]."""
     logs = np.linspace(math.log(min_depth), math.log(max_depth), num)
     return torch.from_numpy(np.exp(logs)).float()
+
+
+def inverse_depth_bins(min_depth: float, max_depth: float, num: int) -> torch.Tensor:
+    """(num,) float32 depths uniformly spaced in inverse depth over [min_depth, max_depth]
+    (ascending): the parallax of a given baseline changes by the same number of pixels
+    from one plane to the next."""
+    inv = np.linspace(1.0 / min_depth, 1.0 / max_depth, num)
+    return torch.from_numpy(1.0 / inv).float()
+
+
+def plane_depths(min_depth: float, max_depth: float, num: int, spacing: str = "log") -> torch.Tensor:
+    """(num,) ascending float32 depths of the cost volume's planes: "log" or "inverse" spacing."""
+    if spacing == "log":
+        return log_depth_bins(min_depth, max_depth, num)
+    if spacing == "inverse":
+        return inverse_depth_bins(min_depth, max_depth, num)
+    raise ValueError(f"unknown depth plane spacing {spacing!r} (expected 'log' or 'inverse')")
 
 
 def source_rays(T_src_ref: torch.Tensor, K: torch.Tensor, inv_K: torch.Tensor, height: int,
@@ -124,15 +142,16 @@ def _variance_into(out: torch.Tensor, ref: torch.Tensor, ref_sq: torch.Tensor, w
 
 
 class CostVolume(nn.Module):
-    """Variance cost volume over log-spaced depth planes, reduced to (B, D, h, w).
+    """Variance cost volume over depth planes (log-spaced as the release, or uniform in
+    inverse depth: `plane_depths`), reduced to (B, D, h, w).
 
     See the module docstring for the tensor contract.
     """
 
     def __init__(self, feature_channels: int, hidden_channels: int, min_depth: float, max_depth: float,
-                 num_planes: int):
+                 num_planes: int, spacing: str = "log"):
         super().__init__()
-        self.register_buffer("depths", log_depth_bins(min_depth, max_depth, num_planes), persistent=False)
+        self.register_buffer("depths", plane_depths(min_depth, max_depth, num_planes, spacing), persistent=False)
         #: Depth planes warped per step: (B, 8, h, w, C) is ~27 MB at 352x1216, C = 32.
         self.chunk_planes = 8
         self.reduce = nn.Sequential(

@@ -68,11 +68,24 @@ def confidence_target(depth: torch.Tensor, depth_gt: torch.Tensor) -> tuple[torc
     return 1 - rel, valid & (err < depth_gt)
 
 
+def nearest_plane(log_depth: torch.Tensor, log_bins: torch.Tensor) -> torch.Tensor:
+    """Index (long, log_depth's shape) of the plane nearest each log-depth; log_bins (D,)
+    ascending. Log-uniform planes take the rounding of the release's step (the same
+    indices as before inverse-depth planes existed); others the nearest midpoint."""
+    steps = log_bins[1:] - log_bins[:-1]
+    step = float(steps[0])
+    if float((steps - step).abs().max()) <= 1e-4 * abs(step):
+        return ((log_depth - log_bins[0]) / step).round().clamp(0, len(log_bins) - 1).long()
+    mids = (0.5 * (log_bins[1:] + log_bins[:-1])).contiguous()
+    return torch.bucketize(log_depth.contiguous(), mids)
+
+
 def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: torch.Tensor,
                      valid: torch.Tensor, ce_weight: float = 0.1) -> torch.Tensor:
-    """L_v: cost (B, D, h, w) logits over the planes plane_depths (D,) metres, log-spaced;
-    depth_gt and valid (B, 1, H, W) at input resolution (H = 4 h), sampled at each
-    cell's centre pixel. -> scalar L1(soft-argmax log-depth, log d*) + ce_weight x CE."""
+    """L_v: cost (B, D, h, w) logits over the planes plane_depths (D,) metres, ascending
+    (log-spaced or uniform in inverse depth); depth_gt and valid (B, 1, H, W) at input
+    resolution (H = 4 h), sampled at each cell's centre pixel. -> scalar L1(soft-argmax
+    log-depth, log d*) + ce_weight x CE on the plane nearest d* in log-depth."""
     gt = depth_gt[:, 0, 2::4, 2::4]
     mask = valid[:, 0, 2::4, 2::4] > 0
     if gt.shape[-2:] != cost.shape[-2:]:
@@ -84,8 +97,7 @@ def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: t
     log_gt = torch.log(gt.clamp(min=float(plane_depths[0])))
     log_hat = (cost.softmax(1) * log_bins.view(1, -1, 1, 1)).sum(1)
     l1 = (log_hat - log_gt).abs()[mask].mean()
-    step = float(log_bins[1] - log_bins[0])
-    target = ((log_gt - log_bins[0]) / step).round().clamp(0, len(log_bins) - 1).long()
+    target = nearest_plane(log_gt, log_bins)
     ce = torch.nn.functional.cross_entropy(cost, target, reduction="none")[mask].mean()
     return l1 + ce_weight * ce
 

@@ -120,7 +120,8 @@ class AFNet(nn.Module):
         channels = tuple(self.backbone.channels)
         self.matching = MatchingFeatures(channels, config.matching_channels)
         self.cost_volume = CostVolume(config.matching_channels, config.cost_reduce_channels,
-                                      config.min_depth, config.max_depth, config.num_depth_bins)
+                                      config.min_depth, config.max_depth, config.num_depth_bins,
+                                      config.depth_planes)
         self.cost_pyramid = CostPyramid(config.matching_channels + config.num_depth_bins, channels)
 
         def branch() -> DepthBranch:

@@ -47,8 +47,13 @@ class ModelConfig(BaseModel):
     #: DepthProtocol.min_depth/max_depth, nor the one the TSDF fuses, TsdfConfig's).
     min_depth: float = 1.0
     max_depth: float = 60.0
-    #: Log-spaced depth hypotheses of the cost volume (released: nlabel 96).
+    #: Depth hypotheses of the cost volume (released: nlabel 96).
     num_depth_bins: int = 96
+    #: How the hypotheses are spaced over min_depth..max_depth: "log" (the release: the
+    #: same relative step everywhere) or "inverse" (uniform in 1/depth: the same parallax
+    #: step in pixels, so more planes near, where parallax is large, and fewer far, where a
+    #: log step is a fraction of a pixel; afnet.cost_volume.plane_depths).
+    depth_planes: Literal["log", "inverse"] = "log"
     #: Log-spaced anchors of the soft-argmax depth regression (released: 512).
     num_anchors: int = 512
     #: Views per sample: the reference plus (num_views - 1) sources (paper: n = 3).

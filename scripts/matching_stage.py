@@ -36,6 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from afnet.geometry import relative_poses, scale_intrinsics  # noqa: E402
+from afnet.loss import nearest_plane  # noqa: E402
 from afnet.model import AFNet  # noqa: E402
 from configs.loading import load  # noqa: E402
 from configs.model import ModelConfig  # noqa: E402
@@ -68,8 +69,7 @@ def volume_loss(logits: torch.Tensor, depth_q: torch.Tensor, log_bins: torch.Ten
     p = logits.softmax(1)
     log_hat = (p * log_bins.view(1, -1, 1, 1)).sum(1)
     l1 = (log_hat - log_gt).abs()[valid].mean()
-    step = float(log_bins[1] - log_bins[0])
-    target = ((log_gt - log_bins[0]) / step).round().clamp(0, len(log_bins) - 1).long()
+    target = nearest_plane(log_gt, log_bins)
     ce = F.cross_entropy(logits, target, reduction="none")[valid].mean()
     return l1, ce
 
@@ -161,6 +161,8 @@ def main(argv=None) -> int:
     p.add_argument("--ce-weight", type=float, default=0.1)
     p.add_argument("--min-baseline", type=float, default=0.7)
     p.add_argument("--max-depth", type=float, default=80.0)
+    p.add_argument("--depth-planes", choices=("log", "inverse"), default="log",
+                   help="spacing of the cost volume's planes (the model's depth_planes)")
     p.add_argument("--init", help="start from this checkpoint's weights (default: from scratch)")
     p.add_argument("--seeds", default="1000-1023")
     p.add_argument("--eval-only", action="store_true")
@@ -174,7 +176,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load(ModelConfig, REPO / "configs" / "afnet_cpu.yaml")
-    cfg = base.model_copy(update={"max_depth": args.max_depth})
+    cfg = base.model_copy(update={"max_depth": args.max_depth, "depth_planes": args.depth_planes})
     model = AFNet(cfg, SourceSelection(min_baseline=args.min_baseline))
     if args.init:
         from afnet.checkpoint import load_checkpoint

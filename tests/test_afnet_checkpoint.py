@@ -175,6 +175,25 @@ def test_own_checkpoint_round_trip(tmp_path):
         load_checkpoint(tmp_path / "plain.pt")
 
 
+def test_inverse_depth_planes_round_trip_and_older_checkpoints_stay_log(tmp_path):
+    from afnet.cost_volume import inverse_depth_bins, log_depth_bins
+
+    config = ModelConfig(backbone="mobilenet_v2", fusion="af", num_depth_bins=16, num_anchors=32,
+                         head_channels=32, depth_feature_channels=32, height=64, width=128,
+                         max_depth=80.0, depth_planes="inverse")
+    save_checkpoint(AFNet(config).eval(), tmp_path / "inverse.pt")
+    loaded, _ = load_checkpoint(tmp_path / "inverse.pt")
+    assert loaded.config.depth_planes == "inverse"
+    assert torch.equal(loaded.cost_volume.depths, inverse_depth_bins(1.0, 80.0, 16))
+    # A checkpoint written before the option (no depth_planes in its config) is log-spaced.
+    payload = torch.load(tmp_path / "inverse.pt", weights_only=True)
+    key = next(k for k, v in payload.items() if isinstance(v, dict) and "depth_planes" in v)
+    del payload[key]["depth_planes"]
+    torch.save(payload, tmp_path / "older.pt")
+    older, _ = load_checkpoint(tmp_path / "older.pt")
+    assert torch.equal(older.cost_volume.depths, log_depth_bins(1.0, 80.0, 16))
+
+
 def test_import_with_the_kitti_depth_range(official_file, imported):
     """The released weights import into a model whose depth range reaches 80 m (the
     KITTI protocol's cap): same weights, anchors and cost-volume planes over 1..80 m."""

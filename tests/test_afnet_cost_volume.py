@@ -5,7 +5,9 @@ import math
 
 import torch
 
-from afnet.cost_volume import CostVolume, log_depth_bins, plane_sweep_grid, variance_volume, warp_to_planes
+from afnet.cost_volume import (CostVolume, inverse_depth_bins, log_depth_bins, plane_depths, plane_sweep_grid,
+                               variance_volume, warp_to_planes)
+from afnet.loss import nearest_plane
 
 
 def _K(f=20.0, cx=16.0, cy=8.0):
@@ -18,6 +20,36 @@ def test_log_depth_bins():
     assert math.isclose(d[0].item(), 1.0) and math.isclose(d[-1].item(), 60.0, rel_tol=1e-6)
     ratios = d[1:] / d[:-1]
     assert torch.allclose(ratios, ratios[0].expand_as(ratios), rtol=1e-5)  # uniform in log space
+
+
+def test_inverse_depth_bins_step_the_parallax_evenly():
+    d = inverse_depth_bins(1.0, 80.0, 48)
+    assert d.shape == (48,) and d.dtype == torch.float32
+    assert math.isclose(d[0].item(), 1.0, rel_tol=1e-6) and math.isclose(d[-1].item(), 80.0, rel_tol=1e-5)
+    assert (d[1:] > d[:-1]).all()
+    # A sideways baseline b at focal f: disparity f b / d changes by the same pixels per plane.
+    f, b = 46.0, 0.7
+    disparity = f * b / d.double()
+    steps = disparity[:-1] - disparity[1:]
+    assert torch.allclose(steps, steps[0].expand_as(steps), rtol=1e-4)
+    assert math.isclose(steps[0].item(), f * b * (1 - 1 / 80) / 47, rel_tol=1e-4)
+    # Against log planes over the same range: finer near (the first step), coarser far.
+    log = log_depth_bins(1.0, 80.0, 48)
+    assert d[1] - d[0] < log[1] - log[0] and d[-1] - d[-2] > log[-1] - log[-2]
+    assert torch.equal(plane_depths(1.0, 80.0, 48, "inverse"), d)
+    assert torch.equal(plane_depths(1.0, 80.0, 48), log)
+
+
+def test_nearest_plane_as_before_on_log_planes_and_nearest_on_inverse_planes():
+    torch.manual_seed(0)
+    log_gt = torch.empty(5000).uniform_(math.log(0.5), math.log(100.0))
+    log_bins = torch.log(log_depth_bins(1.0, 80.0, 48))
+    step = float(log_bins[1] - log_bins[0])
+    before = ((log_gt - log_bins[0]) / step).round().clamp(0, 47).long()
+    assert torch.equal(nearest_plane(log_gt, log_bins), before)
+    inv_bins = torch.log(inverse_depth_bins(1.0, 80.0, 48))
+    brute = (log_gt[:, None] - inv_bins[None]).abs().argmin(1)
+    assert torch.equal(nearest_plane(log_gt, inv_bins), brute)
 
 
 def test_identity_pose_samples_the_same_pixel():
@@ -96,3 +128,23 @@ def test_training_and_inference_paths_agree():
     slow.sum().backward()
     assert ref.grad is not None and ref.grad.abs().sum() > 0
     assert torch.allclose(fast, slow, atol=1e-5)
+
+
+def test_inverse_planes_match_at_their_own_depth():
+    """As test_translation_matches_at_the_true_depth_only, on inverse-depth planes."""
+    torch.manual_seed(0)
+    cv = CostVolume(feature_channels=4, hidden_channels=2, min_depth=1, max_depth=80, num_planes=24,
+                    spacing="inverse")
+    depths = cv.depths
+    assert torch.equal(depths, inverse_depth_bins(1.0, 80.0, 24))
+    d0, f = depths[6].item(), 20.0
+    T = torch.eye(4)[None]
+    T[0, 0, 3] = -2.0 * d0 / f
+    ref = torch.randn(1, 4, 16, 32)
+    src = torch.zeros_like(ref)
+    src[..., :-2] = ref[..., 2:]
+    K = _K(f)
+    grid = plane_sweep_grid(T, K, torch.linalg.inv(K), depths, 16, 32)
+    var = variance_volume(ref.unsqueeze(2), [warp_to_planes(src, grid)])
+    cost = var[..., 1:-1, 3:-1].mean(dim=(0, 1, 3, 4))
+    assert cost.argmin().item() == 6 and cost[6] < 1e-5
