@@ -1,7 +1,8 @@
 # Recipe v2 (issue 17/20, session 13, 2026-12-17): the shipped one-way recipe of
-# configs/train_cpu_oneway_long.yaml with two changes, chosen by measurement:
+# configs/train_cpu_oneway_long.yaml with two changes:
 # - the cost volume's planes uniform in inverse depth (model depth_planes: inverse), if the
-#   matching stage's own depth says so (benchmarks/RESULTS_probe.md, section 8);
+#   matching stage's own depth says so (benchmarks/RESULTS_probe.md, section 8: the same
+#   as log planes at true poses; taken since that stage was already run);
 # - the grey augmentation (augment.grey_prob 0.3: per sample, every view grey, as KITTI
 #   odometry's cameras 0/1 and the ORB sources give them) from stage 2 on, not as a
 #   fine-tune (checkpoints/README.md, "Grey fine-tunes of 44af4605": every fine-tune of the
@@ -11,6 +12,9 @@
 #   2. .venv/bin/afmap train --config configs/train_v2_joint.yaml
 #   3. .venv/bin/afmap train --config configs/train_v2_long.yaml
 #   4. .venv/bin/afmap train --config configs/train_v2_guided.yaml
+# Run in session 13 (94.7 min in all), NOT shipped: held-out fused 0.0821 and the held-back
+# real frames 0.183 against the shipped 0.0785 / 0.138, though better on KITTI 06 and 00
+# (checkpoints/README.md, "Recipe v2").
 # This is stage 3: configs/train_cpu_oneway_long.yaml plus the two changes (real frames 0-39
 # trained on, 40-55 held back and only scored).
 model: cpu
