@@ -95,11 +95,20 @@ def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: t
         return cost.sum() * 0
     log_bins = torch.log(plane_depths).to(cost.dtype)
     log_gt = torch.log(gt.clamp(min=float(plane_depths[0])))
+    l1, ce = volume_terms(cost, log_gt, mask, log_bins)
+    return l1 + ce_weight * ce
+
+
+def volume_terms(cost: torch.Tensor, log_gt: torch.Tensor, mask: torch.Tensor, log_bins: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two terms of L_v apart: cost (B, D, h, w) logits over the planes log_bins (D,)
+    (log metres, ascending); log_gt (B, h, w) log metres and mask (B, h, w) bool, the cells
+    that count (at least one). -> (L1 of the soft-argmax log-depth, CE on the nearest plane)."""
     log_hat = (cost.softmax(1) * log_bins.view(1, -1, 1, 1)).sum(1)
     l1 = (log_hat - log_gt).abs()[mask].mean()
     target = nearest_plane(log_gt, log_bins)
     ce = torch.nn.functional.cross_entropy(cost, target, reduction="none")[mask].mean()
-    return l1 + ce_weight * ce
+    return l1, ce
 
 
 def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0,

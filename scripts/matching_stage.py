@@ -36,7 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from afnet.geometry import relative_poses, scale_intrinsics  # noqa: E402
-from afnet.loss import nearest_plane  # noqa: E402
+from afnet.loss import volume_terms  # noqa: E402
 from afnet.model import AFNet  # noqa: E402
 from configs.loading import load  # noqa: E402
 from configs.model import ModelConfig  # noqa: E402
@@ -65,13 +65,7 @@ def volume_loss(logits: torch.Tensor, depth_q: torch.Tensor, log_bins: torch.Ten
     if not valid.any():
         z = logits.sum() * 0
         return z, z
-    log_gt = torch.log(gt.clamp(min=lo))
-    p = logits.softmax(1)
-    log_hat = (p * log_bins.view(1, -1, 1, 1)).sum(1)
-    l1 = (log_hat - log_gt).abs()[valid].mean()
-    target = nearest_plane(log_gt, log_bins)
-    ce = F.cross_entropy(logits, target, reduction="none")[valid].mean()
-    return l1, ce
+    return volume_terms(logits, torch.log(gt.clamp(min=lo)), valid, log_bins)
 
 
 def training_data(seeds: list[int], size: tuple[int, int], min_baseline: float):

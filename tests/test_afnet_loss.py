@@ -98,6 +98,28 @@ def test_cost_volume_loss_by_hand():
     assert zero.item() == 0.0 and zero.requires_grad
 
 
+def test_matching_stage_scores_the_volume_with_the_same_terms():
+    """scripts/matching_stage.py's loss (ground truth already on the volume's grid, a depth
+    range) takes the two terms of L_v apart from the same function as the joint stages."""
+    import importlib.util
+    from pathlib import Path
+
+    from afnet.loss import cost_volume_loss
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "matching_stage.py"
+    spec = importlib.util.spec_from_file_location("matching_stage", path)
+    stage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stage)
+    planes, gt, valid = _volume_case()
+    wrong = torch.tensor([-50.0, -50.0, -50.0, 50.0, -50.0]).view(1, 5, 1, 1)
+    l1, ce = stage.volume_loss(wrong, gt[:, :, 2::4, 2::4], torch.log(planes), 1.0, 80.0)
+    assert l1.item() == pytest.approx(torch.log(torch.tensor(2.0)).item(), rel=1e-5)
+    assert ce.item() == pytest.approx(100.0, rel=1e-4)
+    assert (l1 + 0.1 * ce).item() == pytest.approx(cost_volume_loss(wrong, gt, planes, valid).item(), rel=1e-6)
+    # Outside the depth range nothing counts.
+    assert [t.item() for t in stage.volume_loss(wrong, gt[:, :, 2::4, 2::4], torch.log(planes), 5.0, 80.0)] == [0, 0]
+
+
 def test_volume_weight_adds_the_volume_term():
     planes, gt, _ = _volume_case()
     cost = torch.tensor([-50.0, -50.0, -50.0, 50.0, -50.0]).view(1, 5, 1, 1)
