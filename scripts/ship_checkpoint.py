@@ -70,6 +70,10 @@ def main() -> None:
     summary = json.loads((run / "summary.json").read_text())
     if not summary.get("finished"):
         sys.exit(f"{run}: the training run has not finished; resume it first")
+    if summary.get("wall_time_s") is None or summary.get("total_training_s") is None:
+        sys.exit(f"{run}/summary.json: the run's training time is unknown (it, or a run it was "
+                 "built on, resumed from a checkpoint written before the trainer recorded its "
+                 "wall time); the provenance cannot state it")
     out = Path(args.out)
     with atomic_path(out) as tmp:
         shutil.copyfile(run / "model.pt", tmp)
@@ -116,7 +120,7 @@ def main() -> None:
         f"- sha256 `{prov['sha256']}`, {prov['bytes'] / 1e6:.1f} MB, {prov['parameters']:,} parameters",
         f"- trained with `{prov['command']}` (code `{prov['code_version']}`)",
         f"- {prov['steps']} steps of batch {prov['batch_size']}, "
-        f"{prov['wall_time_s'] / 60:.1f} min wall time in the last process "
+        f"{prov['wall_time_s'] / 60:.1f} min wall time over the run's processes "
         f"({prov['seconds_per_step']:.2f} s/step; resumed from step {prov['resumed_from_step']})",
         *([f"- started from `{prov['init_from']['path']}` (sha256 `{prov['init_from']['sha256'][:8]}…`, "
            f"{prov['init_from']['steps']} steps in {prov['init_from']['wall_time_s'] / 60:.1f} min, "

@@ -59,6 +59,12 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
     assert state["step"] == 3 and len(state["optimizer"]["state"]) > 0
     rest = Trainer(_cfg(tmp_path / "b", cache), progress=False).run()
     assert rest["resumed_from_step"] == 3 and rest["steps_this_run"] == 1
+    # The wall time counts both processes: the first's, as its checkpoint recorded it, and
+    # the second's own.
+    assert part["wall_time_s"] > 0 and rest["wall_time_this_process_s"] > 0
+    assert rest["wall_time_s"] == pytest.approx(state["wall_time_s"] + rest["wall_time_this_process_s"])
+    assert 0 < state["wall_time_s"] <= part["wall_time_s"]  # taken at its last checkpoint
+    assert rest["total_training_s"] == rest["wall_time_s"]
     a, b = _weights(tmp_path / "a" / "run" / "last.pt"), _weights(tmp_path / "b" / "run" / "last.pt")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)

@@ -85,9 +85,9 @@ class Trainer:
         self._build(len(data.train))
         start = self._resume()
         self._write_config()
-        t0 = time.time()
+        self._run_t0 = time.time()
         final_val = self._train(data.train, data.val, start)
-        wall = time.time() - t0
+        wall = time.time() - self._run_t0
         return self._finish(final_val, wall, start)
 
     def prepare_data(self) -> TrainingData:
@@ -160,6 +160,10 @@ class Trainer:
                 "steps": summary.get("steps"), "wall_time_s": summary.get("wall_time_s"),
                 "total_training_s": total_training_s(summary)}
 
+    #: Training seconds of the processes before this one (a resumed run), None when a
+    #: resumed checkpoint predates their recording.
+    wall_before: float | None = 0.0
+
     def _resume(self) -> int:
         path = self.out_dir / "last.pt"
         if not (self.resume and path.exists()):
@@ -182,6 +186,8 @@ class Trainer:
             self.fusion_scheduler.load_state_dict(state["fusion_scheduler"])
         self.history = state.get("history", [])
         self.code_version = state.get("code_version", self.code_version)
+        before = state.get("wall_time_s")
+        self.wall_before = None if before is None else float(before)
         return int(state["step"])
 
     def _write_config(self) -> None:
@@ -362,6 +368,9 @@ class Trainer:
             "train_config": json.loads(json.dumps(self.cfg.model_dump(mode="json"))),
             "code_version": self.code_version,
             "history": self.history,
+            # Training seconds up to this step, over every process of the run (resumes included).
+            "wall_time_s": (None if self.wall_before is None
+                            else self.wall_before + time.time() - self._run_t0),
         }
         save_training_checkpoint(self.out_dir / "last.pt", state)
 
@@ -399,7 +408,10 @@ class Trainer:
             "resumed_from_step": start,
             "init_from": self.init_info,
             "steps_this_run": steps_run,
-            "wall_time_s": wall,
+            # Over every process of the run: a resumed run adds the seconds its checkpoint
+            # recorded (None where that checkpoint predates the record).
+            "wall_time_s": None if self.wall_before is None else self.wall_before + wall,
+            "wall_time_this_process_s": wall,
             "total_training_s": None,
             "seconds_per_step": float(np.mean(self.step_times)) if self.step_times else None,
             "seconds_per_step_by_stage": {str(k): float(times[stages == k].mean())
