@@ -1,7 +1,7 @@
 """Plane-sweep variance cost volume of the multi-view branch.
 
 Tensor contract (B batch, S sources, C feature channels, D depth planes,
-h x w the feature resolution, H/4 x W/4 of the input):
+h x w the feature resolution, H/4 x W/4 of the input, or H/2 x W/2 with matching_scale 2):
 
     CostVolume.forward(
         ref       (B, C, h, w)        reference matching feature

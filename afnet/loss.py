@@ -84,13 +84,15 @@ def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: t
                      valid: torch.Tensor, ce_weight: float = 0.1) -> torch.Tensor:
     """L_v: cost (B, D, h, w) logits over the planes plane_depths (D,) metres, ascending
     (log-spaced or uniform in inverse depth); depth_gt and valid (B, 1, H, W) at input
-    resolution (H = 4 h), sampled at each cell's centre pixel. -> scalar L1(soft-argmax
-    log-depth, log d*) + ce_weight x CE on the plane nearest d* in log-depth."""
-    gt = depth_gt[:, 0, 2::4, 2::4]
-    mask = valid[:, 0, 2::4, 2::4] > 0
-    if gt.shape[-2:] != cost.shape[-2:]:
-        raise InputShapeError(f"cost volume {tuple(cost.shape[-2:])} does not match the ground truth at 1/4 "
-                              f"resolution {tuple(gt.shape[-2:])}")
+    resolution (H = s h, s = 4 or 2: the model's matching_scale), sampled at each cell's
+    centre pixel. -> scalar L1(soft-argmax log-depth, log d*) + ce_weight x CE on the plane
+    nearest d* in log-depth."""
+    s = depth_gt.shape[-1] // cost.shape[-1]
+    if s not in (2, 4) or depth_gt.shape[-2:] != (s * cost.shape[-2], s * cost.shape[-1]):
+        raise InputShapeError(f"cost volume {tuple(cost.shape[-2:])} is not 1/4 or 1/2 of the ground truth "
+                              f"{tuple(depth_gt.shape[-2:])}")
+    gt = depth_gt[:, 0, s // 2::s, s // 2::s]
+    mask = valid[:, 0, s // 2::s, s // 2::s] > 0
     if not mask.any():
         return cost.sum() * 0
     log_bins = torch.log(plane_depths).to(cost.dtype)

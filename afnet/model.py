@@ -4,8 +4,10 @@ Data flow of `AFNet.forward` (B samples, N views with the reference first,
 H x W input, h x w = H/4 x W/4):
 
     images (B, N, 3, H, W) --backbone--> pyramid (B N, C_l, H/2^(l+1), W/2^(l+1)), l = 1..4
-                           --MatchingFeatures--> matching (B N, 32, h, w)         [per frame]
-    ref + source matching, T_src_ref, K/4 --CostVolume--> cost (B, D, h, w)
+                           --MatchingFeatures--> matching (B N, 32, h_m, w_m)     [per frame]
+    ref + source matching, T_src_ref, K/s --CostVolume--> cost (B, D, h_m, w_m)
+      (s = matching_scale: 4, h_m = h, as the release; or 2, h_m = 2 h, the matching
+       feature built onto a stem on the image, and both average-pooled to h x w next)
     [matching_ref, cost] --CostPyramid--> 4 scales --multi decoder--> (B, 64, h, w)
     reference pyramid --single decoder--> (B, 64, h, w)
     both + pyramid[0] --residual exchange--> each branch += Conv(concat)
@@ -118,7 +120,7 @@ class AFNet(nn.Module):
         self.sources = sources or SourceSelection()
         self.backbone = build_backbone(config.backbone)
         channels = tuple(self.backbone.channels)
-        self.matching = MatchingFeatures(channels, config.matching_channels)
+        self.matching = MatchingFeatures(channels, config.matching_channels, config.matching_scale)
         self.cost_volume = CostVolume(config.matching_channels, config.cost_reduce_channels,
                                       config.min_depth, config.max_depth, config.num_depth_bins,
                                       config.depth_planes)
@@ -141,7 +143,7 @@ class AFNet(nn.Module):
     def encode(self, images: torch.Tensor) -> FrameFeatures:
         """images (M, 3, H, W) normalised -> FrameFeatures of those M frames."""
         pyramid = self.backbone(images)
-        return FrameFeatures(self.matching(pyramid), tuple(pyramid))
+        return FrameFeatures(self.matching(pyramid, images), tuple(pyramid))
 
     # ---- full forward --------------------------------------------------------
     def forward(self, images: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor) -> DepthResult:
@@ -176,8 +178,11 @@ class AFNet(nn.Module):
         ref = views[0]
         T_src_ref = relative_poses(extrinsics)
         sources = torch.stack([v.matching for v in views[1:]], 1)
-        cost = self.cost_volume(ref.matching, sources, T_src_ref, scale_intrinsics(K, 4))
-        cost_feats = self.cost_pyramid(torch.cat((ref.matching, cost), 1))
+        cost = self.cost_volume(ref.matching, sources, T_src_ref, scale_intrinsics(K, self.config.matching_scale))
+        ref_matching, cost_q = ref.matching, cost
+        if self.config.matching_scale == 2:  # the decoders work at 1/4
+            ref_matching, cost_q = F.avg_pool2d(ref_matching, 2), F.avg_pool2d(cost, 2)
+        cost_feats = self.cost_pyramid(torch.cat((ref_matching, cost_q), 1))
 
         f_multi = self.multi_branch.decoder(cost_feats)
         f_single = self.single_branch.decoder(list(ref.pyramid))

@@ -58,8 +58,13 @@ class ModelConfig(BaseModel):
     num_anchors: int = 512
     #: Views per sample: the reference plus (num_views - 1) sources (paper: n = 3).
     num_views: int = 3
-    #: Channels of the 1/4-resolution matching feature that builds the cost volume.
+    #: Channels of the matching feature that builds the cost volume.
     matching_channels: int = 32
+    #: Resolution of the matching feature and the cost volume, as the input's 1/n: 4 (the
+    #: release: the backbone's finest map) or 2 (twice the parallax per cell; the feature
+    #: gains a top-down step onto a small convolutional stem on the image at 1/2, and the
+    #: reduced cost is average-pooled to 1/4 for the decoder: afnet.features.MatchingFeatures).
+    matching_scale: Literal[4, 2] = 4
     #: Hidden channels of the 3D convolution that reduces the cost volume to 1 channel.
     cost_reduce_channels: int = 8
     #: Decoder output channels at 1/4, 1/8, 1/16 resolution (released: 64, 128, 256).

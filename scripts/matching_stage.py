@@ -3,7 +3,8 @@
 Trains only what builds the cost volume -- the backbone, the matching features and
 the cost volume's 3D reduction of an `afnet_cpu` model -- with a loss on the cost
 volume itself, no decoder: the soft-argmax over the D log-spaced planes of the
-reduced cost gives a log-depth per 1/4-resolution cell, scored by L1 against the
+reduced cost gives a log-depth per cell (1/4 resolution, or 1/2 with --matching-scale 2),
+scored by L1 against the
 ground truth's log-depth, plus a cross-entropy on the plane nearest the ground
 truth. Then depth is read off the volume (soft-argmax and argmax) on held-out
 synthetic worlds at true poses, pose noise delta 0.05 and ID, beside the image
@@ -15,6 +16,8 @@ from a volume that already carries depth.
     .venv/bin/python scripts/matching_stage.py --eval-only --out runs/matching_stage
     .venv/bin/python scripts/matching_stage.py --data-size 640x192 --crop 320x96 --seeds 1000-1011 \
         --eval-size 640x192 --out runs/matching_stage_crops   # 320x96 steps at 640x192's parallax
+    .venv/bin/python scripts/matching_stage.py --steps 1200 --depth-planes inverse --matching-scale 2 \
+        --out runs/matching_stage_half   # the cost volume at 1/2 resolution (160x48)
 
 Writes model.pt (the whole AFNet, afnet.checkpoint format; only the matching part
 trained), log.csv and eval.json under --out; resumes from last.pt.
@@ -49,12 +52,13 @@ def cost_logits(model: AFNet, images: torch.Tensor, K: torch.Tensor, E: torch.Te
     N = images.shape[1]
     views = [model.encode(images[:, n]) for n in range(N)]
     sources = torch.stack([v.matching for v in views[1:]], 1)
-    return model.cost_volume(views[0].matching, sources, relative_poses(E), scale_intrinsics(K, 4))
+    return model.cost_volume(views[0].matching, sources, relative_poses(E),
+                             scale_intrinsics(K, model.config.matching_scale))
 
 
-def quarter_depth(depth: torch.Tensor) -> torch.Tensor:
-    """(B, 1, H, W) metres, 0 = none -> (B, 1, H/4, W/4): the cell's centre pixel."""
-    return depth[:, :, 2::4, 2::4]
+def cell_depth(depth: torch.Tensor, scale: int = 4) -> torch.Tensor:
+    """(B, 1, H, W) metres, 0 = none -> (B, 1, H/s, W/s): the cell's centre pixel."""
+    return depth[:, :, scale // 2::scale, scale // 2::scale]
 
 
 def volume_loss(logits: torch.Tensor, depth_q: torch.Tensor, log_bins: torch.Tensor, lo: float, hi: float
@@ -157,6 +161,8 @@ def main(argv=None) -> int:
     p.add_argument("--max-depth", type=float, default=80.0)
     p.add_argument("--depth-planes", choices=("log", "inverse"), default="log",
                    help="spacing of the cost volume's planes (the model's depth_planes)")
+    p.add_argument("--matching-scale", type=int, choices=(4, 2), default=4,
+                   help="resolution of the matching feature and the cost volume, 1/n of the input")
     p.add_argument("--init", help="start from this checkpoint's weights (default: from scratch)")
     p.add_argument("--seeds", default="1000-1023")
     p.add_argument("--eval-only", action="store_true")
@@ -170,7 +176,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load(ModelConfig, REPO / "configs" / "afnet_cpu.yaml")
-    cfg = base.model_copy(update={"max_depth": args.max_depth, "depth_planes": args.depth_planes})
+    cfg = base.model_copy(update={"max_depth": args.max_depth, "depth_planes": args.depth_planes,
+                                  "matching_scale": args.matching_scale})
     model = AFNet(cfg, SourceSelection(min_baseline=args.min_baseline))
     if args.init:
         from afnet.checkpoint import load_checkpoint
@@ -216,7 +223,7 @@ def main(argv=None) -> int:
                 if crop is not None:
                     images, depth, K = random_crop(images, depth, K, crop, rng_step)
                 logits = cost_logits(model, images, K, E)
-                l1, ce = volume_loss(logits, quarter_depth(depth), log_bins, cfg.min_depth, cfg.max_depth)
+                l1, ce = volume_loss(logits, cell_depth(depth, cfg.matching_scale), log_bins, cfg.min_depth, cfg.max_depth)
                 loss = l1 + args.ce_weight * ce
                 opt.zero_grad(set_to_none=True)
                 loss.backward()

@@ -135,3 +135,23 @@ def test_volume_weight_adds_the_volume_term():
     assert out.volume.item() == 0.0
     with pytest.raises(InputShapeError, match="cost volume"):
         afnet_loss(DepthResult(z, z, z, z, z, z, z, z), gt, volume_weight=1.0, plane_depths=planes)
+
+
+def test_cost_volume_loss_at_half_resolution_reads_the_cells_centres():
+    """A cost volume at 1/2 (matching_scale 2) is scored at pixel (1, 1) of each 2x2 cell, as
+    one at 1/4 is at pixel (2, 2) of each 4x4 cell; other sizes are refused."""
+    from afnet.loss import cost_volume_loss
+
+    planes, _, _ = _volume_case()
+    gt = torch.zeros(1, 1, 4, 4)
+    gt[0, 0, 1::2, 1::2] = torch.tensor([[1.0, 2.0], [4.0, 16.0]])  # planes 0, 1, 2, 4
+    logits = torch.full((1, 5, 2, 2), -50.0)
+    for (y, x), k in {(0, 0): 0, (0, 1): 1, (1, 0): 2, (1, 1): 4}.items():
+        logits[0, k, y, x] = 50.0
+    assert cost_volume_loss(logits, gt, planes, (gt > 0).float()).item() == pytest.approx(0.0, abs=1e-5)
+    # One cell one plane off (16 m read as 8 m): a quarter of log 2 + 0.1 x a quarter of 100.
+    logits[0, 4, 1, 1], logits[0, 3, 1, 1] = -50.0, 50.0
+    assert cost_volume_loss(logits, gt, planes, (gt > 0).float()).item() == pytest.approx(
+        0.25 * torch.log(torch.tensor(2.0)).item() + 0.1 * 25, rel=1e-4)
+    with pytest.raises(InputShapeError, match="not 1/4 or 1/2"):
+        cost_volume_loss(torch.zeros(1, 5, 3, 3), gt, planes, (gt > 0).float())

@@ -138,3 +138,35 @@ def test_single_view_depth_depends_on_the_poses_only_through_the_exchange(exchan
         assert torch.equal(base.d_single, other.d_single)
     else:
         assert not torch.equal(base.d_single, far.d_single)
+
+
+def test_matching_at_half_resolution():
+    """matching_scale 2: the matching feature and the cost volume at H/2 x W/2, the decoder's
+    inputs pooled to 1/4, every output at input size, and the stem reached by the loss."""
+    from afnet.cost_volume import plane_depths
+    from afnet.loss import cost_volume_loss
+
+    model = AFNet(tiny_config(matching_scale=2)).train()
+    images, K, E = _inputs()
+    feats = model.encode(images[:, 0])
+    assert feats.matching.shape[-2:] == (H // 2, W // 2)
+    assert feats.pyramid[0].shape[-2:] == (H // 4, W // 4)  # the backbone as before
+    out = model(images, K, E)
+    assert out.cost.shape == (2, model.config.num_depth_bins, H // 2, W // 2)
+    for name in ("d_fuse", "d_single", "d_multi"):
+        assert getattr(out, name).shape == (2, 1, H, W), name
+    gt = torch.rand(2, 1, H, W) * 30 + 2
+    planes = plane_depths(model.config.min_depth, model.config.max_depth, model.config.num_depth_bins)
+    (afnet_loss(out, gt).total + cost_volume_loss(out.cost, gt, planes, torch.ones_like(gt))).backward()
+    for prefix in ("matching.stem.", "matching.up_0.", "matching.conv_half.", "cost_volume."):
+        grads = [p.grad for n, p in model.named_parameters() if n.startswith(prefix)]
+        assert grads and all(g is not None and float(g.abs().sum()) > 0 for g in grads), prefix
+    # The release's 1/4 model has no such part, and its feature is at 1/4.
+    quarter = AFNet(tiny_config())
+    assert not any(n.startswith("matching.stem.") for n, _ in quarter.named_parameters())
+    assert quarter.encode(images[:, 0]).matching.shape[-2:] == (H // 4, W // 4)
+
+
+def test_matching_scale_must_be_four_or_two():
+    with pytest.raises(ValueError, match="matching_scale"):
+        tiny_config(matching_scale=8)
