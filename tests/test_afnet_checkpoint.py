@@ -194,6 +194,25 @@ def test_inverse_depth_planes_round_trip_and_older_checkpoints_stay_log(tmp_path
     assert torch.equal(older.cost_volume.depths, log_depth_bins(1.0, 80.0, 16))
 
 
+
+def test_half_resolution_matching_round_trip_and_older_checkpoints_stay_at_a_quarter(tmp_path):
+    from afnet.synthetic import tiny_config
+
+    model = AFNet(tiny_config(matching_scale=2)).eval()
+    save_checkpoint(model, tmp_path / "half.pt")
+    loaded, _ = load_checkpoint(tmp_path / "half.pt")
+    assert loaded.config.matching_scale == 2
+    for (name, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), name
+    # A checkpoint written before the option (no matching_scale in its config, no stem) is 1/4.
+    save_checkpoint(AFNet(tiny_config()).eval(), tmp_path / "quarter.pt")
+    payload = torch.load(tmp_path / "quarter.pt", weights_only=True)
+    key = next(k for k, v in payload.items() if isinstance(v, dict) and "matching_scale" in v)
+    del payload[key]["matching_scale"]
+    torch.save(payload, tmp_path / "older.pt")
+    older, _ = load_checkpoint(tmp_path / "older.pt")
+    assert older.config.matching_scale == 4 and not hasattr(older.matching, "stem")
+
 def test_import_with_the_kitti_depth_range(official_file, imported):
     """The released weights import into a model whose depth range reaches 80 m (the
     KITTI protocol's cap): same weights, anchors and cost-volume planes over 1..80 m."""

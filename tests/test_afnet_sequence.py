@@ -32,10 +32,12 @@ def _images(n: int, seed: int = 0) -> list:
     return [torch.randint(0, 256, (H, W, 3), generator=g, dtype=torch.uint8).numpy() for _ in range(n)]
 
 
-@pytest.mark.parametrize("backbone", ["mobilenet_v2", "convnext_tiny"])
-def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone):
+@pytest.mark.parametrize("backbone,matching_scale", [("mobilenet_v2", 4), ("convnext_tiny", 4),
+                                                    ("mobilenet_v2", 2)])
+def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone, matching_scale):
+    # matching_scale 2: the cached matching feature is at 1/2 and built from the image too.
     torch.manual_seed(0)
-    model = AFNet(tiny_config(backbone=backbone)).eval()
+    model = AFNet(tiny_config(backbone=backbone, matching_scale=matching_scale)).eval()
     images_seen = []
     model.backbone.register_forward_hook(lambda m, inp, out: images_seen.append(inp[0].shape[0]))
     E = forward_motion_extrinsics(6)
