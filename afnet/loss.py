@@ -80,6 +80,12 @@ def nearest_plane(log_depth: torch.Tensor, log_bins: torch.Tensor) -> torch.Tens
     return torch.bucketize(log_depth.contiguous(), mids)
 
 
+def cell_centres(x: torch.Tensor, scale: int) -> torch.Tensor:
+    """(B, C, H, W) at input resolution -> (B, C, H/s, W/s): the centre pixel of each s x s
+    cell of a cost volume at 1/s (s = 4 or 2, the model's matching_scale)."""
+    return x[:, :, scale // 2::scale, scale // 2::scale]
+
+
 def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: torch.Tensor,
                      valid: torch.Tensor, ce_weight: float = 0.1) -> torch.Tensor:
     """L_v: cost (B, D, h, w) logits over the planes plane_depths (D,) metres, ascending
@@ -91,8 +97,8 @@ def cost_volume_loss(cost: torch.Tensor, depth_gt: torch.Tensor, plane_depths: t
     if s not in (2, 4) or depth_gt.shape[-2:] != (s * cost.shape[-2], s * cost.shape[-1]):
         raise InputShapeError(f"cost volume {tuple(cost.shape[-2:])} is not 1/4 or 1/2 of the ground truth "
                               f"{tuple(depth_gt.shape[-2:])}")
-    gt = depth_gt[:, 0, s // 2::s, s // 2::s]
-    mask = valid[:, 0, s // 2::s, s // 2::s] > 0
+    gt = cell_centres(depth_gt, s)[:, 0]
+    mask = cell_centres(valid, s)[:, 0] > 0
     if not mask.any():
         return cost.sum() * 0
     log_bins = torch.log(plane_depths).to(cost.dtype)

@@ -3,10 +3,9 @@
 Trains only what builds the cost volume -- the backbone, the matching features and
 the cost volume's 3D reduction of an `afnet_cpu` model -- with a loss on the cost
 volume itself, no decoder: the soft-argmax over the D log-spaced planes of the
-reduced cost gives a log-depth per cell (1/4 resolution, or 1/2 with --matching-scale 2),
-scored by L1 against the
-ground truth's log-depth, plus a cross-entropy on the plane nearest the ground
-truth. Then depth is read off the volume (soft-argmax and argmax) on held-out
+reduced cost gives a log-depth per cell (1/4 resolution, or 1/2 with --matching-scale
+2), scored by L1 against the ground truth's log-depth, plus a cross-entropy on the
+plane nearest the ground truth. Then depth is read off the volume (soft-argmax and argmax) on held-out
 synthetic worlds at true poses, pose noise delta 0.05 and ID, beside the image
 sweep of benchmarks/probe_cost_volume.py (what matching can resolve with no
 learning). This is the would-be first stage of a recipe whose decoder starts
@@ -39,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from afnet.geometry import relative_poses, scale_intrinsics  # noqa: E402
-from afnet.loss import volume_terms  # noqa: E402
+from afnet.loss import cell_centres, volume_terms  # noqa: E402
 from afnet.model import AFNet  # noqa: E402
 from configs.loading import load  # noqa: E402
 from configs.model import ModelConfig  # noqa: E402
@@ -54,11 +53,6 @@ def cost_logits(model: AFNet, images: torch.Tensor, K: torch.Tensor, E: torch.Te
     sources = torch.stack([v.matching for v in views[1:]], 1)
     return model.cost_volume(views[0].matching, sources, relative_poses(E),
                              scale_intrinsics(K, model.config.matching_scale))
-
-
-def cell_depth(depth: torch.Tensor, scale: int = 4) -> torch.Tensor:
-    """(B, 1, H, W) metres, 0 = none -> (B, 1, H/s, W/s): the cell's centre pixel."""
-    return depth[:, :, scale // 2::scale, scale // 2::scale]
 
 
 def volume_loss(logits: torch.Tensor, depth_q: torch.Tensor, log_bins: torch.Tensor, lo: float, hi: float
@@ -223,7 +217,8 @@ def main(argv=None) -> int:
                 if crop is not None:
                     images, depth, K = random_crop(images, depth, K, crop, rng_step)
                 logits = cost_logits(model, images, K, E)
-                l1, ce = volume_loss(logits, cell_depth(depth, cfg.matching_scale), log_bins, cfg.min_depth, cfg.max_depth)
+                l1, ce = volume_loss(logits, cell_centres(depth, cfg.matching_scale), log_bins,
+                                     cfg.min_depth, cfg.max_depth)
                 loss = l1 + args.ce_weight * ce
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
