@@ -38,7 +38,7 @@ SHARED = ROOT.parent / "shared" / "data"
 RAW = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0000_sync"
 
 
-def sequences(only: list[str] | None):
+def sequences(only: list[str] | None, seeds=(905, 906, 907, 908)):
     from pipeline.data.sequence_spec import open_sequence
 
     items = [("KITTI 06 (0-50)", SHARED / "kitti_odometry" / "sequences" / "06"),
@@ -46,7 +46,7 @@ def sequences(only: list[str] | None):
              ("KITTI raw 0000 (cam 2)", RAW)]
     for kind in ("highway", "traffic"):
         items += [(f"synthetic {kind} {s}", ROOT / "runs" / "bench_poses" / "sequences"
-                   / f"{kind}_{s}") for s in (905, 906, 907, 908)]
+                   / f"{kind}_{s}") for s in seeds]
     items += [(f"synthetic street {s}", ROOT / "cache" / "synth" / f"seed{s}_1241x376_f100_all"
                / "sequences" / "00") for s in (4300, 4301)]
     for name, path in items:
@@ -128,11 +128,14 @@ def main() -> int:
                     help="further orb-mono options, e.g. min_corner_ratio=0.1")
     ap.add_argument("--policies", nargs="+", default=[p for p, _ in POLICIES],
                     choices=[p for p, _ in POLICIES])
+    ap.add_argument("--synthetic-seeds", nargs="+", type=int, default=[905, 906, 907, 908],
+                    help="highway / traffic seeds (default the held-out 905-908; the policies' "
+                         "options were chosen on 901 and 903)")
     args = ap.parse_args()
     print("| sequence | reference | policy | reference path | ATE Sim(3) | ATE SE(3), no scale | "
           "scale error | end drift, unaligned | lost / recovered | frames/s | scale (m/unit), "
           "keyframe estimates |\n|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, seq in sequences(args.only):
+    for name, seq in sequences(args.only, args.synthetic_seeds):
         refs = []
         if seq.gt_poses is not None:
             refs.append(("ground truth", seq.gt_poses))

@@ -85,13 +85,40 @@ class StereoOrbConfig(_Options):
     keyframe_max_rotation_deg: float = Field(10.0, gt=0)
 
 
+class DenseFlowConfig(_Options):
+    """The dense points of `depth_scale.points: dense` (slam_adapters/dense_flow.py): DIS
+    optical flow from a keyframe to the frame before it, triangulated with the tracked
+    motion between them."""
+
+    scale: float = Field(0.5, gt=0, le=1, description="image scale the flow runs at")
+    step_px: int = Field(2, ge=1, description="grid step of the points, in pixels of the scaled image")
+    max_fb_px: float = Field(1.0, gt=0, description="forward-backward flow disagreement "
+                             "above which a point is dropped (scaled pixels)")
+    max_epipolar_px: float = Field(0.5, gt=0, description="distance of the flow's end from "
+                                   "the motion's epipolar line above which a point is dropped "
+                                   "(scaled pixels; moving objects, wrong flow)")
+    min_angle_deg: float = Field(1.0, gt=0, description="points seen under a smaller ray "
+                                 "angle from the two cameras are dropped (the focus of "
+                                 "expansion, the far range)")
+    min_fraction: float = Field(0.02, ge=0, lt=1, description="a keyframe where fewer of "
+                                "the grid's pixels are kept gives no dense points (its "
+                                "landmarks are used): slow driving, where what is left is "
+                                "mostly other cars")
+
+
 class DepthScaleConfig(_Options):
     """orb-mono's scale from the network's single-view depth (`scale_policy: depth`).
 
     At each keyframe (the initialisation's second frame included) AFNet's single-view
     branch runs on the tracked camera's image alone (no poses), and the keyframe's scale
     (metres per map unit) is a robust median of the ratios of that depth to the
-    triangulated depth of the landmarks the keyframe observes:
+    triangulated depth of points the keyframe sees. With `points: dense` (the default)
+    those are the pixels that optical flow to the previous frame follows and the tracked
+    motion explains (`dense`, slam_adapters/dense_flow.py): much of the image, the road
+    included, rather than the corners, which sit on depth edges where the network's
+    quarter-size depth map takes in the background (KITTI 06: +35.8 % with the landmarks,
+    +4.0 % dense; benchmarks/RESULTS_poses.md). A keyframe without enough dense points
+    (slow driving) and `points: landmarks` use the landmarks the keyframe observes. Then:
 
     1. landmarks where the network is at its far limit (`far_limit` of the model's
        max_depth: sky, the horizon) or outside min_depth_m..max_depth_m are dropped;
@@ -101,7 +128,7 @@ class DepthScaleConfig(_Options):
        too near (synthetic highways: -33..-46 % -> -3..-9 %), but where the network
        compresses depth (near points too far, as on the grey KITTI 06 images) it runs away
        (06: +115 %);
-    3. landmarks on an image edge rather than a corner are dropped (`min_corner_ratio`: the
+    3. landmarks (not dense points) on an image edge rather than a corner are dropped (`min_corner_ratio`: the
        smaller over the larger eigenvalue of the image's structure tensor at the landmark).
        Along a lane line or a kerb, which runs towards the focus of expansion, the tracker
        cannot see the motion along the edge, so the triangulated depth there is far too large
@@ -138,6 +165,11 @@ class DepthScaleConfig(_Options):
     min_points: int = Field(30, ge=5, description="a keyframe with fewer usable landmarks "
                             "gives no scale estimate")
     window: int = Field(10, ge=1, description="keyframe scales in the running median")
+    points: Literal["landmarks", "dense"] = Field("dense", description=(
+        "which points' map depth the network's is compared with: dense points triangulated "
+        "from optical flow to the previous frame (`dense`; a keyframe without enough of them "
+        "uses its landmarks), or the keyframe's landmarks alone"))
+    dense: DenseFlowConfig = DenseFlowConfig()
     threads: int = Field(0, ge=0, description="torch CPU threads for the network (0: leave "
                          "torch's setting; on a loaded machine 1 can be several times faster)")
 

@@ -4,7 +4,7 @@ tracked landmarks against the stereo reference there.
     .venv/bin/python scripts/probe_landmark_depth.py [--checkpoint PT] [--sequence DIR]
         [--camera 2 --reference dense]
 
-Runs orb-mono with `scale_policy: depth` on the left camera (grey camera 0) and, at every
+Runs orb-mono with `scale_policy: depth` and `points: landmarks` on the left camera (grey camera 0) and, at every
 keyframe the policy scores, reads the left-right-checked SGBM depth of the stereo pair
 (pipeline/experiments/stereo_reference.py) at the landmarks' pixels (3..40 m). With
 `--reference dense` (a generated sequence written with dense depth, colour camera 2 or 3)
@@ -52,8 +52,8 @@ def main(argv=None) -> int:
     rows = []
     policy_scale = depth_scale.DepthScaler.keyframe_scale
 
-    def recording(self, index, points_cam, xy):
-        s, n = policy_scale(self, index, points_cam, xy)
+    def recording(self, index, points_cam, xy, earlier=None):
+        s, n = policy_scale(self, index, points_cam, xy, earlier)
         img = self.image_of(index)
         depth, _ = self._network(img)
         H, W = img.shape[:2]
@@ -97,7 +97,8 @@ def main(argv=None) -> int:
 
     depth_scale.DepthScaler.keyframe_scale = recording
     traj = get_pose_source("orb-mono", scale_policy="depth", camera=cam,
-                           depth_scale={"checkpoint": args.checkpoint}).estimate(seq, progress=False)
+                           depth_scale={"checkpoint": args.checkpoint,
+                                        "points": "landmarks"}).estimate(seq, progress=False)
     keys = [k for k in rows[0] if k not in ("keyframe", "policy", "landmarks", "true")]
     print(f"{args.checkpoint} on {args.sequence}: final scale {traj.info.get('scale'):.3f} m/unit")
     ref = args.reference

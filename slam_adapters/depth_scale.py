@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from configs.poses import DepthScaleConfig
+from slam_adapters.dense_flow import dense_points
 from slam_adapters.features import corner_ratio
 
 
@@ -115,13 +116,24 @@ class DepthScaler:
         finally:
             torch.set_num_threads(before)
 
-    def keyframe_scale(self, index: int, points_cam: np.ndarray,
-                       xy: np.ndarray) -> tuple[float | None, int]:
-        """(metres per map unit or None, landmarks used) of keyframe `index` from its
-        landmarks' positions in its camera frame (N, 3, map units) and pixels (N, 2)."""
-        if len(points_cam) < self.cfg.min_points:
+    def keyframe_scale(self, index: int, points_cam: np.ndarray, xy: np.ndarray,
+                       earlier: tuple[np.ndarray, np.ndarray] | None = None
+                       ) -> tuple[float | None, int]:
+        """(metres per map unit or None, points used) of keyframe `index` from its
+        landmarks' positions in its camera frame (N, 3, map units) and pixels (N, 2).
+
+        earlier: (image of an earlier frame, T_earlier_keyframe (4, 4) in map units) for
+        `points: dense` (slam_adapters.dense_flow); without it, or with fewer than
+        min_points dense points, the landmarks are used."""
+        dense, img = None, None
+        if self.cfg.points == "dense" and earlier is not None:
+            img = self.image_of(index)
+            dense = dense_points(img, earlier[0], self.K, earlier[1], self.cfg.dense)
+            if len(dense[0]) < self.cfg.min_points:
+                dense = None
+        if dense is None and len(points_cam) < self.cfg.min_points:
             return None, len(points_cam)
-        img = self.image_of(index)
+        img = self.image_of(index) if img is None else img
         H, W = img.shape[:2]
         t = time.perf_counter()
         depth, conf = self._network(img)
@@ -129,8 +141,12 @@ class DepthScaler:
         self.seconds += time.perf_counter() - t
         h, w = depth.shape
         sx, sy = w / W, h / H
+        if dense is not None:
+            xy, z = dense
+        else:
+            z = points_cam[:, 2].astype(np.float64)
+            if self.cfg.min_corner_ratio > 0:  # edges: the map's depth there is not to be trusted
+                z = np.where(corner_ratio(img, xy) >= self.cfg.min_corner_ratio, z, np.nan)
         uv = np.stack([sx * (xy[:, 0] + 0.5) - 0.5, sy * (xy[:, 1] + 0.5) - 0.5], axis=1)
-        net, z = sample_bilinear(depth, uv), points_cam[:, 2].astype(np.float64)
-        if self.cfg.min_corner_ratio > 0:  # edges: the map's depth there is not to be trusted
-            z = np.where(corner_ratio(img, xy) >= self.cfg.min_corner_ratio, z, np.nan)
+        net = sample_bilinear(depth, uv)
         return scale_from_ratios(net, z, self.cfg, sample_bilinear(conf, uv), self.far_limit_m)

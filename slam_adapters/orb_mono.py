@@ -24,9 +24,10 @@ the rig's calibration (`to_cam0`).
 
 Scale policies turn the map's unit into metres (see `configs.poses.MonoOrbConfig`).
 'depth' runs AFNet's single-view branch on each keyframe's image (the initialisation's
-second frame included) and takes the robust median ratio of its depth to the depth of
-the landmarks the keyframe observes (`depth_scale.DepthScaler`, options
-`configs.poses.DepthScaleConfig`); the motion is scaled by the running median of the
+second frame included) and takes the robust median ratio of its depth to the map's
+depth of dense points (optical flow to the previous frame, triangulated with the tracked
+motion: `dense_flow`) or of the landmarks the keyframe observes (`depth_scale.DepthScaler`,
+options `configs.poses.DepthScaleConfig`); the motion is scaled by the running median of the
 current map's keyframe scales, a new map after a loss starting a new history.
 'ground-height' measures the camera's height above the road at each keyframe
 (`ground_plane.road_height`: the road patch ahead aligned between the previous
@@ -257,7 +258,10 @@ class MonoOrbOdometry:
             self.state.T_w_last = T_w_cur.copy()
             self.state.lost_run = 0
             self.state.recovered_total += 1
-        self._new_keyframe(index, image)
+        earlier = None
+        if out and out[-1][0] == index - 1 and self.prev_image is not None:
+            earlier = (self.prev_image, invert(out[-1][1]) @ T_w_cur)  # the frame before
+        self._new_keyframe(index, image, earlier=earlier)
         return out + [(index, T_w_cur, status)]
 
     def _resolve_waiting(self, ref: _InitState, lm: np.ndarray, X_ref: np.ndarray,
@@ -386,12 +390,19 @@ class MonoOrbOdometry:
                 self.heights.append(h)
         # Candidates short of parallax wait for the next keyframe, anchors kept.
         wait = alive[~made[alive]]
-        self._new_keyframe(index, image, feats, wait)
+        earlier = None
+        if self.prev_pose is not None and self.prev_image is not None:
+            earlier = (self.prev_image, invert(self.prev_pose) @ T_tracked)
+        self._new_keyframe(index, image, feats, wait, earlier)
         return T_w_c
 
     def _new_keyframe(self, index: int, image: np.ndarray, feats: Features | None = None,
-                      wait: np.ndarray | None = None) -> None:
-        """The tracking keyframe of the map's newest record, and fresh candidates."""
+                      wait: np.ndarray | None = None,
+                      earlier: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """The tracking keyframe of the map's newest record, and fresh candidates.
+
+        earlier: (the previous frame's image, T_previous_this (4, 4) in map units), for
+        the depth scale's dense points."""
         rec = self.map.records[-1]
         feats = self.extractor.detect(image) if feats is None else feats
         T_c_w = invert(rec.T_w_c)
@@ -402,7 +413,7 @@ class MonoOrbOdometry:
                                  self.map.descriptors(rec.ids), xy, ids=rec.ids.copy())
         self.n_keyframes += 1
         if self.depth_scaler is not None:
-            s, n = self.depth_scaler.keyframe_scale(index, points, xy)
+            s, n = self.depth_scaler.keyframe_scale(index, points, xy, earlier)
             if s is not None:
                 self.depth_scales.append((self.n_inits, index, s, n))
         # New candidates: this image's features that are not followed yet.

@@ -21,6 +21,7 @@ from slam_adapters.features import corner_ratio
 from slam_adapters.metrics import ate, drift, scale_error
 from slam_adapters.registry import get_pose_source
 from slam_adapters.trajectory import PoseStatus
+from tests.conftest import require_shared
 
 # --------------------------------------------------------------------- the estimator
 def test_scale_from_ratios_ignores_sky_and_moving_objects():
@@ -182,13 +183,50 @@ def test_depth_scale_gives_metres_and_keeps_the_loss_flagged(street_with_blackou
     assert np.all(st[black[0]:rec[0]] == PoseStatus.LOST)
     assert np.all(st[rec[0] + 1:] == PoseStatus.TRACKED)
     assert traj.info["initialisations"] == 2 and traj.info["scale_estimates"] >= 6
+    assert traj.info["depth_points_median"] > 500  # the dense points reached the scale
     assert np.array_equal(own.status, st)  # the scale changes no status
 
     # Metres without ground truth: the unaligned path within 8 % of the ground truth's,
-    # while the map's own unit (its first baseline) is off by far more. Measured: +3.61 %
-    # against -67.6 %, SE(3) ATE 0.758 m of 23.2 m, end drift 3.54 %.
+    # while the map's own unit (its first baseline) is off by far more. Measured with the
+    # dense points (the default): +1.91 % against -67.6 %, SE(3) ATE 0.753 m of 23.2 m, end
+    # drift 2.03 % (the landmarks alone: +3.61 %, 0.758 m, 3.54 %); the median keyframe
+    # took 1112 dense points.
     assert abs(err) < 8.0, err
     assert abs(err_own) > 15.0, err_own
     # Unaligned (SE(3), no scale fit) ATE and end-point drift within a few per cent.
     assert ate_se3 < 0.04 * length, ate_se3
     assert end < 8.0, end
+
+
+# --------------------------------------------------------------------- a real drive
+@pytest.fixture(scope="module")
+def kitti_06_scale_errors() -> dict[str, float]:
+    """orb-mono's unaligned scale error (%) on the KITTI 06 excerpt (51 frames, grey camera
+    0, a drive the network never trained on) with the dense points and with the landmarks."""
+    if not SHIPPED_CHECKPOINT.is_file():
+        pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
+    seq = KittiSequence(require_shared("data", "kitti_odometry", "sequences", "06"))
+    out = {}
+    for points in ("dense", "landmarks"):
+        traj = get_pose_source("orb-mono", scale_policy="depth",
+                               depth_scale={"points": points}).estimate(seq, progress=False)
+        assert traj.count(PoseStatus.LOST) == 0
+        out[points] = scale_error(traj.poses, seq.gt_poses)["percent"]
+    print(f"KITTI 06 scale error: {out}")
+    return out
+
+
+@pytest.mark.slow
+def test_dense_points_give_the_scale_on_a_real_drive(kitti_06_scale_errors):
+    """The landmarks sit on depth edges where the network's depth takes in the background
+    (+35.8 % with the shipped checkpoint); the dense points see the road and the walls, where
+    it is within a few per cent of the stereo depth. Measured: +4.0 % against +35.8 %."""
+    assert abs(kitti_06_scale_errors["dense"]) < 8.0
+    assert abs(kitti_06_scale_errors["landmarks"]) > 3 * abs(kitti_06_scale_errors["dense"])
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="issue 20 asks 3 % on 06; the shipped checkpoint's depth "
+                   "gives +4.0 % with the dense points (benchmarks/RESULTS_poses.md)")
+def test_depth_scale_on_a_real_drive_within_issue_20s_bound(kitti_06_scale_errors):
+    assert abs(kitti_06_scale_errors["dense"]) <= 3.0

@@ -51,8 +51,9 @@ Out = options.out("output trajectory (KITTI format); the status goes to FILE's "
 ScalePolicyName = MonoOrbConfig.model_fields["scale_policy"].annotation
 ScalePolicy = Annotated[Optional[ScalePolicyName], typer.Option(
     "--scale-policy",
-    help="orb-mono only: metres from the network's single-view depth of the landmarks at each "
-         "keyframe (depth; options depth_scale.* of --config), from the camera height above "
+    help="orb-mono only: metres from the network's single-view depth at each keyframe against "
+         "the map's depth of the pixels optical flow follows (depth; options depth_scale.* of "
+         "--config, depth_scale.points=landmarks for the landmarks alone), from the camera height above "
          "the road (ground-height, the default), from a Sim(3) fit to the ground truth "
          "(evaluation only), or the map's own unit")]
 NotMetric = Annotated[bool, typer.Option(
