@@ -100,7 +100,7 @@ class DenseFlowConfig(_Options):
     min_angle_deg: float = Field(1.0, gt=0, description="points seen under a smaller ray "
                                  "angle from the two cameras are dropped (the focus of "
                                  "expansion, the far range)")
-    min_fraction: float = Field(0.02, ge=0, lt=1, description="a keyframe where fewer of "
+    min_fraction: float = Field(0.05, ge=0, lt=1, description="a keyframe where fewer of "
                                 "the grid's pixels are kept gives no dense points (its "
                                 "landmarks are used): slow driving, where what is left is "
                                 "mostly other cars")

@@ -17,8 +17,9 @@ explains becomes a point:
    of at least `min_angle_deg` from both cameras (the focus of expansion and the far range
    say nothing of depth) and in front of both;
 4. if fewer than `min_fraction` of the grid is left, there are no points at all: with
-   little motion what passes is mostly other cars (synthetic traffic: keyframes with under
-   2 % of the grid gave scales 2-4 times the truth).
+   little motion the static scene has no parallax left and what passes is mostly other cars,
+   whose motion along the epipolar lines fakes parallax (synthetic traffic: keyframes that
+   kept 1-3 % of the grid gave scales 2-4 times the truth, those with 8-22 % within 10 %).
 
 Depth comes out in the unit of the motion's translation (the map's). Pixel positions are
 the frame's full-resolution pixels (centres at integers), x right, y down.
