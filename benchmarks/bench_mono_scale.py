@@ -1,5 +1,6 @@
 """orb-mono's metric scale without ground truth (issue 20): `scale_policy: depth` (the
-network's single-view depth of the landmarks) beside `ground-height`, unaligned.
+network's single-view depth against the map's, at dense flow points or the landmarks:
+`--depth-option points=landmarks`) beside `ground-height`, unaligned.
 
     nice -n 19 .venv/bin/python benchmarks/bench_mono_scale.py [--only NAME ...] [--checkpoint PT]
 

@@ -178,9 +178,9 @@ class MonoOrbConfig(_Options):
     """`orb-mono` (the paper's ORB1): monocular visual odometry on one camera (cam 0 by
     default, else the first camera the sequence has: a KITTI raw drive may have cam 2 only).
 
-    scale_policy: 'depth' scales the map by the network's single-view depth of the
-    landmarks at each keyframe (`depth_scale`; no ground truth needed, the AFNet
-    checkpoint does it); 'ground-height' scales the map so that the camera stands
+    scale_policy: 'depth' scales the map by the network's single-view depth at each
+    keyframe against the map's depth of the pixels optical flow follows, or of the
+    landmarks (`depth_scale`; no ground truth needed, the AFNet checkpoint does it); 'ground-height' scales the map so that the camera stands
     `camera_height_m` above the road, measured on the road patch ahead between
     keyframes (no ground truth needed); 'sim3-to-gt' aligns the whole trajectory to the
     ground truth with Sim(3) (evaluation only: it needs ground truth and the full
