@@ -241,6 +241,12 @@ class KissIcpSourceConfig(_Options):
                                         "of the real KITTI HDL-64 scans")
     max_threads: int = Field(0, ge=0, description="0: all cores")
     min_points: int = Field(100, ge=1, description="a scan with fewer points is a tracking loss")
+    drop_ground: bool = Field(True, description="leave the road's returns out of the "
+                              "registration (a RANSAC plane under each scan, "
+                              "slam_adapters/lidar_ground.py): its rings move with the car and "
+                              "pull the motion short where the road is most of the scan")
+    ground_margin_m: float = Field(0.3, gt=0, description="returns less than this above the "
+                                   "ground plane (or below it) are the road")
 
 
 class FileSourceOptions(_Options):
