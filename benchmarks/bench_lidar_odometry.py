@@ -1,4 +1,4 @@
-"""kiss-icp with and without the road's returns (`drop_ground`), on the sequences with scans.
+"""kiss-icp with the road's returns kept or dropped (`ground`), on the sequences with scans.
 
 - the real KITTI raw excerpt (56 front-half scans, stop-and-go, no ground truth): path length
   against the camera + LiDAR reference of bench_mono_scale.py (`lidar_pnp_reference`);
@@ -7,8 +7,9 @@
   the 64-beam scanner on), generated once into --cache: the choosing seed 901 and the
   held-out 905 / 906 by default.
 
-Per sequence and setting: path, scale error and SE(3) ATE against the ground truth, frames/s
-of `PoseSource.estimate` (scan reading included), lost frames.
+Per sequence and setting: path, scale error and SE(3) ATE against the reference, the largest
+pitch and roll error against the ground truth (degrees, camera axes), frames/s of
+`PoseSource.estimate` (scan reading included), lost frames.
 
     .venv/bin/python benchmarks/bench_lidar_odometry.py [--seeds 901 905 906] [--only NAME ...]
 """
@@ -68,8 +69,8 @@ def main() -> int:
     ap.add_argument("--only", nargs="+", help="sequences whose name contains one of these")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
-    print("| sequence | drop_ground | path | reference path | scale error | ATE SE(3) | frames/s | lost |\n"
-          "|---|---|---|---|---|---|---|---|")
+    print("| sequence | ground | path | reference path | scale error | ATE SE(3) | largest pitch / roll "
+          "error | frames/s | lost |\n|---|---|---|---|---|---|---|---|---|")
     for name, seq in sequences(args.cache, args.seeds, args.only):
         if seq.gt_poses is not None:
             ref = seq.gt_poses
@@ -77,16 +78,22 @@ def main() -> int:
             from bench_mono_scale import lidar_pnp_reference
             ref = lidar_pnp_reference(seq)
         ref_path = float(np.linalg.norm(np.diff(ref[:, :3, 3], axis=0), axis=1).sum())
-        for drop in (False, True):
+        for mode in ("keep", "drop"):
             t = time.perf_counter()
-            traj = get_pose_source("kiss-icp", drop_ground=drop).estimate(seq, progress=False)
+            traj = get_pose_source("kiss-icp", ground=mode).estimate(seq, progress=False)
             fps = len(seq) / (time.perf_counter() - t)
             path = float(np.linalg.norm(np.diff(traj.poses[:, :3, 3], axis=0), axis=1).sum())
             err = scale_error(traj.poses, ref)["percent"]
             a = ate(traj, ref, align="se3").rmse
             label = "camera + LiDAR PnP" if seq.gt_poses is None else "ground truth"
-            print(f"| {name} | {drop} | {path:.2f} m | {ref_path:.2f} m ({label}) | {err:+.1f} % | "
-                  f"{a:.3f} m | {fps:.1f} | {traj.count(PoseStatus.LOST)} |", flush=True)
+            pr = "-"
+            if seq.gt_poses is not None:
+                import cv2
+                e = np.degrees(np.abs(np.array([cv2.Rodrigues(g[:3, :3].T @ p[:3, :3])[0].ravel()
+                                                for g, p in zip(seq.gt_poses, traj.poses)])))
+                pr = f"{e[:, 0].max():.2f} / {e[:, 2].max():.2f}"  # about x (pitch), z (roll)
+            print(f"| {name} | {mode} | {path:.2f} m | {ref_path:.2f} m ({label}) | {err:+.1f} % | "
+                  f"{a:.3f} m | {pr} | {fps:.1f} | {traj.count(PoseStatus.LOST)} |", flush=True)
     return 0
 
 

@@ -9,7 +9,8 @@ ATE after SE(3) (no scale fit) and the unaligned scale error (path length over t
 reference's) and end-point drift (no alignment at all), lost / recovered frames, frames/s,
 and the policy's final scale. References: the ground truth (KITTI odometry, synthetic);
 on the KITTI raw excerpt, which has no oxts/ (no ground truth) and camera 2 only,
-kiss-icp's trajectory and a camera + LiDAR reference this script computes
+kiss-icp's trajectory (as it is, and with `ground: drop`, which agrees with the next within
+2 % there) and a camera + LiDAR reference this script computes
 (`lidar_pnp_reference`: the LiDAR depth of corners tracked over 2 frames, PnP-RANSAC,
 chained) since the two disagree.
 
@@ -142,7 +143,9 @@ def main() -> int:
             refs.append(("ground truth", seq.gt_poses))
         else:
             kiss = get_pose_source("kiss-icp").estimate(seq, progress=False)
-            refs += [("kiss-icp", kiss.poses), ("camera+LiDAR PnP", lidar_pnp_reference(seq))]
+            kiss_drop = get_pose_source("kiss-icp", ground="drop").estimate(seq, progress=False)
+            refs += [("kiss-icp", kiss.poses), ("kiss-icp, road dropped", kiss_drop.poses),
+                     ("camera+LiDAR PnP", lidar_pnp_reference(seq))]
         for label, opts in POLICIES:
             if label not in args.policies:
                 continue

@@ -241,10 +241,14 @@ class KissIcpSourceConfig(_Options):
                                         "of the real KITTI HDL-64 scans")
     max_threads: int = Field(0, ge=0, description="0: all cores")
     min_points: int = Field(100, ge=1, description="a scan with fewer points is a tracking loss")
-    drop_ground: bool = Field(True, description="leave the road's returns out of the "
-                              "registration (a RANSAC plane under each scan, "
-                              "slam_adapters/lidar_ground.py): its rings move with the car and "
-                              "pull the motion short where the road is most of the scan")
+    ground: Literal["keep", "drop"] = Field("keep", description=(
+        "the road's returns (within ground_margin_m of a RANSAC plane under each scan, "
+        "slam_adapters/lidar_ground.py): 'keep' registers them as they are (kiss-icp's own "
+        "way; they hold height, pitch and roll), 'drop' leaves them out: their rings move with "
+        "the car and pull the motion short where the road is most of the scan (front-half "
+        "scans, slow traffic: the raw excerpt in ../shared, 6.1 m kept against 7.9 m dropped "
+        "and 8.0 m by camera + LiDAR), at the price of pitch and roll "
+        "(benchmarks/RESULTS_poses.md)"))
     ground_margin_m: float = Field(0.3, gt=0, description="returns less than this above the "
                                    "ground plane (or below it) are the road")
 

@@ -1,12 +1,12 @@
-"""The road under a LiDAR scan: a plane fitted by RANSAC, for kiss-icp to leave out.
+"""The road under a LiDAR scan: a plane fitted by RANSAC, for kiss-icp to treat apart.
 
 A spinning LiDAR's returns from the road lie on rings at fixed ranges from the sensor, so
 they move with the car: matched point to point, scan against map, they pull the estimate
 towards no motion. Where the road is most of what the scanner sees (front-half scans, slow
 traffic, highways) that wins: kiss-icp's path on the real KITTI raw excerpt came out 6.1 m
 where the camera + LiDAR reference and the monocular map say 8.0-8.1 m, and on a synthetic
-stop-and-go sequence 7.7 % short (benchmarks/RESULTS_poses.md). Without the road points
-both are within 3-5 %.
+stop-and-go sequence 7.7 % short (benchmarks/RESULTS_poses.md). Left out (`without_ground`)
+the road no longer pulls, but neither does it hold pitch and roll.
 
 The plane: among the returns 3-40 m away horizontally and below the scan's median height
 (the road is the lowest surface around), `iterations` random triples give planes; those
@@ -72,3 +72,4 @@ def without_ground(points: np.ndarray, margin_m: float = 0.3, seed: int = 0) -> 
         return points
     n, off = plane
     return points[points @ n + off >= margin_m]
+

@@ -4,9 +4,9 @@ kiss-icp estimates `T_velo0_velo_i` (the first scan's frame is its world); with
 `Tr = T_cam0_velo` the camera trajectory is
 `T_w_cam0_i = Tr @ T_velo0_velo_i @ inv(Tr)`, so cam0 of frame 0 is the world as
 everywhere else. The library's own KITTI pipeline is not used (it crashes on
-numpy >= 2.4 when writing results); only its `KissICP` object. By default the road's
-returns are left out of each scan before it is registered (`drop_ground`,
-slam_adapters/lidar_ground.py).
+numpy >= 2.4 when writing results); only its `KissICP` object. With `ground: drop` the
+road's returns are left out of each scan before it is registered
+(slam_adapters/lidar_ground.py).
 """
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ class KissIcpSource(PoseSource):
                 if self.cfg.kitti_scan_correction:
                     points = np.asarray(kiss_icp_pybind._correct_kitti_scan(
                         kiss_icp_pybind._Vector3dVector(points)))
-                if self.cfg.drop_ground:
+                if self.cfg.ground == "drop":
                     points = without_ground(points, self.cfg.ground_margin_m, seed=i)
                 odometry.register_frame(points, no_stamps)
                 T_velo = odometry.last_pose

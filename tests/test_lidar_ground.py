@@ -51,3 +51,4 @@ def test_no_road_no_plane_and_the_scan_unchanged():
     assert fit_ground_plane(walls) is None
     assert without_ground(walls) is walls
     assert fit_ground_plane(pts[:20]) is None  # too few returns to say
+
