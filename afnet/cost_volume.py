@@ -21,7 +21,10 @@ sample whose normalised coordinate leaves [-1, 1] is forced to zero rather than
 blended with the border). The reference and warped features give a per-channel
 variance over the N = S + 1 views, (B, C, D, h, w), which two 3D convolutions
 (no activation between them) reduce to one channel. Points behind a source
-camera are not masked, as in the release.
+camera are not masked, as in the release. With the model's `visibility: masked` the
+variance is taken over the reference and only the sources whose view holds the point
+(`masked_variance`): under forward motion the road just ahead and the image's borders
+leave the next frame's view, and the release's zeros there make near planes look bad.
 
 Unlike the release, the volume is built in chunks of depth planes in
 channels-last memory (no repeated copies of the reference volume, and the
@@ -141,6 +144,29 @@ def _variance_into(out: torch.Tensor, ref: torch.Tensor, ref_sq: torch.Tensor, w
     out.addcmul_(total, total, value=-1.0 / n).div_(n)
 
 
+def masked_variance(ref: torch.Tensor, warped: list[torch.Tensor], seen: torch.Tensor) -> torch.Tensor:
+    """Per-element variance over the reference and the sources that see the point.
+
+    ref broadcastable to each warped tensor (channels-last (B, 1, h, w, C) against
+    (B, D, h, w, C), or any layout); warped zero where a source does not see the point
+    (as `grid_from_rays` samples); seen broadcastable likewise ((B, D, h, w, 1)
+    channels-last): how many sources do. Where none does,
+    the release's value for that case (the reference against N - 1 zeros:
+    ref^2 (N - 1) / N^2, N = len(warped) + 1), so a plane no source sees does not look
+    like a perfect match.
+    """
+    n_all = len(warped) + 1
+    total = ref + warped[0]
+    total_sq = ref.square() + warped[0].square()
+    for vol in warped[1:]:
+        total = total + vol
+        total_sq = total_sq + vol.square()
+    n = seen + 1.0
+    var = total_sq / n - (total / n).square()
+    blind = ref.square() * ((n_all - 1) / n_all ** 2)
+    return torch.where(seen > 0, var, blind)
+
+
 class CostVolume(nn.Module):
     """Variance cost volume over depth planes (log-spaced as the release, or uniform in
     inverse depth: `plane_depths`), reduced to (B, D, h, w).
@@ -149,8 +175,11 @@ class CostVolume(nn.Module):
     """
 
     def __init__(self, feature_channels: int, hidden_channels: int, min_depth: float, max_depth: float,
-                 num_planes: int, spacing: str = "log"):
+                 num_planes: int, spacing: str = "log", visibility: str = "release"):
         super().__init__()
+        #: "release": every source counts in the variance, a zero where it does not see the
+        #: point; "masked": only the sources that see it (`masked_variance`).
+        self.visibility = visibility
         self.register_buffer("depths", plane_depths(min_depth, max_depth, num_planes, spacing), persistent=False)
         #: Depth planes warped per step: (B, 8, h, w, C) is ~27 MB at 352x1216, C = 32.
         self.chunk_planes = 8
@@ -174,12 +203,16 @@ class CostVolume(nn.Module):
         in_place = not (torch.is_grad_enabled() and (ref.requires_grad or sources.requires_grad))
         ref_sq = ref_cl.square() if in_place else None
         volume = ref.new_empty(B, D, h, w, C)
+        masked = self.visibility == "masked"
         for d0 in range(0, D, self.chunk_planes):
             depths = self.depths[d0:d0 + self.chunk_planes]
-            warped = [warp_to_planes(src, grid_from_rays(*r, depths, h, w)).permute(0, 2, 3, 4, 1)
-                      for src, r in zip(srcs, rays)]
+            grids = [grid_from_rays(*r, depths, h, w) for r in rays]
+            warped = [warp_to_planes(src, g).permute(0, 2, 3, 4, 1) for src, g in zip(srcs, grids)]
             out = volume[:, d0:d0 + depths.shape[0]]
-            if in_place:
+            if masked:  # grid_from_rays marks a sample no source pixel holds with 2
+                seen = sum((g != 2.0).all(-1).to(ref.dtype) for g in grids).unsqueeze(-1)
+                out.copy_(masked_variance(ref_cl, warped, seen))
+            elif in_place:
                 _variance_into(out, ref_cl, ref_sq, warped)
             else:
                 out.copy_(variance_volume(ref_cl, warped))

@@ -123,7 +123,7 @@ class AFNet(nn.Module):
         self.matching = MatchingFeatures(channels, config.matching_channels, config.matching_scale)
         self.cost_volume = CostVolume(config.matching_channels, config.cost_reduce_channels,
                                       config.min_depth, config.max_depth, config.num_depth_bins,
-                                      config.depth_planes)
+                                      config.depth_planes, config.visibility)
         self.cost_pyramid = CostPyramid(config.matching_channels + config.num_depth_bins, channels)
 
         def branch() -> DepthBranch:

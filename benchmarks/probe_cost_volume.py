@@ -13,7 +13,9 @@ depth is read off it with no decoder:
 - ``image``: the same plane sweep (same planes, poses and warping code) on the RGB
   images themselves instead of learned features, the variance box-filtered over 3x3
   pixels, at 1/4 of the input size (the network's cost-volume grid), 1/2 and full
-  size: what matching can resolve at each grid, and a check of the geometry.
+  size: what matching can resolve at each grid, and a check of the geometry; the
+  ``masked`` rows take the variance over the views that see the point only (the model's
+  ``visibility: masked``).
 
 Both are scored against ground truth (dense synthetic depth, or LiDAR projected at the
 network's size) per depth band, at the true poses, at pose noise delta 0.05 (the
@@ -45,13 +47,15 @@ BANDS = ((1, 5), (5, 10), (10, 20), (20, 40), (40, 80))
 SETTINGS = ("0", "0.05", "ID")
 
 
-def image_sweep_depth(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor, scale: int) -> torch.Tensor:
+def image_sweep_depth(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor, scale: int,
+                      masked: bool = False) -> torch.Tensor:
     """Plane-sweep depth from the images alone at 1/scale of the input size.
 
     images (1, N, 3, H, W) normalised, K (1, 4, 4) at (H, W), E (1, N, 4, 4) -> (H, W)
     depth (nearest-upsampled): argmin over the model's planes of the 3x3 box-filtered
-    per-pixel RGB variance over the views."""
-    from afnet.cost_volume import grid_from_rays, source_rays, variance_volume, warp_to_planes
+    per-pixel RGB variance over the views (with `masked`, over the views that see the
+    point: afnet.cost_volume.masked_variance)."""
+    from afnet.cost_volume import grid_from_rays, masked_variance, source_rays, variance_volume, warp_to_planes
     from afnet.geometry import relative_poses, scale_intrinsics
 
     H, W = images.shape[-2:]
@@ -61,9 +65,13 @@ def image_sweep_depth(model, images: torch.Tensor, K: torch.Tensor, E: torch.Ten
     inv_K = torch.linalg.inv(Ks)
     T = relative_poses(E)
     depths = model.cost_volume.depths
-    warped = [warp_to_planes(x[s:s + 1], grid_from_rays(*source_rays(T[:, s - 1], Ks, inv_K, h, w), depths, h, w))
-              for s in range(1, x.shape[0])]
-    var = variance_volume(x[:1].unsqueeze(2), warped).mean(1)  # (1, D, h, w)
+    grids = [grid_from_rays(*source_rays(T[:, s - 1], Ks, inv_K, h, w), depths, h, w) for s in range(1, x.shape[0])]
+    warped = [warp_to_planes(x[s:s + 1], g) for s, g in zip(range(1, x.shape[0]), grids)]
+    if masked:
+        seen = sum((g != 2.0).all(-1).float() for g in grids).unsqueeze(1)  # (1, 1, D, h, w)
+        var = masked_variance(x[:1].unsqueeze(2), warped, seen).mean(1)
+    else:
+        var = variance_volume(x[:1].unsqueeze(2), warped).mean(1)  # (1, D, h, w)
     var = F.avg_pool2d(var, 3, stride=1, padding=1)
     d = depths[var[0].argmin(0)][None, None]
     return F.interpolate(d, size=(H, W), mode="nearest")[0, 0]
@@ -98,6 +106,8 @@ def volume_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor)
         "image sweep 1/4 size": image_sweep_depth(model, images, K, E, 4),
         "image sweep 1/2 size": image_sweep_depth(model, images, K, E, 2),
         "image sweep full size": image_sweep_depth(model, images, K, E, 1),
+        "image sweep 1/4 size, masked": image_sweep_depth(model, images, K, E, 4, masked=True),
+        "image sweep full size, masked": image_sweep_depth(model, images, K, E, 1, masked=True),
         "volume variance argmin": up(captured["variance"].argmin(0)),
         "volume learned argmin": up(captured["learned"].argmin(0)),
         "volume learned argmax": up(captured["learned"].argmax(0)),
@@ -126,8 +136,11 @@ def band_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]
 
 def sweep_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor) -> dict[str, torch.Tensor]:
     """The image-sweep rows of `volume_depths` alone (any input size; no network)."""
-    return {f"image sweep {name}": image_sweep_depth(model, images, K, E, scale)
-            for name, scale in (("1/4 size", 4), ("1/2 size", 2), ("full size", 1))}
+    out = {f"image sweep {name}": image_sweep_depth(model, images, K, E, scale)
+           for name, scale in (("1/4 size", 4), ("1/2 size", 2), ("full size", 1))}
+    for name, scale in (("1/4 size", 4), ("full size", 1)):
+        out[f"image sweep {name}, masked"] = image_sweep_depth(model, images, K, E, scale, masked=True)
+    return out
 
 
 def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int, seed: int,

@@ -65,6 +65,10 @@ class ModelConfig(BaseModel):
     #: gains a top-down step onto a small convolutional stem on the image at 1/2, and the
     #: reduced cost is average-pooled to 1/4 for the decoder: afnet.features.MatchingFeatures).
     matching_scale: Literal[4, 2] = 4
+    #: Which sources the cost volume's variance takes at a point: "release" (all of them, a
+    #: zero where a source's view does not hold the point) or "masked" (only those whose
+    #: view does; afnet.cost_volume.masked_variance).
+    visibility: Literal["release", "masked"] = "release"
     #: Hidden channels of the 3D convolution that reduces the cost volume to 1 channel.
     cost_reduce_channels: int = 8
     #: Decoder output channels at 1/4, 1/8, 1/16 resolution (released: 64, 128, 256).

@@ -153,6 +153,8 @@ def main(argv=None) -> int:
     p.add_argument("--ce-weight", type=float, default=0.1)
     p.add_argument("--min-baseline", type=float, default=0.7)
     p.add_argument("--max-depth", type=float, default=80.0)
+    p.add_argument("--visibility", choices=("release", "masked"), default="release",
+                   help="which sources the cost volume's variance takes (the model's visibility)")
     p.add_argument("--depth-planes", choices=("log", "inverse"), default="log",
                    help="spacing of the cost volume's planes (the model's depth_planes)")
     p.add_argument("--matching-scale", type=int, choices=(4, 2), default=4,
@@ -171,7 +173,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = load(ModelConfig, REPO / "configs" / "afnet_cpu.yaml")
     cfg = base.model_copy(update={"max_depth": args.max_depth, "depth_planes": args.depth_planes,
-                                  "matching_scale": args.matching_scale})
+                                  "matching_scale": args.matching_scale,
+                                  "visibility": args.visibility})
     model = AFNet(cfg, SourceSelection(min_baseline=args.min_baseline))
     if args.init:
         from afnet.checkpoint import load_checkpoint

@@ -5,8 +5,8 @@ import math
 
 import torch
 
-from afnet.cost_volume import (CostVolume, inverse_depth_bins, log_depth_bins, plane_depths, plane_sweep_grid,
-                               variance_volume, warp_to_planes)
+from afnet.cost_volume import (CostVolume, inverse_depth_bins, log_depth_bins, masked_variance, plane_depths,
+                               plane_sweep_grid, variance_volume, warp_to_planes)
 from afnet.loss import nearest_plane
 
 
@@ -148,3 +148,38 @@ def test_inverse_planes_match_at_their_own_depth():
     var = variance_volume(ref.unsqueeze(2), [warp_to_planes(src, grid)])
     cost = var[..., 1:-1, 3:-1].mean(dim=(0, 1, 3, 4))
     assert cost.argmin().item() == 6 and cost[6] < 1e-5
+
+
+def test_masked_variance_takes_only_the_sources_that_see_the_point():
+    torch.manual_seed(0)
+    ref = torch.randn(1, 1, 3, 4, 5)          # channels-last (B, 1, h, w, C)
+    a, b = torch.randn(1, 6, 3, 4, 5), torch.randn(1, 6, 3, 4, 5)
+    both = torch.full((1, 6, 3, 4, 1), 2.0)
+    assert torch.allclose(masked_variance(ref, [a, b], both), variance_volume(ref, [a, b]), atol=1e-6)
+    # b does not see the point (a zero sample there): the variance of ref and a alone.
+    one = torch.full((1, 6, 3, 4, 1), 1.0)
+    pair = torch.stack([ref.expand_as(a), a]).var(0, unbiased=False)
+    assert torch.allclose(masked_variance(ref, [a, torch.zeros_like(b)], one), pair, atol=1e-6)
+    # No source sees it: the release's value (ref against two zeros), not a perfect match.
+    none = torch.zeros((1, 6, 3, 4, 1))
+    blind = masked_variance(ref, [torch.zeros_like(a)] * 2, none)
+    assert torch.allclose(blind, variance_volume(ref, [torch.zeros_like(a)] * 2).expand_as(blind), atol=1e-6)
+
+
+def test_masked_volume_is_the_release_where_every_source_sees_and_differs_where_one_does_not():
+    torch.manual_seed(0)
+    kw = dict(feature_channels=4, hidden_channels=2, min_depth=1, max_depth=60, num_planes=8)
+    release, masked = CostVolume(**kw), CostVolume(**kw, visibility="masked")
+    masked.load_state_dict(release.state_dict())
+    ref, sources = torch.randn(1, 4, 16, 32), torch.randn(1, 2, 4, 16, 32)
+    K = _K().double()
+    T = torch.eye(4, dtype=torch.float64).expand(1, 2, 4, 4).clone()
+    with torch.no_grad():  # identity poses: every sample inside every view
+        assert torch.allclose(masked(ref, sources, T, K), release(ref, sources, T, K), atol=1e-5)
+        T[:, 1, 2, 3] = -3.0  # the second source 3 m ahead: near planes leave its view
+        a, b = masked(ref, sources, T, K), release(ref, sources, T, K)
+    assert not torch.allclose(a, b, atol=1e-3)
+    # The gradient path gives the same as the no-grad one.
+    g = masked(ref.requires_grad_(), sources, T, K)
+    g.sum().backward()
+    assert torch.allclose(g.detach(), a, atol=1e-5) and ref.grad.abs().sum() > 0
