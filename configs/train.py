@@ -46,6 +46,10 @@ class RealDriveData(BaseModel):
     train_frames: tuple[int, int] = Field(description="[first, stop) frames trained on")
     val_frames: tuple[int, int] | None = Field(None, description="[first, stop) frames held back")
     poses: str = Field("kiss-icp", description="pose source of the windows (gt, kiss-icp, ...)")
+    pose_options: dict = Field(default_factory=dict, description=(
+        "options of that pose source (configs/poses.py), e.g. {ground: drop} for kiss-icp on "
+        "front-half scans in slow traffic, whose default path is 24 % short on the raw excerpt "
+        "in ../shared (benchmarks/RESULTS_poses.md)"))
     camera: int = Field(2, ge=0, le=3)
     repeat: int = Field(1, ge=1, description=(
         "each training window is drawn this many times per epoch (a few real frames "
@@ -56,6 +60,18 @@ class RealDriveData(BaseModel):
         "windows train by rebuilding the reference image from its sources with the predicted "
         "depth and the poses (afnet.photometric, weight photometric_weight), so the poses "
         "must be metric (gt, kiss-icp); such a drive has no val_frames"))
+
+    @model_validator(mode="after")
+    def _pose_options(self) -> "RealDriveData":
+        from configs.poses import OPTION_MODELS, source_name
+
+        if self.pose_options:
+            model = OPTION_MODELS.get(source_name(self.poses))
+            if model is None:
+                raise ValueError(f"pose source {self.poses!r} takes no pose_options "
+                                 f"(got {', '.join(self.pose_options)})")
+            model.model_validate(self.pose_options)  # a typo or a bad value: an error here
+        return self
 
     @model_validator(mode="after")
     def _frames(self) -> "RealDriveData":

@@ -565,6 +565,41 @@ def test_real_drive_frames_train_and_held_back_frames_only_score(tmp_path):
         _cfg(tmp_path, tmp_path, data={"synthetic": None, "real": [dict(real[0], val_frames=[4, 8])]})
 
 
+def test_real_drive_pose_options_reach_the_pose_source(tmp_path, monkeypatch):
+    """data.real.pose_options: checked against the source's options when the config loads,
+    and handed to the pose source when the drive is read (kiss-icp's `ground: drop` for the
+    raw excerpt, whose default kiss-icp path is 24 % short)."""
+    import pipeline.training.training_data as td
+    from configs.synth import SynthConfig
+    from pipeline.data.synth import generate_sequence
+
+    seq = generate_sequence(SynthConfig(seed=13, frames=6, width=192, height=64, cameras=(2,),
+                                        dense_depth=False, dynamic_masks=False),
+                            tmp_path / "kitti", "04", progress=False)
+    real = {"path": str(seq.path), "train_frames": [0, 6], "poses": "kiss-icp",
+            "pose_options": {"ground": "drop"}}
+    cfg = _cfg(tmp_path, tmp_path / "unused", data={"synthetic": None, "real": [real]})
+    seen = {}
+
+    class Source:
+        def estimate(self, s):
+            return type("T", (), {"poses": s.gt_poses})()
+
+    def fake(spec, **options):
+        seen[spec] = options
+        return Source()
+
+    monkeypatch.setattr(td, "get_pose_source", fake)
+    td.load_real_drive(cfg.data.real[0], (192, 64))
+    assert seen == {"kiss-icp": {"ground": "drop"}}
+    for bad, match in (({"grund": "drop"}, "grund"), ({"ground": "sometimes"}, "ground")):
+        with pytest.raises(ValueError, match=match):
+            _cfg(tmp_path, tmp_path, data={"synthetic": None, "real": [dict(real, pose_options=bad)]})
+    with pytest.raises(ValueError, match="'gt' takes no pose_options"):
+        _cfg(tmp_path, tmp_path, data={"synthetic": None,
+                                       "real": [dict(real, poses="gt")]})
+
+
 def test_photometric_drive_trains_without_depth_ground_truth(tmp_path):
     """data.real with supervision 'photometric': a drive without LiDAR or depth is read
     without ground truth, every frame with sources is a training window, and the trainer

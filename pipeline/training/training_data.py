@@ -72,7 +72,7 @@ def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequen
     seq = open_sequence(drive.path, progress=False)
     poses = None
     if drive.poses != "gt":
-        poses = get_pose_source(drive.poses).estimate(seq).poses
+        poses = get_pose_source(drive.poses, **drive.pose_options).estimate(seq).poses
     gt = "none" if drive.supervision == "photometric" else "lidar"
     return load_sequence(seq, drive.camera, size, poses, ground_truth=gt)
 
