@@ -152,6 +152,18 @@ def test_poses_config_errors_name_the_file_and_key(tmp_path, capsys):
     assert str(bad) in err and "scale_polcy" in err
 
 
+def test_poses_set_takes_the_source_prefix_as_afmap_run_does(capsys):
+    """--set KEY, poses.KEY and poses.SOURCE.KEY set the same option of afmap poses' source;
+    another source's prefix is an error naming it."""
+    for key in ("ground", "poses.ground", "poses.kiss-icp.ground"):
+        assert main(["poses", "--poses", "kiss-icp", "--sequence", "x", "--out", "o.txt",
+                     "--set", f"{key}=drop", "--print-config"]) == 0
+        assert yaml.safe_load(capsys.readouterr().out)["ground"] == "drop"
+    assert main(["poses", "--poses", "kiss-icp", "--sequence", "x", "--out", "o.txt",
+                 "--set", "poses.orb-mono.camera=2", "--print-config"]) == 1
+    assert "'orb-mono' is not the pose source of this command" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------ configs.loading.load
 def test_load_applies_dotted_overrides_over_the_file(tmp_path):
     path = tmp_path / "run.yaml"

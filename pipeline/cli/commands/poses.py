@@ -89,10 +89,19 @@ def command(poses: Poses, sequence: options.Sequence, out: Out,
 
 
 def _overrides(args) -> dict:
-    """The source's option overrides: --set's (KEY or poses.KEY, as in afmap run), then the
-    flags'."""
-    over = {k.removeprefix("poses."): v for k, v in parse_settings(args.settings).items()}
+    """The source's option overrides: --set's (KEY, poses.KEY or poses.SOURCE.KEY, as in afmap
+    run), then the flags'."""
     name = args.poses.partition(":")[0]
+    over = {}
+    for k, v in parse_settings(args.settings).items():
+        key = k.removeprefix("poses.")
+        head, dot, rest = key.partition(".")
+        if dot and head in SOURCES:  # poses.SOURCE.KEY, as afmap run takes it
+            if head != name:
+                raise ConfigError(f"--set {k}: {head!r} is not the pose source of this command "
+                                  f"({args.poses})")
+            key = rest
+        over[key] = v
     if args.scale_policy:
         if name != "orb-mono":
             raise ConfigError(f"--scale-policy is an option of orb-mono, not of {args.poses}")
