@@ -144,6 +144,12 @@ def _variance_into(out: torch.Tensor, ref: torch.Tensor, ref_sq: torch.Tensor, w
     out.addcmul_(total, total, value=-1.0 / n).div_(n)
 
 
+def sources_seeing(grids: list[torch.Tensor]) -> torch.Tensor:
+    """How many sources see each point: `grid_from_rays` grids (B, D, h, w, 2), one per
+    source -> (B, D, h, w) float counts (a sample no source pixel holds is marked 2)."""
+    return sum((g != 2.0).all(-1).float() for g in grids)
+
+
 def masked_variance(ref: torch.Tensor, warped: list[torch.Tensor], seen: torch.Tensor) -> torch.Tensor:
     """Per-element variance over the reference and the sources that see the point.
 
@@ -209,8 +215,8 @@ class CostVolume(nn.Module):
             grids = [grid_from_rays(*r, depths, h, w) for r in rays]
             warped = [warp_to_planes(src, g).permute(0, 2, 3, 4, 1) for src, g in zip(srcs, grids)]
             out = volume[:, d0:d0 + depths.shape[0]]
-            if masked:  # grid_from_rays marks a sample no source pixel holds with 2
-                seen = sum((g != 2.0).all(-1).to(ref.dtype) for g in grids).unsqueeze(-1)
+            if masked:
+                seen = sources_seeing(grids).to(ref.dtype).unsqueeze(-1)
                 out.copy_(masked_variance(ref_cl, warped, seen))
             elif in_place:
                 _variance_into(out, ref_cl, ref_sq, warped)

@@ -55,7 +55,8 @@ def image_sweep_depth(model, images: torch.Tensor, K: torch.Tensor, E: torch.Ten
     depth (nearest-upsampled): argmin over the model's planes of the 3x3 box-filtered
     per-pixel RGB variance over the views (with `masked`, over the views that see the
     point: afnet.cost_volume.masked_variance)."""
-    from afnet.cost_volume import grid_from_rays, masked_variance, source_rays, variance_volume, warp_to_planes
+    from afnet.cost_volume import (grid_from_rays, masked_variance, source_rays, sources_seeing,
+                                   variance_volume, warp_to_planes)
     from afnet.geometry import relative_poses, scale_intrinsics
 
     H, W = images.shape[-2:]
@@ -68,7 +69,7 @@ def image_sweep_depth(model, images: torch.Tensor, K: torch.Tensor, E: torch.Ten
     grids = [grid_from_rays(*source_rays(T[:, s - 1], Ks, inv_K, h, w), depths, h, w) for s in range(1, x.shape[0])]
     warped = [warp_to_planes(x[s:s + 1], g) for s, g in zip(range(1, x.shape[0]), grids)]
     if masked:
-        seen = sum((g != 2.0).all(-1).float() for g in grids).unsqueeze(1)  # (1, 1, D, h, w)
+        seen = sources_seeing(grids).unsqueeze(1)  # (1, 1, D, h, w)
         var = masked_variance(x[:1].unsqueeze(2), warped, seen).mean(1)
     else:
         var = variance_volume(x[:1].unsqueeze(2), warped).mean(1)  # (1, D, h, w)

@@ -72,4 +72,3 @@ def without_ground(points: np.ndarray, margin_m: float = 0.3, seed: int = 0) -> 
         return points
     n, off = plane
     return points[points @ n + off >= margin_m]
-

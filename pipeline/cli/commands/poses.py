@@ -53,8 +53,8 @@ ScalePolicy = Annotated[Optional[ScalePolicyName], typer.Option(
     "--scale-policy",
     help="orb-mono only: metres from the network's single-view depth at each keyframe against "
          "the map's depth of the pixels optical flow follows (depth; options depth_scale.* of "
-         "--config, depth_scale.points=landmarks for the landmarks alone), from the camera height above "
-         "the road (ground-height, the default), from a Sim(3) fit to the ground truth "
+         "--config, depth_scale.points=landmarks for the landmarks alone), from the camera "
+         "height above the road (ground-height, the default), from a Sim(3) fit to the ground truth "
          "(evaluation only), or the map's own unit")]
 NotMetric = Annotated[bool, typer.Option(
     "--not-metric",
