@@ -1,7 +1,7 @@
 """kiss-icp with the road's returns kept or dropped (`ground`), on the sequences with scans.
 
 - the real KITTI raw excerpt (56 front-half scans, stop-and-go, no ground truth): path length
-  against the camera + LiDAR reference of bench_mono_scale.py (`lidar_pnp_reference`);
+  against the camera + LiDAR reference (pipeline/evaluation/lidar_reference.py);
 - the synthetic streets of seeds 4300 / 4301 (cache/synth, as `afmap table` makes them);
 - synthetic traffic and highway scenes (configs/synth_traffic.yaml, synth_highway.yaml with
   the 64-beam scanner on), generated once into --cache: the choosing seed 901 and the
@@ -67,6 +67,8 @@ def main() -> int:
     ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_lidar")
     ap.add_argument("--seeds", type=int, nargs="+", default=[901, 905, 906])
     ap.add_argument("--only", nargs="+", help="sequences whose name contains one of these")
+    ap.add_argument("--ground", nargs="+", default=["keep", "drop", "split"],
+                    choices=["keep", "drop", "split"], help="kiss-icp ground settings to run")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     print("| sequence | ground | path | reference path | scale error | ATE SE(3) | largest pitch / roll "
@@ -75,10 +77,10 @@ def main() -> int:
         if seq.gt_poses is not None:
             ref = seq.gt_poses
         else:
-            from bench_mono_scale import lidar_pnp_reference
+            from pipeline.evaluation.lidar_reference import lidar_pnp_reference
             ref = lidar_pnp_reference(seq)
         ref_path = float(np.linalg.norm(np.diff(ref[:, :3, 3], axis=0), axis=1).sum())
-        for mode in ("keep", "drop"):
+        for mode in args.ground:
             t = time.perf_counter()
             traj = get_pose_source("kiss-icp", ground=mode).estimate(seq, progress=False)
             fps = len(seq) / (time.perf_counter() - t)

@@ -9,8 +9,9 @@ ATE after SE(3) (no scale fit) and the unaligned scale error (path length over t
 reference's) and end-point drift (no alignment at all), lost / recovered frames, frames/s,
 and the policy's final scale. References: the ground truth (KITTI odometry, synthetic);
 on the KITTI raw excerpt, which has no oxts/ (no ground truth) and camera 2 only,
-kiss-icp's trajectory (as it is, and with `ground: drop`, which agrees with the next within
-2 % there) and a camera + LiDAR reference this script computes
+kiss-icp's trajectory (`ground: split`, its default; `keep`, the library's own way, 24 %
+short there; `drop`, which agrees with the next within 2 %) and a camera + LiDAR reference
+this script computes
 (`lidar_pnp_reference`: the LiDAR depth of corners tracked over 2 frames, PnP-RANSAC,
 chained) since the two disagree.
 
@@ -32,6 +33,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pipeline.evaluation.lidar_reference import lidar_pnp_reference  # noqa: E402
 from slam_adapters.metrics import ate, drift, scale_error  # noqa: E402
 from slam_adapters.registry import get_pose_source  # noqa: E402
 from slam_adapters.trajectory import PoseStatus  # noqa: E402
@@ -58,52 +60,6 @@ def sequences(only: list[str] | None, seeds=(905, 906, 907, 908)):
             print(f"skipped {name}: {path} is missing", file=sys.stderr)
             continue
         yield name, open_sequence(str(path), progress=False)
-
-
-def lidar_pnp_reference(seq, cam: int = 2, step: int = 2) -> np.ndarray:
-    """(N, 4, 4) T_w_cam0 from camera + LiDAR: Shi-Tomasi corners of frame k with the
-    LiDAR depth at their pixel (the nearest return within 1 px, 1-60 m), followed into
-    frame k + step with Lucas-Kanade, PnP-RANSAC (1 px) for the motion, chained; frames
-    between steps interpolated. Metric without any scale assumption; moving objects are
-    RANSAC's outliers."""
-    import cv2
-
-    from afmap_core.geometry import lidar_depth
-    from slam_adapters.rotations import interpolate_pose
-
-    K = seq.calib.K(cam)
-    W, H = seq.image_size(cam)
-    T_velo = seq.calib.T_cam_velo(cam)
-    grey = lambda i: cv2.cvtColor(seq.image(i, cam), cv2.COLOR_RGB2GRAY)  # noqa: E731
-    keys = list(range(0, len(seq), step))
-    if keys[-1] != len(seq) - 1:
-        keys.append(len(seq) - 1)
-    T = [np.eye(4)]
-    for a, b in zip(keys[:-1], keys[1:]):
-        ia, ib = grey(a), grey(b)
-        L = lidar_depth(seq.scan(a), T_velo, K, (W, H))
-        L = cv2.erode(np.where(L > 0, L, 1e9).astype(np.float32), np.ones((3, 3), np.uint8))
-        p = cv2.goodFeaturesToTrack(ia, 3000, 0.005, 5)[:, 0]
-        u = np.round(p[:, 0]).astype(int).clip(0, W - 1)
-        z = L[np.round(p[:, 1]).astype(int).clip(0, H - 1), u]
-        ok = (z > 1) & (z < 60)
-        p, z = p[ok], z[ok]
-        q, st, _ = cv2.calcOpticalFlowPyrLK(ia, ib, p.reshape(-1, 1, 2), None, winSize=(21, 21),
-                                            maxLevel=3)
-        st = st.ravel() > 0
-        X = (np.linalg.inv(K) @ np.vstack([p[st].T, np.ones(st.sum())]) * z[st]).T
-        cv2.setRNGSeed(0)
-        _, rvec, tvec, _ = cv2.solvePnPRansac(X, q[st, 0], K, None, reprojectionError=1.0,
-                                              iterationsCount=500)
-        T_b_a = np.eye(4)
-        T_b_a[:3, :3], T_b_a[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
-        T.append(T[-1] @ np.linalg.inv(T_b_a))
-    out = np.empty((len(seq), 4, 4))
-    for (a, b), Ta, Tb in zip(zip(keys[:-1], keys[1:]), T[:-1], T[1:]):
-        for i in range(a, b + 1):
-            out[i] = interpolate_pose(Ta, Tb, (i - a) / (b - a))
-    T_c_c0 = seq.calib.T_cam_cam0(cam)  # camera cam's motion as T_w_cam0
-    return np.linalg.inv(T_c_c0) @ out @ T_c_c0
 
 
 def score(traj, ref: np.ndarray) -> dict:
@@ -142,10 +98,12 @@ def main() -> int:
         if seq.gt_poses is not None:
             refs.append(("ground truth", seq.gt_poses))
         else:
-            kiss = get_pose_source("kiss-icp").estimate(seq, progress=False)
-            kiss_drop = get_pose_source("kiss-icp", ground="drop").estimate(seq, progress=False)
-            refs += [("kiss-icp", kiss.poses), ("kiss-icp, road dropped", kiss_drop.poses),
-                     ("camera+LiDAR PnP", lidar_pnp_reference(seq))]
+            for ground, label in (("split", "kiss-icp (split, the default)"),
+                                  ("keep", "kiss-icp, road kept"),
+                                  ("drop", "kiss-icp, road dropped")):
+                kiss = get_pose_source("kiss-icp", ground=ground).estimate(seq, progress=False)
+                refs.append((label, kiss.poses))
+            refs.append(("camera+LiDAR PnP", lidar_pnp_reference(seq)))
         for label, opts in POLICIES:
             if label not in args.policies:
                 continue

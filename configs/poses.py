@@ -241,14 +241,16 @@ class KissIcpSourceConfig(_Options):
                                         "of the real KITTI HDL-64 scans")
     max_threads: int = Field(0, ge=0, description="0: all cores")
     min_points: int = Field(100, ge=1, description="a scan with fewer points is a tracking loss")
-    ground: Literal["keep", "drop"] = Field("keep", description=(
+    ground: Literal["keep", "drop", "split"] = Field("split", description=(
         "the road's returns (within ground_margin_m of a RANSAC plane under each scan, "
-        "slam_adapters/lidar_ground.py): 'keep' registers them as they are (kiss-icp's own "
-        "way; they hold height, pitch and roll), 'drop' leaves them out: their rings move with "
-        "the car and pull the motion short where the road is most of the scan (front-half "
-        "scans, slow traffic: the raw excerpt in ../shared, 6.1 m kept against 7.9 m dropped "
-        "and 8.0 m by camera + LiDAR), at the price of pitch and roll "
-        "(benchmarks/RESULTS_poses.md)"))
+        "slam_adapters/lidar_ground.py). 'split' (default): each scan is registered with "
+        "them and without, height, pitch and roll taken from the first, heading and "
+        "horizontal motion from the second (slam_adapters/split_odometry.py); 'keep': "
+        "registered as they are (kiss-icp's own way): they hold height, pitch and roll, but "
+        "their rings move with the car and pull the motion short where the road is most of "
+        "the scan (front-half scans, slow traffic: the raw excerpt in ../shared, 6.1 m against "
+        "8.0 m by camera + LiDAR); 'drop': left out, the path right (7.9 m) at the price of "
+        "pitch and roll (benchmarks/RESULTS_poses.md)"))
     ground_margin_m: float = Field(0.3, gt=0, description="returns less than this above the "
                                    "ground plane (or below it) are the road")
 

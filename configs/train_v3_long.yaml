@@ -31,6 +31,7 @@ data:
       train_frames: [0, 40]
       val_frames: [40, 56]
       poses: kiss-icp
+      pose_options: {ground: keep}  # as run: kiss-icp's default before 'split'
       camera: 2
       repeat: 40
   camera: 2

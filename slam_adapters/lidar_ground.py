@@ -6,7 +6,8 @@ towards no motion. Where the road is most of what the scanner sees (front-half s
 traffic, highways) that wins: kiss-icp's path on the real KITTI raw excerpt came out 6.1 m
 where the camera + LiDAR reference and the monocular map say 8.0-8.1 m, and on a synthetic
 stop-and-go sequence 7.7 % short (benchmarks/RESULTS_poses.md). Left out (`without_ground`)
-the road no longer pulls, but neither does it hold pitch and roll.
+the road no longer pulls, but neither does it hold pitch and roll; kiss-icp's default
+`ground: split` (slam_adapters/split_odometry.py) takes each from where it holds.
 
 The plane: among the returns 3-40 m away horizontally and below the scan's median height
 (the road is the lowest surface around), `iterations` random triples give planes; those

@@ -6,7 +6,8 @@ kiss-icp estimates `T_velo0_velo_i` (the first scan's frame is its world); with
 everywhere else. The library's own KITTI pipeline is not used (it crashes on
 numpy >= 2.4 when writing results); only its `KissICP` object. With `ground: drop` the
 road's returns are left out of each scan before it is registered
-(slam_adapters/lidar_ground.py).
+(slam_adapters/lidar_ground.py); with `ground: split` the scan is registered with and without
+them and each registration gives the part of the pose it holds (slam_adapters/split_odometry.py).
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from configs.poses import KissIcpSourceConfig
 from slam_adapters.base import PoseEstimate, PoseSource
 from slam_adapters.lidar_ground import without_ground
 from slam_adapters.rotations import invert
+from slam_adapters.split_odometry import SplitOdometry
 from slam_adapters.trajectory import PoseStatus
 
 
@@ -62,7 +64,9 @@ class KissIcpSource(PoseSource):
         from kiss_icp.kiss_icp import KissICP
         from kiss_icp.pybind import kiss_icp_pybind
 
-        odometry = KissICP(self._kiss_config())
+        split = self.cfg.ground == "split"
+        odometry = (SplitOdometry(self._kiss_config(), self.cfg.ground_margin_m) if split
+                    else KissICP(self._kiss_config()))
         Tr = seq.calib.T_cam0_velo
         Tr_inv = invert(Tr)
         lost = 0
@@ -81,9 +85,12 @@ class KissIcpSource(PoseSource):
                 if self.cfg.kitti_scan_correction:
                     points = np.asarray(kiss_icp_pybind._correct_kitti_scan(
                         kiss_icp_pybind._Vector3dVector(points)))
-                if self.cfg.ground == "drop":
-                    points = without_ground(points, self.cfg.ground_margin_m, seed=i)
-                odometry.register_frame(points, no_stamps)
+                if split:
+                    odometry.register(points, seed=i)
+                else:
+                    if self.cfg.ground == "drop":
+                        points = without_ground(points, self.cfg.ground_margin_m, seed=i)
+                    odometry.register_frame(points, no_stamps)
                 T_velo = odometry.last_pose
                 if lost:
                     status = PoseStatus.RECOVERED

@@ -298,7 +298,8 @@ def _stop_window(seq: KittiSequence) -> np.ndarray:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("spec, opts, bound", [
-    ("kiss-icp", {}, 0.01),                            # measured 0.05 %
+    ("kiss-icp", {}, 0.01),                            # ground: split; measured 0.030 %
+    ("kiss-icp", {"ground": "keep"}, 0.01),            # measured 0.05 %
     ("kiss-icp", {"ground": "drop"}, 0.01),            # measured 0.045 %
     ("orb-stereo", {}, 0.02),                          # measured 0.10 %
     ("orb-mono", {"scale_policy": "sim3-to-gt"}, 0.02),  # measured 0.23 %
@@ -321,9 +322,12 @@ def test_every_source_tracks_the_synthetic_street(street, spec, opts, bound):
         assert err.max() < 3 * bound * length
     # While the car stands, the pose stands too (no drift from noise or moving cars).
     # kiss-icp without the road's returns moves up to 1.66 cm a frame here as the cars pass
-    # (0.86 cm with the road, which holds a standing car in place): 2 cm for it.
+    # (0.86 cm with the road, which holds a standing car in place), with its horizontal
+    # motion from the registration without them (ground: split, the default) 1.39 cm:
+    # 2 cm for those two.
     moved = np.linalg.norm(np.diff(traj.positions[stop[0] - 1:stop[-1] + 1], axis=0), axis=1)
-    assert moved.max() < (0.02 if opts.get("ground") == "drop" else 0.01)
+    kiss_without_road = spec == "kiss-icp" and opts.get("ground", "split") in ("split", "drop")
+    assert moved.max() < (0.02 if kiss_without_road else 0.01)
     if spec == "orb-mono" and opts["scale_policy"] == "ground-height":
         assert 0.9 < a.scale < 1.1  # measured 0.98 on this street: metres without ground truth
 

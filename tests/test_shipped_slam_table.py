@@ -41,7 +41,11 @@ def table(synth_cache, tmp_path_factory):
 #: AbsRel within 5e-5 of ground truth's, above it on one CPU and below on another (4300:
 #: gt 0.087603; orb-stereo 0.087617 at ATE 0.017 m on an AMD EPYC, 0.087559 at 0.020 m
 #: on an Intel Xeon, whose arithmetic differs in the last bits, enough to move the ORB
-#: sources' tracks); the smallest ATE above it, kiss-icp's 4.1 cm on 4300, costs 5e-4 on both.
+#: sources' tracks); the smallest ATE above it, kiss-icp's 4.1 cm on 4300 with the road
+#: registered as it is, costs 5e-4 on both. kiss-icp's default `ground: split` tracks these
+#: streets to 1.5-1.7 cm, below the bound, with a multi-view AbsRel 2.2e-4 below orb-mono's
+#: (6.4 cm) on 4301 on an Intel Xeon with AMX (benchmarks/RESULTS_reports.md): its rotation
+#: is 4-5 times noisier from frame to frame than orb-stereo's, which ATE does not see.
 RESOLVED_ATE_M = 0.03
 
 
