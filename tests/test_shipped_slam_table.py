@@ -69,13 +69,13 @@ def test_multi_view_depth_follows_the_trajectory_error(table, label):
     assert _pairs_out_of_order(table, label, "multi", RESOLVED_ATE_M) == []
 
 
-@pytest.mark.xfail(strict=False, reason="orb-stereo's ATE of 1.4-2.3 cm is below what the multi-view depth "
-                   "resolves: on 4300 its AbsRel lies within 5e-5 of ground truth's, on either side by CPU "
-                   "(RESOLVED_ATE_M)")
+@pytest.mark.xfail(strict=False, reason="orb-stereo's and kiss-icp's ATEs of 1.4-2.3 cm are below what the "
+                   "multi-view depth resolves: on 4300 their AbsRel lies within 5e-5 of ground truth's, on "
+                   "either side by CPU (RESOLVED_ATE_M)")
 @pytest.mark.parametrize("label", SEQUENCES)
 def test_multi_view_depth_follows_every_3x_trajectory_error(table, label):
     # Issue 17's criterion as it is written: every pair whose ATEs differ 3x, ground truth
-    # (ATE 0) against orb-stereo included.
+    # (ATE 0) against orb-stereo and kiss-icp included.
     assert _pairs_out_of_order(table, label, "multi") == []
 
 
