@@ -148,7 +148,8 @@ def main() -> int:
         print(f"skipping the KITTI excerpt: {KITTI_06} is absent")
     if not args.no_synth:
         seq = synthetic_street(args.cache, args.frames)
-        for spec, opts in [("kiss-icp", {})] + SOURCES_VISUAL:
+        kiss = [("kiss-icp", {"ground": g}) for g in ("split", "keep")]  # the default; the library's way
+        for spec, opts in kiss + SOURCES_VISUAL:
             rows.append(row("synthetic seed 3", seq, spec, opts,
                             bench(seq, spec, opts, args.repeats)))
             print(rows[-1], flush=True)

@@ -10,6 +10,7 @@ to the network's error and the triangulation's; `scale_from_ratios` takes a robu
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -84,12 +85,27 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.where(inside, out, np.nan)
 
 
+@dataclass(frozen=True)
+class KeyframeSample:
+    """What one keyframe's scale came from: the points' pixels (N, 2) in the tracked image,
+    their depth in the map (N,, map units; NaN where not trusted) and the network's there
+    (N,, metres), whether they were dense points, and the scale (metres per map unit or None)."""
+
+    index: int
+    dense: bool
+    xy: np.ndarray
+    map_depth: np.ndarray
+    net_depth: np.ndarray
+    scale: float | None
+
+
 class DepthScaler:
     """The keyframe scales of one run.
 
     model: AFNet in eval mode (`afnet.checkpoint.load_depth_model`). image_of(i):
     the (H, W) grey or (H, W, 3) RGB uint8 image of frame i of the tracked camera.
-    K: its (3, 3) intrinsics at that size.
+    K: its (3, 3) intrinsics at that size. `samples`: per keyframe measured, a KeyframeSample
+    (what the scale was taken from; scripts/probe_depth_scale.py reads it).
     """
 
     def __init__(self, cfg: DepthScaleConfig, model, image_of: Callable[[int], np.ndarray],
@@ -102,6 +118,7 @@ class DepthScaler:
         self.far_limit_m = cfg.far_limit * float(model.config.max_depth)
         self.calls = 0
         self.seconds = 0.0
+        self.samples: list[KeyframeSample] = []
 
     def _network(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         from afnet.sequence import single_view_depth  # torch: only when the policy runs
@@ -149,4 +166,8 @@ class DepthScaler:
                 z = np.where(corner_ratio(img, xy) >= self.cfg.min_corner_ratio, z, np.nan)
         uv = np.stack([sx * (xy[:, 0] + 0.5) - 0.5, sy * (xy[:, 1] + 0.5) - 0.5], axis=1)
         net = sample_bilinear(depth, uv)
-        return scale_from_ratios(net, z, self.cfg, sample_bilinear(conf, uv), self.far_limit_m)
+        scale, used = scale_from_ratios(net, z, self.cfg, sample_bilinear(conf, uv),
+                                        self.far_limit_m)
+        self.samples.append(KeyframeSample(index, dense is not None, np.asarray(xy, np.float32),
+                                           np.asarray(z, np.float64), net, scale))
+        return scale, used
