@@ -166,9 +166,11 @@ def main(argv=None) -> int:
     p.add_argument("--crop", default=None, help="WxH random crops of them per step (default: whole frames)")
     p.add_argument("--eval-size", default="320x96", help="WxH of the held-out frames scored")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0,
+                   help="the weights' initialisation and the batches drawn (0: as every run before)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
+    torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load(ModelConfig, REPO / "configs" / "afnet_cpu.yaml")
@@ -208,7 +210,7 @@ def main(argv=None) -> int:
             log = csv.writer(fh)
             for step in range(start, args.steps):
                 # One generator per step, so that a resumed run draws the same batches.
-                rng_step = np.random.default_rng(step)
+                rng_step = np.random.default_rng(step if args.seed == 0 else [args.seed, step])
                 idx = rng_step.integers(0, len(data), args.batch)
                 batch = [data[int(i)] for i in idx]
                 images = torch.stack([b["images"] for b in batch]).float().div_(255.0)
