@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from slam_adapters.lidar_ground import without_ground
+from slam_adapters.rotations import make_pose
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -48,10 +49,7 @@ def split_pose(T_full: np.ndarray, T_free: np.ndarray) -> np.ndarray:
     R = rotation_between(R_free @ UP, T_full[:3, :3] @ UP) @ R_free
     p = T_free[:3, 3].copy()
     p[2] = T_full[2, 3]
-    out = np.eye(4)
-    out[:3, :3] = R
-    out[:3, 3] = p
-    return out
+    return make_pose(R, p)
 
 
 class _Tracker:
