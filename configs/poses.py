@@ -138,8 +138,9 @@ class DepthScaleConfig(_Options):
     5. each median drops log-ratios more than `outlier_mad` scaled median absolute
        deviations (at least 5 %) from the median (moving cars, wrong matches).
 
-    The scale applied is the median of the last `window` keyframe scales of the current
-    map (a re-initialisation after a loss starts a new history).
+    The scale applied to a frame is the median of `window` keyframe scales of its map
+    (a re-initialisation after a loss starts a new one): those nearest to the frame
+    (`smoothing: centred`) or the last ones (`running`).
     """
 
     checkpoint: str = Field("checkpoints/afnet_cpu.pt", description="the AFNet checkpoint "
@@ -164,7 +165,11 @@ class DepthScaleConfig(_Options):
                                     "dropped (0: keep all)")
     min_points: int = Field(30, ge=5, description="a keyframe with fewer usable landmarks "
                             "gives no scale estimate")
-    window: int = Field(10, ge=1, description="keyframe scales in the running median")
+    window: int = Field(10, ge=1, description="keyframe scales in a frame's median")
+    smoothing: Literal["centred", "running"] = Field("centred", description=(
+        "which of its map's keyframe scales a frame takes: the `window` nearest to it, "
+        "before and after (`centred`, offline: frames come out once later keyframes can no "
+        "longer change the choice), or the last `window` so far (`running`)"))
     points: Literal["landmarks", "dense"] = Field("dense", description=(
         "which points' map depth the network's is compared with: dense points triangulated "
         "from optical flow to the previous frame (`dense`; a keyframe without enough of them "

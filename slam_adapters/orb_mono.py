@@ -27,8 +27,9 @@ Scale policies turn the map's unit into metres (see `configs.poses.MonoOrbConfig
 second frame included) and takes the robust median ratio of its depth to the map's
 depth of dense points (optical flow to the previous frame, triangulated with the tracked
 motion: `dense_flow`) or of the landmarks the keyframe observes (`depth_scale.DepthScaler`,
-options `configs.poses.DepthScaleConfig`); the motion is scaled by the running median of the
-current map's keyframe scales, a new map after a loss starting a new history.
+options `configs.poses.DepthScaleConfig`); each frame's motion is scaled by the median of the
+keyframe scales of its map nearest to it, before and after (`scale_smoothing`; or the
+running median of the last ones), a new map after a loss having a unit of its own.
 'ground-height' measures the camera's height above the road at each keyframe
 (`ground_plane.road_height`: the road patch ahead aligned between the previous
 keyframe and this one by the plane homography; between the previous frame and this
@@ -38,6 +39,7 @@ keyframes; frames before the first estimate wait for it.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -57,6 +59,7 @@ from slam_adapters.metrics import align_poses
 from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState, follow, project,
                                         track_frame)
 from slam_adapters.rotations import interpolate_pose, invert, make_pose
+from slam_adapters.scale_smoothing import centred_scale, running_scale
 from slam_adapters.trajectory import PoseStatus
 
 
@@ -527,27 +530,29 @@ class MonoOrbSource(PoseSource):
         the road (a running median over keyframes); see `_chain_scaled`."""
         cfg = self.cfg
 
-        def scale():
+        def scale(frame, map_id, newest_frame, newest_map):
             heights = self._last.heights
             if not heights:
-                return None
-            return cfg.camera_height_m / float(np.median(heights[-cfg.ground_window:]))
+                return None, newest_frame is None
+            return cfg.camera_height_m / float(np.median(heights[-cfg.ground_window:])), True
 
         yield from self._chain_scaled(seq, scale)
         self._scale_info = {"scale": self._scale_now, "height_estimates": len(self._last.heights)}
 
     def _depth(self, seq: KittiSequence):
-        """Chain the map's motions scaled by the single-view depth of the landmarks: the
-        median of the current map's last `depth_scale.window` keyframe scales (the previous
-        map's while a new one has none yet); see `_chain_scaled`."""
+        """Chain the map's motions scaled by the single-view depth of the landmarks: per
+        frame, the median of `depth_scale.window` keyframe scales of its map, those nearest
+        to it (`smoothing: centred`) or the last ones (`running`; the previous map's while a
+        new one has none yet); see `slam_adapters.scale_smoothing` and `_chain_scaled`."""
         window = self.cfg.depth_scale.window
+        centred = self.cfg.depth_scale.smoothing == "centred"
 
-        def scale():
+        def scale(frame, map_id, newest_frame, newest_map):
             est = self._last.depth_scales
-            if not est:
-                return None
-            current = [s for m, _, s, _ in est if m == est[-1][0]]
-            return float(np.median(current[-window:]))
+            if centred:
+                return centred_scale(frame, map_id, est, window, newest_frame, newest_map)
+            s = running_scale(est, window)
+            return s, s is not None or newest_frame is None
 
         yield from self._chain_scaled(seq, scale)
         vo = self._last
@@ -560,38 +565,45 @@ class MonoOrbSource(PoseSource):
                                     if len(ks) else 0),
             "depth_seconds": round(vo.depth_scaler.seconds, 2)}
 
-    def _chain_scaled(self, seq: KittiSequence, current_scale):
-        """Chain the map's frame-to-frame motions with their translation scaled to metres by
-        `current_scale()` (metres per map unit as of the latest keyframe, or None).
+    def _chain_scaled(self, seq: KittiSequence, scale_of):
+        """Chain the map's frame-to-frame motions with their translation scaled to metres.
 
-        Frames wait (poses only) until the first estimate exists; a run that never gets
-        one keeps the map's unit and says so in `info()['scale']` (None).
+        scale_of(frame, map id, newest frame, newest map) -> (metres per map unit or None,
+        final): the scale of a frame of that map while the odometry has reached the newest
+        frame and map (both None at the end of the run). Frames come out in order, each once
+        its scale is final; a run that never gets one keeps the map's unit and says so in
+        `info()['scale']` (None).
         """
-        waiting: list[tuple[int, np.ndarray, PoseStatus]] = []
-        chain = {"out": None, "int": None}
-        scale = None
+        waiting: deque[tuple[int, np.ndarray, PoseStatus, int]] = deque()
+        chain = {"out": None, "int": None, "scale": None}
 
-        def emit(items, s):
-            for i, T, st in items:
-                if chain["out"] is None:
-                    out = T.copy()
-                    out[:3, 3] *= s
-                else:
-                    rel = invert(chain["int"]) @ T
-                    rel[:3, 3] *= s
-                    out = chain["out"] @ rel
-                chain["out"], chain["int"] = out, T
-                yield i, out.copy(), st
+        def emit(s):
+            i, T, st, _ = waiting.popleft()
+            if s is not None:
+                chain["scale"] = s
+            s = 1.0 if s is None else s
+            if chain["out"] is None:
+                out = T.copy()
+                out[:3, 3] *= s
+            else:
+                rel = invert(chain["int"]) @ T
+                rel[:3, 3] *= s
+                out = chain["out"] @ rel
+            chain["out"], chain["int"] = out, T
+            return i, out.copy(), st
 
-        for item in self._internal(seq):
-            waiting.append(item)
-            now = current_scale()
-            if now is not None:
-                scale = now
-                yield from emit(waiting, scale)
-                waiting = []
-        yield from emit(waiting, 1.0 if scale is None else scale)
-        self._scale_now = scale
+        newest = -1
+        for i, T, st in self._internal(seq):
+            waiting.append((i, T, st, self._last.n_inits))
+            newest = max(newest, i)
+            while waiting:
+                s, final = scale_of(waiting[0][0], waiting[0][3], newest, self._last.n_inits)
+                if not final:
+                    break
+                yield emit(s)
+        while waiting:
+            yield emit(scale_of(waiting[0][0], waiting[0][3], None, None)[0])
+        self._scale_now = chain["scale"]
 
     def info(self) -> dict:
         if self._last is None:

@@ -230,3 +230,28 @@ def test_dense_points_give_the_scale_on_a_real_drive(kitti_06_scale_errors):
                    "gives +4.0 % with the dense points (benchmarks/RESULTS_poses.md)")
 def test_depth_scale_on_a_real_drive_within_issue_20s_bound(kitti_06_scale_errors):
     assert abs(kitti_06_scale_errors["dense"]) <= 3.0
+
+
+@pytest.mark.slow
+def test_depth_scale_on_the_raw_drive_against_kiss_icp():
+    """The raw excerpt (camera 2, stop-and-go traffic, no ground-truth poses): the monocular
+    map's unit drifts 11 % over the drive (scripts/probe_depth_scale.py), which the running
+    median of the last keyframe scales follows late (-4.9 % against kiss-icp's path); the
+    centred median (the default) does not. Measured: -2.8 % centred, -4.9 % running."""
+    if not SHIPPED_CHECKPOINT.is_file():
+        pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
+    from pipeline.data.sequence_spec import open_sequence
+
+    drive = open_sequence(str(require_shared("data", "kitti_raw", "2011_09_26",
+                                             "2011_09_26_drive_0000_sync")), progress=False)
+    kiss = get_pose_source("kiss-icp").estimate(drive, progress=False).poses
+    err = {}
+    for smoothing in ("centred", "running"):
+        traj = get_pose_source("orb-mono", scale_policy="depth",
+                               depth_scale={"smoothing": smoothing}).estimate(drive, progress=False)
+        assert traj.count(PoseStatus.LOST) == 0
+        err[smoothing] = scale_error(traj.poses, kiss)["percent"]
+    print(f"raw drive scale error against kiss-icp: {err}")
+    # Issue 20 asks 3 %; 0.5 points of room for the CPU's arithmetic in the network.
+    assert abs(err["centred"]) < 3.5, err
+    assert abs(err["centred"]) < abs(err["running"]) - 1.0, err
