@@ -220,14 +220,15 @@ def kitti_06_scale_errors() -> dict[str, float]:
 def test_dense_points_give_the_scale_on_a_real_drive(kitti_06_scale_errors):
     """The landmarks sit on depth edges where the network's depth takes in the background
     (+35.8 % with the shipped checkpoint); the dense points see the road and the walls, where
-    it is within a few per cent of the stereo depth. Measured: +4.0 % against +35.8 %."""
+    it is within a few per cent of the stereo depth. Measured: +4.1 % against +27.6 % (the centred
+    median; with the running one +4.0 % against +35.8 %)."""
     assert abs(kitti_06_scale_errors["dense"]) < 8.0
     assert abs(kitti_06_scale_errors["landmarks"]) > 3 * abs(kitti_06_scale_errors["dense"])
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="issue 20 asks 3 % on 06; the shipped checkpoint's depth "
-                   "gives +4.0 % with the dense points (benchmarks/RESULTS_poses.md)")
+                   "gives +4.1 % with the dense points (benchmarks/RESULTS_poses.md)")
 def test_depth_scale_on_a_real_drive_within_issue_20s_bound(kitti_06_scale_errors):
     assert abs(kitti_06_scale_errors["dense"]) <= 3.0
 
