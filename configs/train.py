@@ -24,6 +24,9 @@ class SyntheticData(BaseModel):
     extra_worlds: list[WorldConfig] = Field(default_factory=list, description=(
         "further worlds in which the train seeds are generated too (more sequences per seed); "
         "validation uses `world` only"))
+    extra_world_seeds: list[int] | None = Field(None, description=(
+        "the seeds generated in each of `extra_worlds` (default: all of train_seeds), e.g. a "
+        "third of them so that the extra worlds take a quarter of the training sequences"))
 
 
 class KittiData(BaseModel):

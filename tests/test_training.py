@@ -238,6 +238,29 @@ def test_extra_worlds_add_the_train_seeds_in_each_world(tmp_path, cache):
     assert not np.allclose(two.train.sequences[0].T_w_cam, two.train.sequences[-1].T_w_cam)
 
 
+def test_extra_world_seeds_choose_the_seeds_of_the_extra_worlds(tmp_path, cache):
+    """extra_world_seeds: only those seeds are generated in the extra worlds, `world` keeps
+    every train seed, and the extra world's sequences are those seeds' drives in it."""
+    from configs.synth import WorldConfig
+    from pipeline.training.samples import load_sequence
+    from pipeline.training.training_data import prepare_training_data, synthetic_sequence
+
+    data = _cfg(tmp_path, cache).model_dump(mode="json")["data"]
+    world = {"stop": False, "parked_cars": 0.0, "trees": 0.0}
+    data["synthetic"].update(train_seeds=[11, 14], extra_worlds=[world], extra_world_seeds=[14])
+    cfg = _cfg(tmp_path, cache, data=data)
+    prepared = prepare_training_data(cfg)
+    s, mc = cfg.data.synthetic, cfg.model_config_resolved()
+    size = (mc.width, mc.height)
+    assert len(prepared.train.sequences) == (2 + 1) * 2    # two seeds in world, one in the extra
+    extra = load_sequence(synthetic_sequence(14, s.frames, size, cache, world=WorldConfig(**world)),
+                          2, size)
+    np.testing.assert_array_equal(prepared.train.sequences[4].images, extra.images)
+    np.testing.assert_array_equal(prepared.train.sequences[4].depth, extra.depth)
+    street_14 = prepared.train.sequences[2]
+    assert not np.array_equal(street_14.depth, extra.depth)  # the same seed, the other world
+
+
 def test_prepared_data_holds_the_samples_in_the_documented_order(tmp_path, cache):
     """prepare_training_data (what Trainer.run trains on) equals the data recomputed
     sequence by sequence in the order training_data's docstring states: per world, per

@@ -5,8 +5,8 @@ opens the KITTI sequences and real drives, runs their pose sources, and loads ev
 sequence at the model's size (`samples.load_sequence`). The order is fixed, so the same
 config and seeds give the same samples in the same order:
 
-    synthetic   per world (`world`, then each of `extra_worlds`), per train seed, per
-                camera (2 and 3 when the config's camera is one of them): training;
+    synthetic   per world (`world`, then each of `extra_worlds`), per train seed (in the
+                extra worlds those of `extra_world_seeds` when given), per camera (2 and 3 when the config's camera is one of them): training;
                 per val seed, the config's camera only: validation
     kitti       the train sequences (training), the val sequences (validation)
     real        per drive its train frames (training, `repeat` times each) and its
@@ -102,8 +102,9 @@ def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
         s = d.synthetic
         for rank_pass in ((0,) if dist.world == 1 else (0, 1)):
             if dist.main == (rank_pass == 0):
-                jobs = [(seed, w, train) for w in [s.world, *s.extra_worlds]
-                        for seed in s.train_seeds]
+                extra_seeds = s.train_seeds if s.extra_world_seeds is None else s.extra_world_seeds
+                jobs = [(seed, s.world, train) for seed in s.train_seeds]
+                jobs += [(seed, w, train) for w in s.extra_worlds for seed in extra_seeds]
                 jobs += [(seed, s.world, val) for seed in s.val_seeds]
                 for seed, world, out in jobs:
                     seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
