@@ -222,8 +222,12 @@ class MonoOrbConfig(_Options):
                                        "between the keyframe and the current frame unless their "
                                        "distance exceeds this many camera heights (fast driving), "
                                        "then between the previous frame and the current one")
-    ground_window: int = Field(7, ge=1, description="keyframes in the running median of the "
-                               "ground-height scale")
+    ground_window: int = Field(7, ge=1, description="keyframe scales in a frame's median "
+                               "(ground-height)")
+    ground_smoothing: Literal["centred", "running"] = Field("centred", description=(
+        "which of its map's keyframe heights a frame's ground-height scale takes: the "
+        "`ground_window` nearest to it, before and after (`centred`), or the last ones "
+        "(`running`); as depth_scale.smoothing"))
     bundle_adjustment: bool = Field(True, description="windowed bundle adjustment at each "
                                     "keyframe (holds the scale and rotation drift down)")
     ba_window: int = Field(5, ge=3, description="keyframes in the bundle adjustment window")

@@ -34,8 +34,9 @@ running median of the last ones), a new map after a loss having a unit of its ow
 (`ground_plane.road_height`: the road patch ahead aligned between the previous
 keyframe and this one by the plane homography; between the previous frame and this
 one when the keyframes lie more than `ground_max_baseline` camera heights apart) and
-scales the frame-to-frame motion by `camera_height_m / height`, a running median over
-keyframes; frames before the first estimate wait for it.
+scales the frame-to-frame motion by `camera_height_m / height`, smoothed over the
+keyframes of its map as the depth scale is (`ground_smoothing`: the nearest keyframes
+before and after, or the last ones); frames before the first estimate wait for it.
 """
 from __future__ import annotations
 
@@ -139,7 +140,8 @@ class MonoOrbOdometry:
         self.init: _InitState | None = None
         self.prev_image: np.ndarray | None = None
         self.prev_pose: np.ndarray | None = None
-        self.heights: list[float] = []  # camera height per keyframe, map units
+        # (map id, keyframe index, camera height in map units) per keyframe with a road height.
+        self.heights: list[tuple[int, int, float]] = []
         self.n_keyframes = 0
         self.n_inits = 0
         self.steps: list[float] = []
@@ -383,14 +385,15 @@ class MonoOrbOdometry:
             rec = self.map.record(kf.index)
             T_old = kf.T_w_c if rec is None else rec.T_w_c
             earlier, T_e_c = kf.image, invert(T_old) @ T_w_c
-            h_now = float(np.median(self.heights[-cfg.ground_window:])) if self.heights else None
+            mine = [h for m, _, h in self.heights if m == self.n_inits]
+            h_now = float(np.median(mine[-cfg.ground_window:])) if mine else None
             if (h_now is not None and self.prev_pose is not None and index - kf.index > 1
                     and np.linalg.norm(T_e_c[:3, 3]) > cfg.ground_max_baseline * h_now):
                 # A long baseline (fast driving): the previous frame's view of the road instead.
                 earlier, T_e_c = self.prev_image, invert(self.prev_pose) @ T_tracked
             h = road_height(earlier, image, self.K, T_e_c, self.ground_roi, cfg.ground_min_score)
             if h is not None:
-                self.heights.append(h)
+                self.heights.append((self.n_inits, index, h))
         # Candidates short of parallax wait for the next keyframe, anchors kept.
         wait = alive[~made[alive]]
         earlier = None
@@ -527,14 +530,19 @@ class MonoOrbSource(PoseSource):
 
     def _ground_height(self, seq: KittiSequence):
         """Chain the map's motions scaled so that the camera stands `camera_height_m` above
-        the road (a running median over keyframes); see `_chain_scaled`."""
+        the road: per frame, the median of `ground_window` keyframe scales (camera height over
+        the measured height) of its map, the nearest to it (`ground_smoothing: centred`) or the
+        last ones (`running`); see `slam_adapters.scale_smoothing` and `_chain_scaled`."""
         cfg = self.cfg
+        centred = cfg.ground_smoothing == "centred"
 
         def scale(frame, map_id, newest_frame, newest_map):
-            heights = self._last.heights
-            if not heights:
-                return None, newest_frame is None
-            return cfg.camera_height_m / float(np.median(heights[-cfg.ground_window:])), True
+            est = [(m, k, cfg.camera_height_m / h, 1) for m, k, h in self._last.heights]
+            if centred:
+                return centred_scale(frame, map_id, est, cfg.ground_window, newest_frame,
+                                     newest_map)
+            s = running_scale(est, cfg.ground_window)
+            return s, s is not None or newest_frame is None
 
         yield from self._chain_scaled(seq, scale)
         self._scale_info = {"scale": self._scale_now, "height_estimates": len(self._last.heights)}

@@ -81,3 +81,48 @@ def test_centred_smoothing_follows_a_drifting_unit_that_the_running_median_lags(
     # are known, long before the run ends; the last frames at the end.
     assert produced[0] <= 30 and produced[-1] == 100
     assert src._scale_info["scale"] > 1.8  # the last frame's scale, near the end's 2 m a unit
+
+
+class _DriftingRoad(MonoOrbSource):
+    """orb-mono's ground-height with a stand-in odometry: one map unit of forward motion a
+    frame, a road height every 3 frames exact for the map's unit `unit(i)` (metres at frame
+    i); at frame `restart` a new map begins whose unit is 3x the old one's."""
+
+    def __init__(self, smoothing: str, n: int, unit, restart: int):
+        super().__init__(MonoOrbConfig(scale_policy="ground-height", ground_smoothing=smoothing,
+                                       ground_window=7))
+        self.n, self.unit, self.restart = n, unit, restart
+
+    def metres_per_unit(self, i: int) -> float:
+        return self.unit(i) * (3.0 if i >= self.restart else 1.0)
+
+    def _internal(self, seq):
+        self._last = SimpleNamespace(heights=[], n_inits=1)
+        for i in range(self.n):
+            if i == self.restart:
+                self._last.n_inits = 2
+            if i % 3 == 0:  # the camera's 1.65 m in this frame's map units
+                self._last.heights.append((self._last.n_inits, i, 1.65 / self.metres_per_unit(i)))
+            T = np.eye(4)
+            T[2, 3] = float(i)
+            yield i, T, PoseStatus.TRACKED
+
+
+def test_ground_height_takes_its_own_maps_nearest_heights():
+    """ground_smoothing: the centred median follows a drifting unit, the running one lags; and
+    neither takes a height of the map before a restart (its unit is another)."""
+    n, restart = 90, 60
+    unit = lambda i: 1.0 + 0.01 * i
+    errs = {}
+    for smoothing in ("centred", "running"):
+        src = _DriftingRoad(smoothing, n, unit, restart)
+        out = list(src._ground_height(None))
+        assert [i for i, *_ in out] == list(range(n))
+        step = np.linalg.norm(np.diff(np.array([T[:3, 3] for _, T, _ in out]), axis=0), axis=1)
+        true = np.array([src.metres_per_unit(i) for i in range(1, n)])
+        errs[smoothing] = 100 * (step / true - 1)
+        # The new map's frames: scaled by its own heights (3x units), never the old map's.
+        assert np.all(np.abs(errs[smoothing][restart + 3:]) < 10), smoothing
+    print({k: (float(v[:restart - 1].mean()), float(np.abs(v[restart:]).max())) for k, v in errs.items()})
+    assert abs(errs["centred"][:restart - 1].mean()) < 0.5
+    assert errs["running"][:restart - 1].mean() < -3.0  # the last 7 (21 frames): ~10 late
