@@ -2,8 +2,8 @@
 # the training seeds (1000-1007: 16 of 64 training sequences instead of 48 of 96), so that the
 # streets get back most of the steps v5 gave the highways; the real drive's frames repeated 53
 # times (40 in v5) to keep their share of the samples the shipped chain's (a quarter). Stage 3 was
-# to be 800 steps longer (5000); this session's machine ran stage 2 at 1.17 s/step (v5's: 0.90), so
-# it is 3600 to stay inside the budget. Stage 1 is v5's (the shipped stage 1, 15.7 min, counted).
+# to be 800 steps longer (5000); this session's machine ran stage 2 at 1.21 s/step (v5's: 0.91), so
+# it is 3400 to stay inside the budget. Stage 1 is v5's (the shipped stage 1, 15.7 min, counted).
 # Stages, each from the one before (init_from), 120 minutes in all at most:
 #   1. .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage_v5   # the shipped stage 1
 #   2. .venv/bin/afmap train --config configs/train_v6_joint.yaml
