@@ -1,6 +1,6 @@
 # Recipe v6, stage 3b (issue 20, session 19): stage 3 of configs/train_v6_long.yaml ran at 0.97
 # s/step once under way (stage 2 at 1.21), leaving about 20 of the budget's minutes; this stage
-# spends them on a second, lower cycle over the same data (max_lr 2e-4, 1100 steps), from stage 3's
+# spends them on a second, lower cycle over the same data (max_lr 2e-4, 950 steps), from stage 3's
 # model. Chosen against stage 3 alone on the validation and selection worlds, never the held-out
 # ones. Its fusion stage is configs/train_v6_more_guided.yaml.
 model: cpu
@@ -35,7 +35,7 @@ optim:
   max_lr: 2.0e-4
   weight_decay: 1.0e-2
   batch_size: 4
-  steps: 1100
+  steps: 950
   pct_start: 0.1
   grad_clip: 5.0
 augment:
@@ -49,7 +49,7 @@ volume_loss_weight: 1.0
 loss_in_model_depth_range: true
 seed: 0
 threads: 2
-val_every: 550
+val_every: 475
 checkpoint_every: 100
 out_dir: runs/v6_more
 device: auto
