@@ -6,7 +6,8 @@ sequence at the model's size (`samples.load_sequence`). The order is fixed, so t
 config and seeds give the same samples in the same order:
 
     synthetic   per world (`world`, then each of `extra_worlds`), per train seed (in the
-                extra worlds those of `extra_world_seeds` when given), per camera (2 and 3 when the config's camera is one of them): training;
+                extra worlds those of `extra_world_seeds` when given), per camera (2 and
+                3 when the config's camera is one of them): training;
                 per val seed, the config's camera only: validation
     kitti       the train sequences (training), the val sequences (validation)
     real        per drive its train frames (training, `repeat` times each) and its
