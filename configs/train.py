@@ -128,9 +128,64 @@ class OptimConfig(BaseModel):
         "'geometric_mean' puts sqrt(d_s d_m) in its place (what a jointly trained AF "
         "module converges to here), so the branches get the joint run's gradients"))
 
+    max_minutes: float | None = Field(None, gt=0, description=(
+        "wall-clock budget of the run's training loop, over all its processes (resumes "
+        "add up): when it is spent the run stops cleanly after the step in hand, saves "
+        "last.pt, says so and exits; a later run resumes (with a larger budget, or with "
+        "schedule 'minutes' the same budget, which then finishes it)"))
+    schedule: Literal["steps", "minutes"] = Field("steps", description=(
+        "what the one-cycle learning rate follows: 'steps' (step / steps, torch's "
+        "OneCycleLR) or 'minutes': the larger of step / steps and elapsed / max_minutes, "
+        "so the schedule anneals to its end when the budget is spent, however fast the "
+        "machine; the run is finished then (steps is the most it takes)"))
+
+    @model_validator(mode="after")
+    def _schedule(self) -> "OptimConfig":
+        if self.schedule == "minutes":
+            if self.max_minutes is None:
+                raise ValueError("schedule 'minutes' follows the wall clock: give max_minutes")
+            if self.fusion_steps:
+                raise ValueError("schedule 'minutes' is for one joint stage: fusion_steps must be 0 "
+                                 "(train the fusion in a run of its own)")
+            if self.steps == 0:
+                raise ValueError("schedule 'minutes' needs steps > 0 (the most it takes)")
+        return self
+
     @property
     def total_steps(self) -> int:
         return self.steps + self.fusion_steps
+
+
+class ColourReference(BaseModel):
+    """Real frames whose colour statistics (per-channel mean and deviation, nothing
+    else of them) the appearance randomisation moves synthetic samples towards."""
+
+    model_config = ConfigDict(extra="forbid")
+    path: str = Field(description="a KITTI raw drive or odometry sequence folder")
+    camera: int = Field(2, ge=0, le=3)
+    frames: tuple[int, int] = Field(description="[first, stop) frames read")
+
+    @model_validator(mode="after")
+    def _frames(self) -> "ColourReference":
+        if not 0 <= self.frames[0] < self.frames[1]:
+            raise ValueError(f"frames must be [first, stop) with 0 <= first < stop, got {list(self.frames)}")
+        return self
+
+
+class AppearanceConfig(BaseModel):
+    """Appearance randomisation of the samples with dense (synthetic) depth
+    (pipeline/training/appearance.py): colour statistics, exposure, sky, blur,
+    vignetting, sensor noise, the same in every view of a sample. prob 0 = off."""
+
+    model_config = ConfigDict(extra="forbid")
+    prob: float = Field(0.0, ge=0, le=1, description="per synthetic sample, the chance of a new look")
+    colour_reference: list[ColourReference] = Field(default_factory=list, description=(
+        "real frames whose colour statistics are the targets (none: a random colour cast)"))
+    exposure_ev: float = Field(0.7, ge=0, le=3, description="gain of +- this many stops")
+    sky_prob: float = Field(0.6, ge=0, le=1, description="the sky replaced by a random gradient")
+    blur_sigma: float = Field(0.8, ge=0, le=5, description="largest Gaussian blur, px")
+    vignetting: float = Field(0.3, ge=0, le=0.9, description="largest fall-off at the corners")
+    noise_std: float = Field(0.03, ge=0, le=0.2, description="largest read and shot noise (of 1)")
 
 
 class AugmentConfig(BaseModel):
@@ -151,6 +206,7 @@ class AugmentConfig(BaseModel):
     flip_prob: float = Field(0.0, ge=0, le=1, description=(
         "per sample, mirror every view left-right (images, depth, cx and the poses "
         "mirrored alike, so the geometry stays consistent)"))
+    appearance: AppearanceConfig = Field(default_factory=AppearanceConfig)
     multi_loss: Literal["all", "true_poses"] = Field("all", description=(
         "which samples the multi-view L1 term sees: 'true_poses' leaves out the samples "
         "whose poses were perturbed (pose noise, ID), so the branch is not taught to "

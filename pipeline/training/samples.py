@@ -11,6 +11,8 @@ Tensors (one sample; a batch adds a leading B):
     extrinsics  (N, 4, 4) float32 world-to-camera E = inv(T_w_cam)
     depth       (1, H, W) float32 metres, 0 invalid
     dynamic     (1, H, W) bool, dynamic-object pixels (all False when unknown)
+    sky         (N, 1, H, W) bool, per view the pixels with no depth where the depth is dense
+                (the generator's sky; all False for LiDAR or no ground truth)
     self_supervised  () bool: a frame of a drive without depth ground truth, trained by the
                 photometric term (afnet.photometric) alone; its depth is all 0
 """
@@ -39,6 +41,7 @@ class LoadedSequence:
     K: np.ndarray           # (3, 3) at (H, W)
     T_w_cam: np.ndarray     # (F, 4, 4)
     self_supervised: bool = False  # no depth ground truth: the photometric term trains it
+    dense: bool = False     # dense depth (synthetic): 0 is the sky, not "no measurement"
 
     def __len__(self) -> int:
         return len(self.images)
@@ -50,7 +53,8 @@ class LoadedSequence:
                             f"of {self.name}")
         sl = slice(first, stop)
         return LoadedSequence(f"{self.name}[{first}:{stop}]", self.images[sl], self.depth[sl],
-                              self.dynamic[sl], self.K, self.T_w_cam[sl], self.self_supervised)
+                              self.dynamic[sl], self.K, self.T_w_cam[sl], self.self_supervised,
+                              self.dense)
 
 
 def mirror(images: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, extrinsics: torch.Tensor,
@@ -120,7 +124,8 @@ def load_sequence(seq: KittiSequence, cam: int, size: tuple[int, int],
         raise DataError(f"no usable frames: no frame of camera {cam} has any valid "
                         "ground-truth depth", seq.path)
     return LoadedSequence(seq.path.name, images, depth, dynamic, K,
-                          seq.calib.T_w_cam(poses_w_cam0, cam), self_supervised)
+                          seq.calib.T_w_cam(poses_w_cam0, cam), self_supervised,
+                          dense=ground_truth == "dense")
 
 
 class WindowDataset(torch.utils.data.Dataset):
@@ -164,4 +169,6 @@ class WindowDataset(torch.utils.data.Dataset):
             "depth": torch.from_numpy(seq.depth[t][None].copy()),
             "dynamic": torch.from_numpy(seq.dynamic[t][None].copy()),
             "self_supervised": torch.tensor(seq.self_supervised),
+            "sky": torch.from_numpy((seq.depth[views] == 0)[:, None] if seq.dense
+                                    else np.zeros((len(views), 1) + seq.depth.shape[1:], bool)),
         }

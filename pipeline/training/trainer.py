@@ -35,7 +35,9 @@ from afnet.photometric import photometric_loss
 from configs.model import LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
 from pipeline.evaluation.depth_metrics import BRANCHES
+from pipeline.training.appearance import randomise
 from pipeline.training.augment import greyscale, photometric
+from pipeline.training.budget import Budget, MinutesOneCycle
 from pipeline.training.engine import (augment_poses, global_batch_indices, init_distributed,
                                       load_training_checkpoint, normalise, prepare_batch,
                                       save_training_checkpoint)
@@ -92,9 +94,11 @@ class Trainer:
 
     def prepare_data(self) -> TrainingData:
         """This run's data (training_data.prepare_training_data, in this process group);
-        keeps its real drives' held-back frames for validation."""
+        keeps its real drives' held-back frames for validation and the colour statistics
+        of the appearance randomisation's real frames."""
         data = prepare_training_data(self.cfg, self.dist, self.progress)
         self.real_val = data.real_val
+        self.colour_reference = data.colour_reference
         return data
 
     def _build(self, n_train: int) -> None:
@@ -116,9 +120,12 @@ class Trainer:
         o = self.cfg.optim
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=o.max_lr,
                                            weight_decay=o.weight_decay)
-        self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
-            self.optimizer, max_lr=o.max_lr, total_steps=o.steps,
-            pct_start=o.pct_start) if o.steps else None
+        if o.schedule == "minutes":
+            self.scheduler = MinutesOneCycle(self.optimizer, o.max_lr, o.pct_start)
+        else:
+            self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
+                self.optimizer, max_lr=o.max_lr, total_steps=o.steps,
+                pct_start=o.pct_start) if o.steps else None
         self.fusion_optimizer = self.fusion_scheduler = None
         if o.fusion_steps:
             self.fusion_optimizer = torch.optim.AdamW(self.model.fusion.parameters(), lr=o.fusion_max_lr,
@@ -215,10 +222,19 @@ class Trainer:
         running = None
         val_result = {}
         self.step_times, self.stage_of_step = [], []
+        self.stopped = None
+        budget = Budget(o, 0.0 if self.wall_before is None else self.wall_before, self._run_t0,
+                        self.dist.world)
         done = saved = start
         for step in bar:
             if self.stop_after is not None and step - start >= self.stop_after:
                 break
+            elapsed = budget.elapsed_s()
+            self.stopped = budget.check(step, elapsed)
+            if self.stopped:
+                break
+            if o.schedule == "minutes":
+                self.scheduler.set_progress(budget.progress(step, elapsed))
             t0 = time.time()
             fusion_stage = step >= o.steps
             if fusion_stage:
@@ -235,7 +251,12 @@ class Trainer:
             b = prepare_batch(batch, self.model_cfg, self.device)
             rng = np.random.default_rng([cfg.seed, step, self.dist.rank])
             gen = torch.Generator(device="cpu").manual_seed(int(rng.integers(2**31)))
-            images01, E, true_poses = augment_poses(b["images01"], b["extrinsics"], cfg.augment, rng, step)
+            images01 = b["images01"]
+            if cfg.augment.appearance.prob > 0:
+                looks = torch.Generator(device="cpu").manual_seed(int(rng.integers(2**31)))
+                images01 = randomise(images01.cpu(), b["sky"].cpu(), cfg.augment.appearance, looks,
+                                     self.colour_reference).to(self.device)
+            images01, E, true_poses = augment_poses(images01, b["extrinsics"], cfg.augment, rng, step)
             K, depth = b["K"], b["depth"]
             if cfg.augment.flip_prob > 0:
                 flip = torch.from_numpy(rng.random(images01.shape[0]) < cfg.augment.flip_prob)
@@ -263,7 +284,8 @@ class Trainer:
                 loss.total.backward()
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)
                 self.optimizer.step()
-                self.scheduler.step()
+                if o.schedule == "steps":
+                    self.scheduler.step()
                 value = float(loss.total.detach())
             if fusion_stage and step == o.steps:
                 running = None  # the fusion stage reports its own (fused L1) loss
@@ -281,9 +303,14 @@ class Trainer:
             if done % cfg.checkpoint_every == 0 or done in (o.steps, total):
                 self._checkpoint(done)
                 saved = done
+        if self.stopped == "schedule" and done > start and self.dist.main:  # the minutes schedule's end
+            val_result = self._validate(val)
+            self._log_validation(done, running, loss.as_floats(), val_result)
         if done != saved:  # stopped early: keep what was done
             self._checkpoint(done)
         bar.close()
+        if self.stopped and self.progress and self.dist.main:
+            print(budget.message(self.stopped, done, self.out_dir), flush=True)
         return val_result
 
     def _enter_fusion_stage(self) -> torch.nn.Module:
@@ -424,8 +451,13 @@ class Trainer:
             "validation": val,
         }
         summary["total_training_s"] = total_training_s(summary)
-        finished = start + steps_run >= o.total_steps
+        finished = start + steps_run >= o.total_steps or self.stopped == "schedule"
         summary["finished"] = finished
+        summary["stopped"] = {None: None, "schedule": "the minutes schedule reached its end",
+                              "max_minutes": f"max_minutes {o.max_minutes} spent: rerun to resume"
+                              }[self.stopped]
+        if o.schedule == "minutes":
+            summary["steps"] = start + steps_run
         if self.dist.main and finished:
             with atomic_path(self.out_dir / "model.pt") as tmp:
                 save_checkpoint(self.model, tmp, extra={"train_summary": summary})

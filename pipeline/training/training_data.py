@@ -21,13 +21,16 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from afmap_core.errors import DataError
+from afmap_core.geometry import resize_image
 from afmap_core.kitti import KittiSequence
 from configs.model import ModelConfig
 from configs.sources import SourceSelection
 from configs.synth import SynthConfig, WorldConfig
-from configs.train import RealDriveData, TrainConfig
+from configs.train import ColourReference, RealDriveData, TrainConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.data.synth import generate_sequence
 from pipeline.training.engine import DistInfo
@@ -38,11 +41,14 @@ from slam_adapters import get_pose_source
 @dataclass
 class TrainingData:
     """train: the training windows. val: the validation sequences (synthetic, KITTI).
-    real_val: the held-back frames of the real drives (their own validation, real_*)."""
+    real_val: the held-back frames of the real drives (their own validation, real_*).
+    colour_reference: (R, 6) colour statistics of the appearance randomisation's real
+    frames (appearance.colour_statistics), None without them."""
 
     train: WindowDataset
     val: list[LoadedSequence]
     real_val: list[LoadedSequence] = field(default_factory=list)
+    colour_reference: np.ndarray | None = None
 
 
 def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
@@ -76,6 +82,30 @@ def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequen
         poses = get_pose_source(drive.poses, **drive.pose_options).estimate(seq).poses
     gt = "none" if drive.supervision == "photometric" else "lidar"
     return load_sequence(seq, drive.camera, size, poses, ground_truth=gt)
+
+
+def colour_reference(refs: list[ColourReference], size: tuple[int, int]) -> np.ndarray | None:
+    """(R, 6) colour statistics (per-channel mean, deviation in [0, 1]) of the frames of
+    `refs` at `size` = (W, H): their images only, no depth, poses or LiDAR."""
+    from pipeline.training.appearance import colour_statistics
+
+    if not refs:
+        return None
+    stats = []
+    for ref in refs:
+        seq = open_sequence(ref.path, progress=False)
+        seq.require_camera(ref.camera)
+        if ref.frames[1] > len(seq):
+            raise DataError(f"colour_reference frames {list(ref.frames)} reach past the "
+                            f"{len(seq)} frames of the sequence", seq.path)
+        imgs = []
+        for i in range(*ref.frames):
+            img = seq.image(i, ref.camera)
+            if img.ndim == 2:
+                img = np.repeat(img[..., None], 3, axis=2)
+            imgs.append(resize_image(img, seq.calib.K(ref.camera), size)[0])
+        stats.append(colour_statistics(np.stack(imgs)))
+    return np.concatenate(stats)
 
 
 def windows(sequences: list[LoadedSequence], model_cfg: ModelConfig, sources: SourceSelection,
@@ -133,4 +163,5 @@ def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
         repeats.append(drive.repeat)
         if drive.val_frames is not None:
             real_val.append(loaded.frames(*drive.val_frames))
-    return TrainingData(windows(train, model_cfg, cfg.sources, repeats), val, real_val)
+    return TrainingData(windows(train, model_cfg, cfg.sources, repeats), val, real_val,
+                        colour_reference(cfg.augment.appearance.colour_reference, size))
