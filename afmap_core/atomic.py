@@ -3,15 +3,58 @@
 Every output goes to a temporary file in the same folder and is moved into
 place with `os.replace`, which is atomic on POSIX file systems. An interrupted
 run leaves either the old file or the new one, never a torn one.
+
+A write that fails is never published: the temporary file is removed, a full disk
+(ENOSPC, a used-up quota) is an OutputError naming the output and the free space
+(`disk_full`), and a writer that reports failure by its result rather than by raising
+(open3d, cv2) is checked with `check_written` before the move.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Iterator
+
+from afmap_core.errors import OutputError
+
+#: errno values that mean the file system is full (a quota that is used up counts as full).
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def free_space(path: str | Path) -> str:
+    """'1.9 MB free on DIR' for the file system holding `path` (its nearest existing folder)."""
+    folder = Path(path).absolute()
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = float(shutil.disk_usage(folder).free)
+    except OSError:
+        return f"free space on {folder} unknown"
+    for unit in ("B", "KB", "MB", "GB", "TB"):
+        if free < 1024 or unit == "TB":
+            break
+        free /= 1024
+    amount = f"{free:.0f}" if unit == "B" else f"{free:.1f}"
+    return f"{amount} {unit} free on {folder}"
+
+
+def disk_full(path: str | Path) -> OutputError:
+    """The error of an output that did not fit on its disk: the file and the free space."""
+    return OutputError(f"no space left on the device ({free_space(path)}); nothing was written "
+                       "under this name: free some space and run the command again", path)
+
+
+def check_written(ok, path: str | Path, writer: str) -> None:
+    """OutputError naming `path`, `writer` and the free space where a writer that reports
+    failure by its result (open3d's write_*, cv2.imwrite) returned False."""
+    if not ok:
+        raise OutputError(f"{writer} could not write it ({free_space(path)}); nothing was "
+                          "written under this name", path)
 
 
 @contextlib.contextmanager
@@ -34,9 +77,11 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     try:
         yield tmp_path
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL:
+            raise disk_full(path) from None  # names the output, not its temporary file
         raise
 
 

@@ -38,3 +38,8 @@ class CheckpointError(AfmapError):
 
 class PoseError(AfmapError):
     """Poses that cannot be used: singular, non-finite or mismatched in count."""
+
+
+class OutputError(DataError):
+    """An output that cannot be written: a read-only folder, a full disk, a writer that
+    failed. Names the output file."""

@@ -107,6 +107,8 @@ def _read(path: str | Path) -> dict:
     are never loaded, whatever the file says.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder; expected a checkpoint file")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found")
     if path.stat().st_size == 0:
@@ -170,6 +172,13 @@ def _check_and_load(model: AFNet, state: dict[str, torch.Tensor], source: str) -
         if tuple(state[k].shape) != tuple(v.shape):
             raise CheckpointError(f"{source}: tensor {k!r} has shape {tuple(state[k].shape)}, "
                                   f"the model expects {tuple(v.shape)}")
+    # A diverged training saves NaN weights, which give all-zero depth and NaN confidences.
+    bad = [k for k in expected if state[k].is_floating_point()
+           and not bool(torch.isfinite(state[k]).all())]
+    if bad:
+        raise CheckpointError(f"{source}: {len(bad)} tensor(s) hold NaN or infinite values, "
+                              f"first {bad[0]!r}; expected finite weights (a training that "
+                              "diverged? use an earlier checkpoint)")
     model.load_state_dict(state, strict=True)
 
 
@@ -300,6 +309,9 @@ def load_depth_model(cfg: DepthStageConfig, device: torch.device):
     source selection asked for (`cfg.sources`; None keeps the checkpoint's)."""
 
     path = resolve_checkpoint(cfg.checkpoint)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder; expected a checkpoint file (a .pt of "
+                              "'afmap train' or the released model_kitti.pth)")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found; train one with 'afmap train' "
                               "or give the released model_kitti.pth with checkpoint_format official")

@@ -195,8 +195,12 @@ def test_real_sequence_06_grey_with_orb_stereo(tiny_checkpoint, tmp_path):
     seq = KittiSequence.from_root(root, "06")
     with pytest.raises(DataError, match=r"camera 2 .*no P2 line"):
         MappingRun(_cfg(tiny_checkpoint), seq, tmp_path / "c2", progress=False).run()
-    cfg = _cfg(tiny_checkpoint, poses="orb-stereo", **{"depth.camera": 0, "last_frame": 9})
+    # The random network's depth is a plane about 14.8 m ahead that moves with the car, so
+    # no voxel is seen twice: weight_threshold 0 keeps its points (an empty map fails a run).
+    cfg = _cfg(tiny_checkpoint, poses="orb-stereo", **{"depth.camera": 0, "last_frame": 9,
+                                                       "tsdf.weight_threshold": 0.0})
     out = MappingRun(cfg, seq, tmp_path / "06", progress=False).run()
+    assert out.map_points > 0
     assert out.frames == 10
     m = json.loads((tmp_path / "06" / "metrics.json").read_text())
     assert m["ground_truth"] == "none" and m["depth"]["fuse"]["frames"] == 0

@@ -36,7 +36,7 @@ import numpy as np
 import afnet.checkpoint
 from afmap_core.atomic import write_json
 from afmap_core.device import resolve_device
-from afmap_core.errors import AfmapError, DataError
+from afmap_core.errors import AfmapError, DataError, PoseError
 from afmap_core.kitti import KittiSequence
 from afmap_core.provenance import file_sha256, package_versions
 from configs.run import RunConfig
@@ -149,22 +149,51 @@ class MappingRun:
             resumed = self._claim_output()
             try:
                 traj = self._timed("poses", self._run_poses)
+                self._check_poses(traj)
                 stats = self._run_frames(traj)
                 self._note_peak_rss("frames")
                 if stats["complete"]:
                     self._timed("export", lambda: self._export(traj, stats))
+                self.process["status"] = "complete" if stats["complete"] else "stopped"
+                self._write_manifest(complete=stats["complete"], resumed=resumed)
             except BaseException as exc:
-                self.process["status"] = ("interrupted" if isinstance(exc, KeyboardInterrupt)
-                                          else f"failed: {type(exc).__name__}")
-                self._write_manifest(complete=False, resumed=resumed)
+                self._note_failure(exc, resumed)
                 raise
-            self.process["status"] = "complete" if stats["complete"] else "stopped"
-            self._write_manifest(complete=stats["complete"], resumed=resumed)
         finally:
             self.folder.unlock()
         return RunSummary(self.folder.path, len(self.frames), stats["resumed_frames"],
                           self.timings, stats.get("metrics", {}), stats.get("map_points", 0),
                           stats.get("mesh_triangles", 0), stats.get("paths", {}))
+
+    def _note_failure(self, exc: BaseException, resumed: bool) -> None:
+        """The manifest says how this process ended (interrupted, or failed and why); on a
+        disk too full even for that, a warning says the manifest is not up to date."""
+        if isinstance(exc, KeyboardInterrupt):  # Ctrl-C, and SIGTERM (errors.Terminated)
+            self.process["status"] = "interrupted"
+        else:
+            self.process["status"] = f"failed: {type(exc).__name__}"
+            self.process["error"] = " ".join(str(exc).split())
+        for attempt in range(2):
+            try:
+                self._write_manifest(complete=False, resumed=resumed)
+                return
+            except (OSError, AfmapError) as why:
+                # A full disk: the unfinished recording (the largest file, and one a
+                # rerun writes anew) makes room for the manifest.
+                if attempt or not self.folder.remove_partial_recordings():
+                    warnings.warn(f"{self.folder.manifest_path} could not be updated ({why}); "
+                                  "it may still say 'running'", StoredDataWarning)
+                    return
+
+    def _check_poses(self, traj) -> None:
+        """PoseError when the pose source lost every frame of the run: there is nothing to
+        fuse, and a map of no points is no result."""
+        lost = traj.status[self.frames] == PoseStatus.LOST
+        if len(lost) and lost.all():
+            raise PoseError(f"the pose source {self.cfg.poses!r} lost every one of the "
+                            f"{len(lost)} frames (no pose it could track); there is nothing to "
+                            "map: check the sequence's images or scans, or choose another "
+                            "pose source")
 
     def _timed(self, name, fn):
         t0 = time.perf_counter()
@@ -351,9 +380,24 @@ class MappingRun:
     # ------------------------------------------------------------------ outputs
     def _export(self, traj, stats) -> None:
         tsdf, rec = stats.pop("tsdf"), stats.pop("rec")
+        try:
+            self._write_outputs(traj, stats, tsdf, rec)
+        except BaseException:
+            if rec is not None:  # finished as run.incomplete.rrd, or dropped if it cannot be
+                rec.__exit__(RuntimeError, None, None)
+            raise
+
+    def _write_outputs(self, traj, stats, tsdf, rec) -> None:
         metrics = self._metrics(traj, stats["per_frame"])
+        n_pts = tsdf.save_point_cloud(self.folder.path / "map.ply", write_empty=False)
+        if n_pts == 0:
+            c = self.cfg.tsdf
+            raise DataError(f"the map is empty: no surface of the {len(self.frames)} frames' "
+                            "depth was fused and kept (depth inside tsdf.min_depth..max_depth, "
+                            f"{c.min_depth:g}..{c.max_depth:g} m, at a pose that was not lost, "
+                            f"seen with weight tsdf.weight_threshold {c.weight_threshold:g} or "
+                            "more); map.ply and mesh.ply were not written", self.folder.path)
         write_json(self.folder.path / "metrics.json", metrics)
-        n_pts = tsdf.save_point_cloud(self.folder.path / "map.ply")
         if rec is not None:
             # Closed before the mesh is extracted: the recording's buffers are
             # freed before marching cubes takes its map-sized working memory.

@@ -42,9 +42,11 @@ matrix; the camera frame is x right, y down, z forward (rerun's RDF); depth
 maps are float32 metres with 0 for invalid.
 
 The file is written atomically: the stream goes to a temporary file beside the
-target, and `close()` finishes it (footer included) and moves it onto the
-target with `os.replace`. Until then there is no file at the target path (or
-the previous run's file, untouched). If the `with` block raises, the partial
+target (through a pipe that a thread of ours copies, `rrd_sink.PipedFile`, so that
+a full disk is an OutputError naming the file, never a hang in rerun's writer;
+every flush is bounded by FLUSH_TIMEOUT_S), and `close()` finishes it (footer
+included) and moves it onto the target with `os.replace`. Until then there is no
+file at the target path (or the previous run's file, untouched). If the `with` block raises, the partial
 recording is still finished, but is moved to `<stem>.incomplete.rrd` instead,
 so `run.rrd` only ever holds a complete run.
 
@@ -68,11 +70,14 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from afmap_core.errors import DataError
+from afmap_core.errors import DataError, OutputError
+from pipeline.mapping import rrd_sink
 from slam_adapters.trajectory import PoseStatus
 
 #: log_frame waits for the file to catch up every this many frames (bounds the queue).
 FLUSH_EVERY_FRAMES = 10
+#: The longest a flush of the recording may wait for the file (seconds), then OutputError.
+FLUSH_TIMEOUT_S = 120.0
 
 # --------------------------------------------------------------------------------------
 # Entity paths
@@ -350,17 +355,24 @@ class RunRecording:
         self._times: dict[int, float] = {}
         self._frames_logged = 0
         self._gt_logged: np.ndarray | None = None
+        self._pipe: rrd_sink.PipedFile | None = None
         try:
             self.rec = rr.RecordingStream(application_id=application_id,
                                           recording_id=recording_id)
             # The sink is set before anything is logged, so the file holds everything.
-            self.rec.save(self._tmp)
+            if rrd_sink.available():
+                self._pipe = rrd_sink.PipedFile(self._tmp, name=self.path)
+                self.rec.save(self._pipe.sink)
+            else:
+                self.rec.save(self._tmp)
             if blueprint is True:
                 blueprint = make_blueprint()
             if blueprint:
                 self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
             self.rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
         except BaseException:
+            if self._pipe is not None:
+                self._pipe.close_write_end()
             with contextlib.suppress(FileNotFoundError):
                 self._tmp.unlink()
             raise
@@ -378,7 +390,10 @@ class RunRecording:
         if exc_type is None:
             self.close()
         else:
-            self._finish(self.path.with_name(self.path.stem + ".incomplete.rrd"))
+            # Another error is on its way: a recording that cannot be finished is dropped
+            # without a second error.
+            with contextlib.suppress(Exception):
+                self._finish(self.path.with_name(self.path.stem + ".incomplete.rrd"))
 
     def close(self) -> Path:
         """Flush, finish the file (footer) and move it onto `path`. Idempotent."""
@@ -391,14 +406,28 @@ class RunRecording:
             return
         self._closed = True
         try:
-            self.rec.flush()
+            self._flush()
             # Closes the file sink: writes the footer (chunk manifest) and the file.
             self.rec.disconnect()
+            if self._pipe is not None:
+                self._pipe.finish(FLUSH_TIMEOUT_S)
         except BaseException:
             with contextlib.suppress(FileNotFoundError):
                 self._tmp.unlink()
             raise
         os.replace(self._tmp, target)
+
+    def _flush(self) -> None:
+        """Wait (at most FLUSH_TIMEOUT_S) for what was logged to reach the file; OutputError
+        naming the file when it did not, or when writing it failed (a full disk)."""
+        try:
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:  # rerun's timeout, or its file writer gone
+            if self._pipe is not None:
+                self._pipe.check()
+            raise OutputError(f"the recording could not be written ({exc})", self.path) from None
+        if self._pipe is not None:
+            self._pipe.check()
 
     def _check_open(self) -> None:
         if self._closed:
@@ -486,7 +515,7 @@ class RunRecording:
         if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
             # Wait for the file sink to catch up: on busy cores its encoder falls
             # behind and the queued chunks would pile up in memory.
-            rec.flush()
+            self._flush()
 
     def _depth(self, d: np.ndarray, colormap: str, metres: tuple[float, float]):
         """The depth image archetype of `d` (float32 metres, 0 invalid) as `depth_encoding`
@@ -660,6 +689,32 @@ class FinalGeometry:
     ground_truth: np.ndarray | None          # (N, 3)
     map_points: np.ndarray | None            # (M, 3)
     map_colours: np.ndarray | None           # (M, 3) uint8
+
+
+def check_recording(rrd: str | Path) -> None:
+    """DataError naming `rrd` unless rerun can read it as a recording: its header and its
+    footer's table of contents (fast), or every chunk where there is no footer (a
+    truncated file, or one of an older rerun)."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            reader = RrdReader(Path(rrd))
+            stores = reader.recordings
+        if any("footer" in str(w.message) for w in caught):  # truncated, or older: read it all
+            for _ in reader.stream():
+                pass
+    except Exception as exc:  # noqa: BLE001 - rerun raises RuntimeError or worse on garbage
+        why = " ".join(str(exc).split()).replace(f"Failed to read RRD file at {rrd}: ", "")
+        raise DataError(f"cannot be read as a rerun recording ({why}); expected a complete "
+                        ".rrd written by afmap run (run the run again to write it anew)",
+                        rrd) from None
+    if not stores:
+        raise DataError("a rerun file without a recording in it; expected the .rrd of an "
+                        "afmap run", rrd)
 
 
 def read_final_geometry(rrd: Path) -> FinalGeometry:

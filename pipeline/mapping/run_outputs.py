@@ -127,6 +127,15 @@ class RunFolder:
                 removed.append(p)
         return removed
 
+    def remove_partial_recordings(self) -> list[Path]:
+        """Delete the unfinished recordings (run.incomplete.rrd, `.run.rrd.*.partial.rrd`)
+        to make room on a full disk; a rerun of the run records anew. Returns them."""
+        removed = [p for p in [self.path / "run.incomplete.rrd",
+                               *self.path.glob(".run.rrd.*.partial.rrd")] if p.is_file()]
+        for p in removed:
+            p.unlink()
+        return removed
+
     def write_manifest(self, manifest: dict) -> None:
         write_json(self.manifest_path, manifest)
 

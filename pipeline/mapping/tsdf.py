@@ -3,6 +3,12 @@
 The legacy `ScalableTSDFVolume` returns nothing in open3d 0.20, so this uses the
 tensor API: float32 TSDF, weight and colour attributes, depth in metres
 (depth_scale 1). Runs on the CPU, on CUDA where open3d was built with it.
+
+The .ply files are written atomically and published only when complete: open3d's
+write_* raise nothing, and on a full disk may even return True over a truncated file,
+so its result and the file's size (what its header says it holds, `ply_complete`) are
+both checked. An empty map is written as a valid .ply of no points, which open3d's
+writer refuses to do.
 """
 from __future__ import annotations
 
@@ -12,8 +18,56 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from afmap_core.atomic import atomic_path
+from afmap_core.atomic import atomic_path, check_written, write_text
 from configs.mapping import TsdfConfig
+
+#: The .ply of an empty map and of an empty mesh (open3d writes neither).
+EMPTY_POINT_CLOUD_PLY = ("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
+                         "property float y\nproperty float z\nend_header\n")
+EMPTY_MESH_PLY = EMPTY_POINT_CLOUD_PLY.replace(
+    "end_header", "element face 0\nproperty list uchar int vertex_indices\nend_header")
+
+
+#: Bytes of each PLY scalar type.
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2,
+              "int16": 2, "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4,
+              "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def ply_complete(path: str | Path) -> bool:
+    """Whether a binary .ply is as long as its header says (lists taken as triangles, three
+    items, as open3d writes faces); an ASCII .ply or an unknown header is taken as it is."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+        size = f.seek(0, 2)
+    end = head.find(b"end_header\n")
+    if not head.startswith(b"ply") or end < 0:
+        return False
+    expected, row = end + len(b"end_header\n"), None
+    lines = head[:end].decode("ascii", "replace").splitlines()
+    if not any(ln.startswith("format binary") for ln in lines):
+        return True
+    count = 0
+    try:
+        for ln in lines + ["element end 0"]:
+            words = ln.split()
+            if words[:1] == ["element"]:
+                expected += count * (row or 0)
+                count, row = int(words[2]), 0
+            elif words[:2] == ["property", "list"] and row is not None:
+                row += _PLY_SIZES[words[2]] + 3 * _PLY_SIZES[words[3]]
+            elif words[:1] == ["property"] and row is not None:
+                row += _PLY_SIZES[words[1]]
+    except (KeyError, IndexError, ValueError):  # a header we do not know: not ours to judge
+        return True
+    return size == expected
+
+
+def _write_ply(write, path: Path, geometry) -> None:
+    """`write(tmp, geometry)` (an open3d writer) into `path` atomically, published only when
+    the writer said it succeeded and the file is complete (OutputError otherwise)."""
+    with atomic_path(path) as tmp:
+        check_written(write(str(tmp), geometry) and ply_complete(tmp), path, "open3d")
 
 
 def _device(name: str) -> o3c.Device:
@@ -85,12 +139,18 @@ class TsdfMap:
         """Write map and mesh as .ply atomically; returns (points, triangles)."""
         return self.save_point_cloud(point_cloud_path), self.save_mesh(mesh_path)
 
-    def save_point_cloud(self, path: str | Path) -> int:
-        """Write the zero-crossing points as .ply atomically; returns their number."""
+    def save_point_cloud(self, path: str | Path, write_empty: bool = True) -> int:
+        """Write the zero-crossing points as .ply atomically; returns their number.
+
+        An empty map is written as a .ply of no points, or, with write_empty False,
+        not at all (the caller says why there is no map)."""
         pcd = self.point_cloud()
         n = int(pcd.point.positions.shape[0]) if "positions" in pcd.point else 0
-        with atomic_path(path) as tmp:
-            o3d.t.io.write_point_cloud(str(tmp), pcd)
+        if n == 0:
+            if write_empty:
+                write_text(path, EMPTY_POINT_CLOUD_PLY)
+            return 0
+        _write_ply(o3d.t.io.write_point_cloud, path, pcd)
         return n
 
     def save_mesh(self, path: str | Path) -> int:
@@ -102,8 +162,10 @@ class TsdfMap:
         """
         mesh = self.mesh()
         n = int(mesh.triangle.indices.shape[0]) if "indices" in mesh.triangle else 0
-        with atomic_path(path) as tmp:
-            o3d.t.io.write_triangle_mesh(str(tmp), mesh)
+        if n == 0:
+            write_text(path, EMPTY_MESH_PLY)
+            return 0
+        _write_ply(o3d.t.io.write_triangle_mesh, path, mesh)
         return n
 
 
