@@ -43,3 +43,8 @@ class PoseError(AfmapError):
 class OutputError(DataError):
     """An output that cannot be written: a read-only folder, a full disk, a writer that
     failed. Names the output file."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the process is so that it stops as a Ctrl-C does: what is
+    finished is kept, the manifest says so, and the command says how to start again."""

@@ -23,11 +23,46 @@ def validation_problems(exc: ValidationError) -> str:
                      f"{e['msg'].removeprefix('Value error, ')}" for e in exc.errors())
 
 
+class DuplicateKeyError(yaml.YAMLError):
+    """A key given twice in one YAML mapping (PyYAML would keep the last, silently)."""
+
+    def __init__(self, key, line: int, first_line: int):
+        self.key, self.line, self.first_line = key, line, first_line
+        super().__init__(f"key {key!r} is given twice (lines {first_line} and {line}); "
+                         "expected each key once")
+
+
+class UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping (DuplicateKeyError,
+    1-based lines); keys merged in with `<<` may be overridden, as YAML means them to be."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            first: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    if key in first:
+                        raise DuplicateKeyError(key, key_node.start_mark.line + 1, first[key])
+                    first[key] = key_node.start_mark.line + 1
+                except TypeError:  # an unhashable key: SafeLoader's own error follows
+                    pass
+        return super().construct_mapping(node, deep=deep)
+
+
+def safe_load(text: str):
+    """yaml.safe_load, refusing duplicate keys (UniqueKeyLoader)."""
+    return yaml.load(text, Loader=UniqueKeyLoader)  # noqa: S506 - a SafeLoader
+
+
 def read_yaml_mapping(path: str | Path, what: str) -> dict:
-    """The mapping in a YAML file (empty file: {}); ConfigError otherwise."""
+    """The mapping in a YAML file (empty file: {}); ConfigError otherwise (a key given
+    twice included, with its line)."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_bytes().decode("utf-8"))
+        data = safe_load(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{path}: {what} file not found") from None
     except IsADirectoryError:
@@ -35,6 +70,8 @@ def read_yaml_mapping(path: str | Path, what: str) -> dict:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not a text file (byte {exc.start} is not UTF-8); "
                           f"expected a {what} YAML file") from None
+    except DuplicateKeyError as exc:
+        raise ConfigError(f"{path}:{exc.line}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
     if data is None:

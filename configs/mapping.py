@@ -16,7 +16,7 @@ class TsdfConfig(BaseModel):
     It is neither the network's range (ModelConfig.min_depth/max_depth) nor the range
     the evaluation scores (DepthProtocol.min_depth/max_depth)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN: "a finite number"
 
     voxel_size: float = Field(0.1, gt=0.0, le=2.0, description="voxel edge length (m)")
     trunc_voxels: float = Field(4.0, gt=0.5, le=50.0,

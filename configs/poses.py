@@ -13,7 +13,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from afmap_core.errors import ConfigError
-from configs.loading import set_dotted
+from configs.loading import DuplicateKeyError, safe_load, set_dotted
 
 
 class _Options(BaseModel):
@@ -373,13 +373,24 @@ def pose_config_items(path: str | Path, sources: list[str]) -> list[tuple[str, o
 
     The file holds either one source's options (`deskew: true`; they go to every
     source of the command that has them) or options by source name
-    (`kiss-icp: {deskew: true}`).
+    (`kiss-icp: {deskew: true}`). An argument that is no file but a YAML mapping is
+    taken as the file's text (`--poses-config 'deskew: true'`).
     """
+    inline = _inline_mapping(path)
+    if inline is not None:
+        return _items(inline, {}, f"--poses-config {path!r}")
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text()
+        data = safe_load(text)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: pose options file not found") from None
+        raise ConfigError(f"{path}: pose options file not found, nor an inline YAML mapping "
+                          "such as 'deskew: true'") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder; expected a pose options YAML file or an "
+                          "inline YAML mapping such as 'deskew: true'") from None
+    except DuplicateKeyError as exc:
+        raise ConfigError(f"{path}:{exc.line}: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
@@ -390,10 +401,28 @@ def pose_config_items(path: str | Path, sources: list[str]) -> list[tuple[str, o
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of pose-source options, got "
                           f"{type(data).__name__}")
-    lines = {k: i for i, k in _top_level_lines(path)}
+    return _items(data, {k: f"{path}:{i}" for i, k in _top_level_lines(path)}, f"{path}:1")
+
+
+def _inline_mapping(arg: str | Path) -> dict | None:
+    """The YAML mapping `arg` spells when it is no existing path ('deskew: true'), else None."""
+    if isinstance(arg, Path) or Path(arg).exists():
+        return None
+    try:
+        data = safe_load(arg)
+    except DuplicateKeyError as exc:
+        raise ConfigError(f"--poses-config {arg!r}: {exc}") from None
+    except yaml.YAMLError:
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _items(data: dict, origins: dict[str, str], default_origin: str) -> list[tuple[str, object, str]]:
+    """(key, value, origin) of each option in a pose options mapping; a source's section
+    (`kiss-icp: {...}`) gives `source.key` items."""
     items = []
     for key, value in data.items():
-        origin = f"{path}:{lines.get(str(key), 1)}"
+        origin = origins.get(str(key), default_origin)
         if key in OPTION_MODELS and isinstance(value, dict):
             items += [(f"{key}.{k}", v, origin) for k, v in value.items()]
         else:

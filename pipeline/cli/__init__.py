@@ -10,14 +10,17 @@ commands' run functions, so `afmap --help` and each command's `--help` stay fast
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
+import signal
 import sys
+import threading
 from typing import Annotated
 
 import typer
 
-from afmap_core.errors import AfmapError
+from afmap_core.errors import AfmapError, Terminated
 from pipeline.cli import options
 from pipeline.cli.commands import (batch, demo, depth, info, noise_bench, poses, run, synth,
                                    table, train, view)
@@ -118,6 +121,26 @@ def parse(argv: list[str]):
     return name, job
 
 
+def _terminate(signum, frame) -> None:
+    """SIGTERM: raise Terminated (a KeyboardInterrupt) so the command stops as on Ctrl-C;
+    a second SIGTERM while it cleans up ends the process at once."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    raise Terminated("SIGTERM")
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """While the command runs, SIGTERM is handled as Ctrl-C is (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # --debug anywhere on the line (or AFMAP_DEBUG=1): show tracebacks instead of one line.
@@ -130,17 +153,19 @@ def main(argv: list[str] | None = None) -> int:
     if not debug:
         _one_line_warnings()
     try:
-        return int(job() or 0)
-    except KeyboardInterrupt:
+        with _sigterm_as_interrupt():
+            return int(job() or 0)
+    except KeyboardInterrupt as exc:
         if debug:
             raise
         again = shlex.join(["afmap", *argv])
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
         if name == "run":
-            print(f"\nafmap run: interrupted; what was finished is kept. Resume with:\n  {again}",
+            print(f"\nafmap run: {how}; what was finished is kept. Resume with:\n  {again}",
                   file=sys.stderr)
         else:
-            print(f"\nafmap {name}: interrupted. To start again: {again}", file=sys.stderr)
-        return 130
+            print(f"\nafmap {name}: {how}. To start again: {again}", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
     except AfmapError as exc:
         if debug:
             raise

@@ -92,8 +92,8 @@ FusionOption = Annotated[Optional[Fusion], typer.Option(
     "--fusion", help="fusion of the two branches (default: the checkpoint's own)")]
 PosesConfig = Annotated[Optional[str], typer.Option(
     "--poses-config", metavar="YAML",
-    help="pose-source options as YAML, e.g. 'deskew: true' or 'orb-mono: {camera: 2}' "
-         "(see below)")]
+    help="pose-source options: a YAML file, or the YAML itself, e.g. 'deskew: true' or "
+         "'orb-mono: {camera: 2}' (see below)")]
 
 
 # Ray (afmap table --ray, batch, noise-bench --ray; pipeline.mapping.batch.ray_options reads them)
@@ -128,7 +128,8 @@ POSE_OPTIONS_HELP = (
     "poses.SOURCE.KEY=VALUE on that source only, e.g. poses.deskew=true "
     "poses.kitti_scan_correction=true (kiss-icp), poses.camera=2 poses.scale_policy=none "
     "(orb-mono), poses.orb-stereo.cameras=[2,3]; --poses-config FILE holds the same as YAML "
-    "(deskew: true, or kiss-icp: {deskew: true}). --print-config shows every option.")
+    "(deskew: true, or kiss-icp: {deskew: true}), and --poses-config 'deskew: true' gives "
+    "that YAML inline. --print-config shows every option.")
 
 
 # ---------------------------------------------------------------- helpers

@@ -112,9 +112,7 @@ def find_recordings(paths: list[str | Path]) -> list[RunRecordingFile]:
             else:
                 inside = sorted(p.glob("runs/*/run.rrd")) + sorted(p.glob("run/run.rrd"))
                 if not inside:
-                    hint = (" (the run was made with record.enabled=false, or afmap table "
-                            "without --record)" if (p / "manifest.json").is_file() else "")
-                    raise DataError(f"no run.rrd here nor in runs/*/ or run/{hint}", p)
+                    raise DataError(f"no run.rrd here nor in runs/*/ or run/{_why_no_rrd(p)}", p)
                 found.extend(inside)
         else:
             raise DataError("no such run folder or recording", p)
@@ -128,6 +126,32 @@ def find_recordings(paths: list[str | Path]) -> list[RunRecordingFile]:
     if len(set(labels)) < len(labels):       # e.g. two demos' run/: name the parent too
         labels = [f"{r.parent.parent.name}/{lab}" for r, lab in zip(out, labels)]
     return [RunRecordingFile(lab, r) for lab, r in zip(labels, out)]
+
+
+def _why_no_rrd(run_dir: Path) -> str:
+    """Why a run folder has no run.rrd, from its manifest: the run failed or did not finish
+    (its last process's status), or it did not record; "" for a folder without a manifest."""
+    try:
+        manifest = json.loads((run_dir / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return ""
+    if not isinstance(manifest, dict):
+        return ""
+    last = (manifest.get("processes") or [{}])[-1]
+    status = str(last.get("status", ""))
+    partial = (" (run.incomplete.rrd holds what it logged)"
+               if (run_dir / "run.incomplete.rrd").is_file() else "")
+    if not manifest.get("complete") and status.startswith("failed"):
+        error = f": {last['error']}" if last.get("error") else ""
+        return (f": the run failed (manifest.json: {status}{error}); fix that and run it "
+                f"again{partial}")
+    if not manifest.get("complete"):
+        return (f": the run did not finish (manifest.json: {status or 'not complete'}); run "
+                f"it again to resume{partial}")
+    record = ((manifest.get("identity") or {}).get("config") or {}).get("record") or {}
+    if record.get("enabled") is False:
+        return " (the run was made with record.enabled=false)"
+    return " (the run was made without a recording, e.g. afmap table without --record)"
 
 
 # ------------------------------------------------------------------ comparison recording
@@ -329,8 +353,11 @@ def recordings_to_open(runs: list[RunRecordingFile], compare: bool, tmp: Path) -
 
 
 def run(args) -> int:
+    from pipeline.mapping.recording import check_recording
+
     runs = find_recordings(args.runs)
     for r in runs:
+        check_recording(r.rrd)  # a damaged file is one line here, not a viewer's puzzle
         print(f"{r.label}: {r.rrd}")
     if len(runs) > 1 and not args.no_compare:
         print(f"side by side: the recording {COMPARE_APP_ID!r} in the viewer's recordings list")
