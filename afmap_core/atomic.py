@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -65,9 +66,13 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     format by extension (cv2.imwrite, open3d) still work.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix or ".tmp",
-                               dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix or ".tmp",
+                                   dir=path.parent)
+    except OSError as exc:  # a read-only or missing folder: name the output, not a temporary
+        raise OutputError(f"cannot write here ({exc.strerror or exc}); expected a folder this "
+                          "process may write to", path) from None
     os.close(fd)
     tmp_path = Path(tmp)
     # mkstemp makes 0600 files; outputs get the usual umask-based mode.
@@ -94,5 +99,19 @@ def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
+def finite_json(obj):
+    """`obj` with every NaN or infinite float replaced by None (JSON's null): bare NaN tokens
+    are not JSON, and strict parsers (JavaScript's) reject them."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    return obj
+
+
 def write_json(path: str | Path, obj) -> None:
-    write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    """`obj` as strict JSON (non-finite numbers written as null, finite_json)."""
+    text = json.dumps(finite_json(obj), indent=2, sort_keys=True, allow_nan=False)
+    write_text(path, text + "\n")

@@ -92,6 +92,25 @@ class FrameAccess:
                             f"{len(self)} frames (0..{len(self) - 1})", self.path)
         return int(index)
 
+    def input_paths(self) -> list[Path]:
+        """What the sequence is read from: its folder (every file under it) and its
+        ground-truth poses, plus what a layout adds (a raw drive: the date folder's
+        calibration)."""
+        paths = [self.path]
+        if getattr(self, "poses_path", None) is not None:
+            paths.append(self.poses_path)
+        return paths
+
+    def refuse_overwrite(self, output: str | Path, what: str = "--out") -> None:
+        """DataError when writing `output` would replace or go inside one of the sequence's
+        inputs (input_paths): an output must never destroy what it was computed from."""
+        out = Path(output).resolve()
+        for p in self.input_paths():
+            p = Path(p).resolve()
+            if out == p or p in out.parents:
+                raise DataError(f"{what} would write over the {self.kind}'s own input "
+                                f"({p}); nothing was written: choose a path outside it", output)
+
     def frame(self, index: int) -> Frame:
         index = self._check_index(index)
         return Frame(self, index, float(self.times[index]))
@@ -107,20 +126,58 @@ class FrameAccess:
         return self._sizes[cam]
 
     def check_image_sizes(self, cams=None) -> None:
-        """DataError naming the first image whose size differs from its camera's frame 0.
+        """DataError naming the first image that is truncated or whose size differs from its
+        camera's frame 0.
 
-        Reads only the PNG headers (24 bytes a file), so a whole sequence is checked in
-        a moment before any work starts.
+        Reads only the PNG headers (24 bytes a file) and the files' last bytes, so a whole
+        sequence is checked in a moment before any work starts.
         """
         for cam in self.cameras if cams is None else cams:
             want = self.image_size(cam)
-            for index in range(1, len(self)):
+            for index in range(len(self)):
                 path = self.image_path(index, cam)
+                if kitti_io.image_is_truncated(path):
+                    raise DataError("image is truncated (its end marker is missing: a copy cut "
+                                    "short); expected a whole PNG or JPEG file", path)
                 size = kitti_io.png_size(path)
                 if size is not None and size != want:
                     raise DataError(f"image is {size[0]}x{size[1]} but frame 0 of camera {cam} "
                                     f"is {want[0]}x{want[1]}; expected every image of a camera "
                                     "at one size", path)
+
+
+class GroundTruthOnly(FrameAccess):
+    """A ground-truth trajectory standing in for its sequence where only poses are scored
+    (`afmap poses --poses file:EST --ground-truth GT.txt`, as evo and the KITTI devkit take
+    it): its frames, their times and their poses, no images, no LiDAR.
+
+    gt_path: KITTI poses (T_w_cam0 per line, kitti_io.read_poses). times_path: times.txt
+    (one per frame), else 10 Hz.
+    """
+
+    kind = "ground-truth trajectory"
+    cameras: tuple[int, ...] = ()
+    has_lidar = False
+
+    def __init__(self, gt_path: str | Path, times_path: str | Path | None = None):
+        self.path = self.poses_path = Path(gt_path)
+        self.name = self.path.stem
+        self.gt_poses = kitti_io.read_poses(self.path)
+        if times_path is None:
+            self.times = np.arange(len(self.gt_poses)) / 10.0
+        else:
+            self.times = kitti_io.read_times(times_path)
+            if len(self.times) != len(self.gt_poses):
+                raise DataError(f"times file has {len(self.times)} lines but the ground truth "
+                                f"{self.path} has {len(self.gt_poses)} poses; expected one "
+                                "timestamp per pose", times_path)
+        self.times_path = None if times_path is None else Path(times_path)
+
+    def __len__(self) -> int:
+        return len(self.gt_poses)
+
+    def input_paths(self) -> list[Path]:
+        return [self.path] + ([self.times_path] if self.times_path else [])
 
 
 class KittiSequence(FrameAccess):

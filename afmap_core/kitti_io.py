@@ -41,12 +41,53 @@ def read_text(path: str | Path, what: str = "file") -> str:
         raise DataError(f"{what} is a folder; expected a text file", path) from None
 
 
+#: How far from a rotation a pose file's R may be (|R^T R - I| and |det R - 1|, max entry).
+ROTATION_TOL = 1e-3
+
+
+def checked_rotations(R: np.ndarray, lines: np.ndarray, path: Path, orthonormalize: bool = False,
+                      advice: str = "", on_projected=None) -> np.ndarray:
+    """R (N, 3, 3) of a pose file whose pose n is on line lines[n] -> R, checked.
+
+    A matrix that is not a rotation (|R^T R - I| or |det R - 1| above ROTATION_TOL) is a
+    DataError naming its line (`advice` appended); with orthonormalize it is replaced by the
+    nearest rotation (SVD) and on_projected(count, worst line, |R^T R - I|, det R) is called.
+    A reflection (det R < 0) is refused either way: no rotation is near it. Every reader of
+    poses (ground truth, trajectory files) keeps this one rule.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e300 entries: inf, a non-rotation
+        dev = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(R)
+    bad = ~((dev <= ROTATION_TOL) & (np.abs(det - 1.0) <= ROTATION_TOL))
+    if not bad.any():
+        return R
+    flipped = bad & (det <= 0)
+    if flipped.any() and (orthonormalize or flipped.argmax() <= bad.argmax()):
+        k = int(np.argmax(flipped))
+        raise DataError(f"pose rotation is a reflection (det R = {det[k]:.4f}); expected a "
+                        f"rotation (det R = 1 within {ROTATION_TOL:g})", path, int(lines[k]))
+    hopeless = bad & ~(np.isfinite(dev) & np.isfinite(det))  # no nearest rotation to find
+    if not orthonormalize or hopeless.any():
+        k = int(np.argmax(hopeless if hopeless.any() else bad))
+        raise DataError(f"pose rotation is not a rotation: |R^T R - I| = {dev[k]:.3g}, det R "
+                        f"= {det[k]:.4f}; expected both within {ROTATION_TOL:g} of a rotation's "
+                        "(0 and 1)" + (f"; {advice}" if advice else ""), path, int(lines[k]))
+    U, _, Vt = np.linalg.svd(R[bad])
+    R = R.copy()
+    R[bad] = U @ Vt
+    k = int(np.argmax(np.where(bad, dev + np.abs(det - 1.0), -1.0)))
+    if on_projected is not None:
+        on_projected(int(bad.sum()), int(lines[k]), float(dev[k]), float(det[k]))
+    return R
+
+
 def read_poses(path: str | Path) -> np.ndarray:
-    """(N, 4, 4) float64 `T_w_cam0` per line of a KITTI pose file."""
+    """(N, 4, 4) float64 `T_w_cam0` per line of a KITTI pose file (ground truth: rotations
+    that are not rotations are refused, checked_rotations)."""
     path = Path(path)
     if not path.is_file():
         raise DataError("pose file is missing; expected one line of 12 numbers per frame", path)
-    poses = []
+    poses, lines = [], []
     for lineno, line in enumerate(read_text(path, "pose file").splitlines(), start=1):
         if not line.strip():
             continue
@@ -64,9 +105,14 @@ def read_poses(path: str | Path) -> np.ndarray:
         T = np.eye(4)
         T[:3] = values.reshape(3, 4)
         poses.append(T)
+        lines.append(lineno)
     if not poses:
         raise DataError("pose file holds no poses", path)
-    return np.stack(poses)
+    poses = np.stack(poses)
+    checked_rotations(poses[:, :3, :3], np.array(lines), path, advice=(
+        "a ground-truth file must hold rotations (to use this one anyway: --poses file:PATH "
+        "--set poses.orthonormalize=true)"))
+    return poses
 
 
 def format_poses(poses: np.ndarray) -> str:
@@ -121,6 +167,29 @@ def read_image(path: str | Path, colour: bool) -> np.ndarray:
     if colour:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     return img
+
+
+PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+def image_is_truncated(path: str | Path) -> bool:
+    """Whether a PNG lacks its end chunk or a JPEG its end marker (a copy cut short): read
+    from the file's last bytes only, so a whole sequence is checked in a moment."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".png", ".jpg", ".jpeg"):
+        return False
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - 64))
+            tail = f.read()
+    except OSError:
+        return False  # the reader says what is wrong with it
+    if suffix == ".png":
+        return not tail.endswith(PNG_END)
+    return b"\xff\xd9" not in tail
 
 
 def png_size(path: str | Path) -> tuple[int, int] | None:

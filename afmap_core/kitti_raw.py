@@ -268,6 +268,10 @@ class KittiRawDrive(FrameAccess):
 
     kind = "drive"
 
+    def input_paths(self) -> list[Path]:
+        calib = [self.date_dir / n for n in (CAM_TO_CAM, VELO_TO_CAM, IMU_TO_VELO)]
+        return super().input_paths() + [p for p in calib if p.exists()]
+
     def __init__(self, path: str | Path, poses_path: str | Path | None = None):
         self.path = Path(path)
         if not self.path.is_dir():
@@ -322,36 +326,51 @@ class KittiRawDrive(FrameAccess):
     def oxts_dir(self) -> Path:
         return self.path / "oxts" / "data"
 
-    def _listing(self, folder: Path, suffix: str) -> int:
-        """Number of frame files in `folder`, checked to be named 0..n-1 (10 digits)."""
+    def _listing(self, folder: Path, suffix: str) -> tuple[int, int]:
+        """(number of frame files in `folder`, the first one's number), checked to be
+        numbered consecutively (10 digits): a drive as distributed starts at 0, a cut
+        excerpt of one at any frame."""
         names = sorted(p.name for p in folder.glob("*" + suffix))
+        first = 0
+        if names and names[0][:-len(suffix)].isdigit() and len(names[0]) == 10 + len(suffix):
+            first = int(names[0][:-len(suffix)])
         for i, name in enumerate(names):
-            if name != raw_frame_name(i) + suffix:
-                raise DataError(f"frame files are not numbered 0..{len(names) - 1}: found {name} "
-                                f"where {raw_frame_name(i)}{suffix} was expected "
+            if name != raw_frame_name(first + i) + suffix:
+                raise DataError(f"frame files are not numbered consecutively from "
+                                f"{raw_frame_name(first)}{suffix}: found {name} where "
+                                f"{raw_frame_name(first + i)}{suffix} was expected "
                                 "(KITTI raw names frames with 10 digits)", folder)
-        return len(names)
+        return len(names), first
+
+    def file_name(self, index: int) -> str:
+        """The file name (no suffix) of frame `index` (0-based): its number in the drive."""
+        return raw_frame_name(self.first_frame + index)
 
     def _check_folders(self) -> int:
         counted: list[tuple[Path, int]] = []
         for cam in CAMERAS:
             if self.image_dir(cam).is_dir():
-                counted.append((self.image_dir(cam), self._listing(self.image_dir(cam), ".png")))
+                counted.append((self.image_dir(cam), *self._listing(self.image_dir(cam), ".png")))
         if not counted and not self.velodyne_dir.is_dir():
             raise DataError("drive folder holds neither image_0X/data/ nor velodyne_points/data/; "
                             "expected a KITTI raw <date>_drive_NNNN_sync folder", self.path)
         if self.velodyne_dir.is_dir():
-            counted.append((self.velodyne_dir, self._listing(self.velodyne_dir, ".bin")))
+            counted.append((self.velodyne_dir, *self._listing(self.velodyne_dir, ".bin")))
         else:
             self.missing.append(f"{VELODYNE}/data/ (no LiDAR scans)")
-        ref, n = counted[0]
+        ref, n, first = counted[0]
         if n == 0:
             raise DataError("folder holds no frames", ref)
-        for folder, count in counted[1:]:
+        for folder, count, start in counted[1:]:
+            kind = "scans (.bin)" if folder == self.velodyne_dir else "images (.png)"
             if count != n:
-                kind = "scans (.bin)" if folder == self.velodyne_dir else "images (.png)"
                 raise DataError(f"folder has {count} {kind} but {ref.relative_to(self.path)} has "
                                 f"{n} frames; expected one file per frame", folder)
+            if start != first:
+                raise DataError(f"folder's {kind} start at {raw_frame_name(start)} but "
+                                f"{ref.relative_to(self.path)}'s at {raw_frame_name(first)}; "
+                                "expected the same frames in every folder", folder)
+        self.first_frame = first
         if not any(self.image_dir(c).is_dir() for c in CAMERAS):
             self.missing.append("image_00..03/data/ (no camera images)")
         return n
@@ -374,11 +393,14 @@ class KittiRawDrive(FrameAccess):
         if not self.oxts_dir.is_dir():
             self.missing.append("oxts/data/ (no ground-truth poses)")
             return None
-        count = self._listing(self.oxts_dir, ".txt")
+        count, start = self._listing(self.oxts_dir, ".txt")
+        if count and start != self.first_frame:
+            raise DataError(f"OXTS files start at {raw_frame_name(start)} but the frames at "
+                            f"{self.file_name(0)}; expected one OXTS file per frame", self.oxts_dir)
         if count != len(self):
             raise DataError(f"folder has {count} OXTS files (.txt) but the drive has {len(self)} "
                             "frames; expected one file per frame", self.oxts_dir)
-        oxts = np.stack([read_oxts_file(self.oxts_dir / f"{raw_frame_name(i)}.txt")
+        oxts = np.stack([read_oxts_file(self.oxts_dir / f"{self.file_name(i)}.txt")
                          for i in range(len(self))])
         T_cam0_imu = self.T_cam0_imu
         if T_cam0_imu is None:
@@ -433,7 +455,7 @@ class KittiRawDrive(FrameAccess):
 
     # ------------------------------------------------------------------ access
     def image_path(self, index: int, cam: int) -> Path:
-        return self.image_dir(cam) / f"{raw_frame_name(index)}.png"
+        return self.image_dir(cam) / f"{self.file_name(index)}.png"
 
     def require_camera(self, cam: int) -> None:
         """Raise a DataError naming what camera `cam` needs when it is not there."""
@@ -474,7 +496,7 @@ class KittiRawDrive(FrameAccess):
         """(N, 4) float32 velodyne points (x, y, z, reflectance)."""
         index = self._check_index(index)
         self.require_lidar()
-        return kitti_io.read_scan(self.velodyne_dir / f"{raw_frame_name(index)}.bin")
+        return kitti_io.read_scan(self.velodyne_dir / f"{self.file_name(index)}.bin")
 
     def dense_depth(self, index: int, cam: int) -> np.ndarray:
         raise DataError(f"dense depth for camera {cam} was asked for but a KITTI raw drive has "

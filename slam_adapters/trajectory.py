@@ -249,7 +249,7 @@ FORMAT_NAMES = {
 #: Largest |R^T R - I| entry and |det R - 1| of a rotation read from a file. KITTI's own
 #: files (6-7 significant digits) stay below 1e-6, a file printed with 4 decimals below
 #: 1e-4; a rotation scaled by 1.001 or skewed by 0.06 deg is past it.
-ROTATION_TOL = 1e-3
+ROTATION_TOL = kitti_io.ROTATION_TOL
 
 
 class PoseFileWarning(UserWarning):
@@ -373,8 +373,8 @@ def _check_tum(values: np.ndarray, lines: np.ndarray, path: Path) -> None:
     back = np.nonzero(np.diff(values[:, 0]) <= 0)[0]
     if back.size:
         k = int(back[0]) + 1
-        raise DataError(f"TUM timestamp {values[k, 0]!r} does not increase (previous "
-                        f"{values[k - 1, 0]!r}); expected poses in time order", path,
+        raise DataError(f"TUM timestamp {float(values[k, 0])!r} does not increase (previous "
+                        f"{float(values[k - 1, 0])!r}); expected poses in time order", path,
                         int(lines[k]))
 
 
@@ -397,32 +397,17 @@ def _frame_numbers(first: np.ndarray, lines: np.ndarray, rows, path: Path) -> np
 
 def _checked_rotations(R: np.ndarray, lines: np.ndarray, path: Path,
                        orthonormalize: bool) -> np.ndarray:
-    with np.errstate(over="ignore", invalid="ignore"):  # 1e300 entries: inf, a non-rotation
-        dev = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
-        det = np.linalg.det(R)
-    bad = ~((dev <= ROTATION_TOL) & (np.abs(det - 1.0) <= ROTATION_TOL))
-    if not bad.any():
-        return R
-    flipped = bad & (det <= 0)
-    if flipped.any() and (orthonormalize or flipped.argmax() <= bad.argmax()):
-        k = int(np.argmax(flipped))
-        raise DataError(f"pose rotation is a reflection (det R = {det[k]:.4f}); expected a "
-                        f"rotation (det R = 1 within {ROTATION_TOL:g})", path, int(lines[k]))
-    hopeless = bad & ~(np.isfinite(dev) & np.isfinite(det))  # no nearest rotation to find
-    if not orthonormalize or hopeless.any():
-        k = int(np.argmax(hopeless if hopeless.any() else bad))
-        raise DataError(f"pose rotation is not a rotation: |R^T R - I| = {dev[k]:.3g}, det R "
-                        f"= {det[k]:.4f}; expected both within {ROTATION_TOL:g} of a rotation's "
-                        "(0 and 1); the file: option orthonormalize (afmap poses "
-                        "--orthonormalize) projects it onto the nearest rotation", path, int(lines[k]))
-    U, _, Vt = np.linalg.svd(R[bad])
-    R = R.copy()
-    R[bad] = U @ Vt
-    k = int(np.argmax(np.where(bad, dev + np.abs(det - 1.0), -1.0)))
-    warnings.warn(f"{path}: {int(bad.sum())} pose rotation(s) are not rotations (worst at line "
-                  f"{int(lines[k])}: |R^T R - I| = {dev[k]:.3g}, det R = {det[k]:.4f}); "
-                  "projected onto the nearest rotation", PoseFileWarning, stacklevel=3)
-    return R
+    """kitti_io.checked_rotations, the one rule, with the file: source's advice and its
+    PoseFileWarning when rotations were projected."""
+    def warn(count: int, line: int, dev: float, det: float) -> None:
+        warnings.warn(f"{path}: {count} pose rotation(s) are not rotations (worst at line "
+                      f"{line}: |R^T R - I| = {dev:.3g}, det R = {det:.4f}); "
+                      "projected onto the nearest rotation", PoseFileWarning, stacklevel=4)
+
+    return kitti_io.checked_rotations(
+        R, lines, path, orthonormalize, on_projected=warn,
+        advice="the file: option orthonormalize (afmap poses --orthonormalize) projects it "
+               "onto the nearest rotation")
 
 
 def declared_metric(pf: PoseFile) -> tuple[bool | None, str]:

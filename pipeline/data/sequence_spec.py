@@ -32,9 +32,9 @@ def open_sequence(spec: str, cache_dir: str | Path = DEFAULT_CACHE, progress: bo
         return KittiSequence(spec)
 
     cfg = parse_synth_spec(spec)
-    root = Path(cache_dir) / f"seed{cfg.seed}_{cfg.width}x{cfg.height}_f{cfg.frames}_all"
+    root = synth_cache_root(cfg, cache_dir)
 
-    if (root / "sequences" / "00" / RECORD_NAME).is_file():  # generated: read it, no lock
+    if is_generated(root):  # generated: read it, no lock
         return generate_sequence(cfg, root, "00", progress=progress)
     # One generator per cache entry: a second process waits for the first to finish
     # (then finds the sequence done) instead of writing the same files beside it.
@@ -44,6 +44,15 @@ def open_sequence(spec: str, cache_dir: str | Path = DEFAULT_CACHE, progress: bo
         return generate_sequence(cfg, root, "00", progress=progress)
     finally:
         lock.release()
+
+
+def synth_cache_root(cfg, cache_dir: str | Path = DEFAULT_CACHE) -> Path:
+    """The cache folder (a KITTI root) of a synthetic spec's SynthConfig."""
+    return Path(cache_dir) / f"seed{cfg.seed}_{cfg.width}x{cfg.height}_f{cfg.frames}_all"
+
+
+def is_generated(root: Path) -> bool:
+    return (Path(root) / "sequences" / "00" / RECORD_NAME).is_file()
 
 
 _SPEC_HELP = "expected synth:SEED[:FRAMES[:WIDTHxHEIGHT]], e.g. synth:7:100:1241x376"

@@ -16,7 +16,7 @@ from afmap_core.errors import AfmapError
 from configs.run import RunConfig
 from pipeline.mapping.batch import plan_runs, run_batch
 from pipeline.mapping.mapping_run import MappingRun
-from pipeline.mapping.run_outputs import safe_name
+from pipeline.mapping.run_outputs import safe_name, sequence_names
 
 
 @dataclass
@@ -60,9 +60,10 @@ def run_slam_table(sequences: list[tuple[str, object]], sources: list[str], out:
     table = SlamTable([label for label, _ in sequences], list(sources))
     if ray is not None:
         return _run_on_ray(table, sequences, out, base, progress, ray)
+    names = sequence_names([label for label, _ in sequences])
     for label, seq in sequences:
         for source in sources:
-            run_dir = out / "runs" / f"{safe_name(label)}_{safe_name(source)}"
+            run_dir = out / "runs" / f"{names[label]}_{safe_name(source)}"
             cell = Cell(run_dir)
             cfg = base.model_copy(update={"poses": source})
             try:

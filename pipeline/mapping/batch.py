@@ -44,7 +44,7 @@ from afmap_core.atomic import write_json
 from afmap_core.errors import AfmapError, ConfigError
 from configs.run import RunConfig
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.mapping.run_outputs import RunFolder, run_key, safe_name
+from pipeline.mapping.run_outputs import RunFolder, run_key, safe_name, sequence_names
 
 #: The stages of a run's time, in the order the summary shows them.
 TIME_PARTS = ("queue", "imports", "model_load", "poses", "depth", "evaluation", "fusion", "recording",
@@ -131,9 +131,10 @@ def plan_runs(sequences: list[tuple[str, object]], sources: list[str], out: Path
     """sequences: (label, KittiSequence or the error that opening it raised)."""
 
     specs = []
+    names = sequence_names([label for label, _ in sequences])
     for label, seq in sequences:
         for source in sources:
-            run_dir = (Path(out) / "runs" / f"{safe_name(label)}_{safe_name(source)}").resolve()
+            run_dir = (Path(out) / "runs" / f"{names[label]}_{safe_name(source)}").resolve()
             cfg = base.model_copy(update={"poses": source}).model_dump(mode="json")
             if isinstance(seq, Exception):
                 specs.append(RunSpec(label, source, str(run_dir), cfg, error=str(seq)))

@@ -39,13 +39,14 @@ from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
 from afmap_core.errors import ConfigError, DataError
 from afmap_core.kitti import frame_name
-from afmap_core.kitti_raw import KittiRawDrive, raw_frame_name
-from afmap_core.provenance import package_versions
+from afmap_core.kitti_raw import KittiRawDrive
+from afmap_core.provenance import file_sha256, package_versions
 from afnet.sequence import SequenceDepthEstimator, single_view_depth
 from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
                                                DepthProtocol, depth_metrics, mean_metrics,
                                                scale_ratio_summary, to_image_size)
 from pipeline.evaluation.ground_truth import ground_truth_depth
+from pipeline.mapping.run_outputs import RunFolder, run_key
 from slam_adapters.registry import get_pose_source
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -250,8 +251,30 @@ class DepthExport:
     def describe(self) -> dict:
         return {}
 
+    def identity(self) -> dict:
+        """What makes this export's files what they are (the folder's run identity)."""
+        return {}
+
     def run(self) -> ExportSummary:
+        """Check the inputs, claim OUT (as a mapping run does: a folder holding anything else
+        is refused, nothing in it touched), then write every frame and the metrics."""
         self.check()
+        identity = {"command": "depth", "mode": self.mode, "protocol": self.protocol.name,
+                    **self.identity()}
+        self.key, self._identity = run_key(identity), identity
+        folder = RunFolder(self.out)
+        folder.check_usable()
+        folder.claim(self.key, identity)  # refused here: nothing written, not even a lock
+        folder.lock()
+        try:
+            folder.claim(self.key, identity)  # again, now that no one else can write
+            folder.remove_partials()
+            self._write_manifest(0, None, complete=False)
+            return self._export()
+        finally:
+            folder.unlock()
+
+    def _export(self) -> ExportSummary:
         t_start = time.perf_counter()
         scorer = FrameScorer(self.protocol)
         n = 0
@@ -270,7 +293,7 @@ class DepthExport:
             n += 1
         self.seconds["total"] = time.perf_counter() - t_start
         metrics = self._write_metrics(scorer) if has_gt else None
-        self._write_manifest(n, metrics)
+        self._write_manifest(n, metrics, complete=True)
         return ExportSummary(self.out, n, self.mode, dict(self.seconds), metrics, self.note)
 
     def _write_metrics(self, scorer: FrameScorer) -> dict:
@@ -285,12 +308,22 @@ class DepthExport:
         write_text(self.out / "metrics.csv", scorer.csv_text())
         return out
 
-    def _write_manifest(self, frames: int, metrics: dict | None) -> None:
+    def _write_manifest(self, frames: int, metrics: dict | None, complete: bool) -> None:
         write_json(self.out / "manifest.json", {
+            "run_key": self.key, "identity": self._identity, "complete": complete,
             "command": sys.argv, "mode": self.mode, "note": self.note, "frames": frames,
             "depth_png": "depth/<name>.png: uint16 metres x 256 at the input image's size, "
                          "0 = no depth", "metrics": "metrics.json" if metrics else None,
             "timings_s": self.seconds, "versions": package_versions(), **self.describe()})
+
+
+def _network_identity(model, size: tuple[int, int], checkpoint: str) -> dict:
+    """The network behind the depth: its checkpoint (by content where it is a file), model
+    config and inference size."""
+    path = Path(str(checkpoint)) if checkpoint else None
+    digest = file_sha256(path) if path is not None and path.is_file() else str(checkpoint)
+    return {"checkpoint_sha256": digest, "model": model.config.model_dump(mode="json"),
+            "inference_size": list(size)}
 
 
 def _network_info(model, size: tuple[int, int], checkpoint: str) -> dict:
@@ -320,12 +353,20 @@ class SequenceDepthExport(DepthExport):
 
     def check(self) -> None:
         self.seq.require_camera(self.cam)
+        self.seq.check_image_sizes([self.cam])
         if len(self.frame_ids) < self.model.config.num_views:
             raise DataError(f"{len(self.frame_ids)} frames are too few for windows of "
                             f"{self.model.config.num_views} frames", self.seq.path)
         self.source = get_pose_source(self.cfg.poses,
                                       **self.cfg.pose_options.options_for(self.cfg.poses))
         self.source.check(self.seq)
+
+    def identity(self) -> dict:
+        return {"sequence": str(Path(self.seq.path).resolve()), "camera": self.cam,
+                "branch": self.branch, "frames": [int(self.frame_ids[0]), int(self.frame_ids[-1])],
+                "pose_source": self.cfg.poses,
+                "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
+                **_network_identity(self.model, self.size, self.cfg.depth.checkpoint)}
 
     def describe(self) -> dict:
         return {"sequence": str(self.seq.path), "camera": self.cam, "branch": self.branch,
@@ -339,7 +380,7 @@ class SequenceDepthExport(DepthExport):
         from tqdm import tqdm
 
         # PNGs are named like the input images (KITTI raw: 10 digits, odometry: 6).
-        name_of = raw_frame_name if isinstance(self.seq, KittiRawDrive) else frame_name
+        name_of = self.seq.file_name if isinstance(self.seq, KittiRawDrive) else frame_name
 
         t0 = time.perf_counter()
         traj = self.source.estimate(self.seq, progress=self.progress)
@@ -382,6 +423,9 @@ class ImageFolderDepthExport(DepthExport):
         self.paths = list_images(self.folder)
         self.image_size = None
         for p in self.paths:
+            if kitti_io.image_is_truncated(p):
+                raise DataError("image is truncated (its end marker is missing: a copy cut "
+                                "short); expected a whole PNG or JPEG file", p)
             wh = _image_size(p)
             if self.image_size is None:
                 self.image_size = wh
@@ -389,6 +433,11 @@ class ImageFolderDepthExport(DepthExport):
                 raise DataError(f"image is {wh[0]}x{wh[1]} but {self.paths[0].name} is "
                                 f"{self.image_size[0]}x{self.image_size[1]}; one intrinsics "
                                 "file needs every image at one size", p)
+
+    def identity(self) -> dict:
+        return {"images": str(self.folder.resolve()), "image_names": [p.name for p in self.paths],
+                "intrinsics": str(self.intrinsics_path.resolve()), "K": self.K.tolist(),
+                **_network_identity(self.model, self.size, self.checkpoint)}
 
     def describe(self) -> dict:
         return {"images": str(self.folder), "intrinsics": str(self.intrinsics_path),

@@ -421,8 +421,15 @@ class MappingRun:
         if any(f"{b}_dynamic" in r for r in per_frame for b in BRANCHES):
             out["depth_dynamic"] = {b: mean_metrics([r.get(f"{b}_dynamic") for r in per_frame])
                                     for b in BRANCHES}
+        if self.gt_kind == "none":
+            out["depth_unavailable"] = (f"no depth ground truth for camera {self.cam} (no LiDAR "
+                                        "scans, no dense depth): the depth metrics are null")
         if self.seq.gt_poses is not None and self.cfg.poses != "gt":
-            out["trajectory"] = evaluate(traj, self.seq.gt_poses)
+            try:
+                out["trajectory"] = evaluate(traj, self.seq.gt_poses)
+            except PoseError as exc:  # e.g. a monocular path that does not move: no Sim(3)
+                out["trajectory"] = None  # the map and depth stand; the metric says why not
+                out["trajectory_unavailable"] = str(exc)
         out["per_frame"] = per_frame
         return json.loads(json.dumps(out, default=float))
 
@@ -434,8 +441,10 @@ class MappingRun:
         for b in BRANCHES:
             m = metrics["depth"][b]
             lines.append(f"| {b} | {m['abs_rel']:.4f} | {m['rmse']:.3f} | {m['a1']:.3f} |")
-        if "trajectory" in metrics:
+        if metrics.get("trajectory"):
             lines += ["", f"ATE {metrics['trajectory']['ate']['rmse']:.3f} m"]
+        elif metrics.get("trajectory_unavailable"):
+            lines += ["", f"no trajectory metrics: {metrics['trajectory_unavailable']}"]
         lines += ["", f"map: {n_pts} points in map.ply, its mesh in mesh.ply"]
         return "\n".join(lines)
 

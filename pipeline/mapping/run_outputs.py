@@ -45,6 +45,20 @@ def safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "x"
 
 
+def sequence_names(labels: list[str]) -> dict[str, str]:
+    """Folder names for the sequences of a table or batch, by label: a synthetic spec's
+    own (synth:4300:100 -> synth_4300_100), a folder's last name (.../sequences/06 -> 06,
+    .../2011_09_26_drive_0000_sync); where two labels would share a name, the whole label."""
+    def short(label: str) -> str:
+        if label.startswith("synth:"):
+            return safe_name(label)
+        return safe_name(Path(label.rstrip("/\\")).name or label)
+
+    names = {label: short(label) for label in labels}
+    taken = [n for n in names.values()]
+    return {label: (n if taken.count(n) == 1 else safe_name(label)) for label, n in names.items()}
+
+
 def run_key(identity: dict) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 

@@ -6,6 +6,7 @@ prints where the map, the recording and the report are.
 """
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -57,6 +58,12 @@ def effective_config(args):
     return config_with_pose_options(args.config, over, pose_items, None)
 
 
+def view_hint(run_dir: Path) -> str:
+    """How to open a run's recording, wherever afmap is installed (a virtualenv's, pipx's or
+    the system's: `afmap` is on the PATH where it is installed)."""
+    return f"view the recording with: afmap view {shlex.quote(str(run_dir))}  (--web for the browser)"
+
+
 def run(args) -> int:
     cfg = effective_config(args)
     if args.print_config:
@@ -77,5 +84,6 @@ def run(args) -> int:
     from pipeline.reports.report_html import write_report_html
     print(f"report   {write_report_html(report)}")
     print(f"report   {report}")
-    print(f"view the recording with: .venv/bin/rerun {summary.paths.get('recording')}")
+    if summary.paths.get("recording"):
+        print(view_hint(out / "run"))
     return 0

@@ -7,7 +7,8 @@ import numpy as np
 import typer
 
 from pipeline.cli import options
-from pipeline.data.sequence_spec import open_sequence
+from pipeline.data.sequence_spec import (is_generated, open_sequence, parse_synth_spec,
+                                         synth_cache_root)
 
 HELP = ("Print frames, cameras, image sizes, LiDAR, ground truth and stereo baselines of a "
         "sequence folder <root>/sequences/NN, a KITTI raw drive <date>/<date>_drive_NNNN_sync "
@@ -28,7 +29,30 @@ def command(sequence: SequenceArgument):
     return options.later(run, locals())
 
 
+def describe_spec(spec: str) -> int:
+    """A synthetic spec not generated yet: what it would hold and take (info reads; it does
+    not start the generator)."""
+    from pipeline.data.synth.footprint import check_fits, estimate
+
+    cfg = parse_synth_spec(spec)
+    root = synth_cache_root(cfg)
+    memory, disk = estimate(cfg)
+    print(f"sequence   {spec} (not generated yet: any command that reads it generates it "
+          f"into {root})")
+    print(f"frames     {cfg.frames}  (0.000 .. {(cfg.frames - 1) / cfg.fps:.3f} s)")
+    for cam in cfg.cameras:
+        print(f"camera {cam}   {cfg.width}x{cfg.height}  ({'grey' if cam < 2 else 'colour'})")
+    print(f"lidar      {'yes' if cfg.lidar else 'no'}")
+    print("poses      the generator's ground truth")
+    print(f"needs      about {memory / 1e9:.2f} GB of memory and {disk / 1e9:.2f} GB of disk")
+    check_fits(cfg, root, f"synthetic spec {spec!r}")
+    return 0
+
+
 def run(args) -> int:
+    if args.sequence.startswith("synth:") and not is_generated(
+            synth_cache_root(parse_synth_spec(args.sequence))):
+        return describe_spec(args.sequence)
     seq = open_sequence(args.sequence)
     print(f"sequence   {seq.path}")
     for missing in getattr(seq, "missing", ()):

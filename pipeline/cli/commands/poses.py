@@ -16,7 +16,8 @@ from typing import Annotated, Optional
 import typer
 
 from afmap_core.atomic import write_json
-from afmap_core.errors import ConfigError
+from afmap_core.errors import ConfigError, DataError
+from afmap_core.kitti import GroundTruthOnly
 from configs.loading import load
 from configs.poses import MonoOrbConfig
 from pipeline.cli import options
@@ -73,6 +74,15 @@ Devkit = Annotated[bool, typer.Option(
          "segments from every 10th scored pose (docs/conventions.md)")]
 Tum = Annotated[Optional[str], typer.Option(
     "--tum", metavar="FILE", help="also write the trajectory in TUM format")]
+GroundTruth = Annotated[Optional[str], typer.Option(
+    "--ground-truth", metavar="FILE",
+    help="file: sources only, instead of --sequence: score the file against this ground truth "
+         "(KITTI poses, one line per frame) alone, as evo and the KITTI devkit do; no images "
+         "or calib needed")]
+Times = Annotated[Optional[str], typer.Option(
+    "--times", metavar="FILE",
+    help="with --ground-truth: the frames' times.txt (a TUM file's poses are matched to frames "
+         "by time); default 10 Hz")]
 
 
 def register(app: typer.Typer) -> None:
@@ -80,7 +90,8 @@ def register(app: typer.Typer) -> None:
                 short_help="estimate camera poses with a pose source and score them")(command)
 
 
-def command(poses: Poses, sequence: options.Sequence, out: Out,
+def command(poses: Poses, out: Out, sequence: options.SequenceOrNone = None,
+            ground_truth: GroundTruth = None, times: Times = None,
             scale_policy: ScalePolicy = None, config: options.Config = None,
             not_metric: NotMetric = False, orthonormalize: Orthonormalize = False,
             devkit: Devkit = False, tum: Tum = None, settings: options.Settings = [],  # noqa: B006
@@ -176,6 +187,21 @@ def _print_metrics(m: dict) -> None:
         print("KITTI segment errors  n/a (the path is shorter than 100 m)")
 
 
+def open_input(args):
+    """The sequence of --sequence, or the ground truth of --ground-truth (file: sources)."""
+    if bool(args.sequence) == bool(args.ground_truth):
+        raise ConfigError("give one input: --sequence SEQ, or (file: sources) --ground-truth "
+                          "FILE with its --times")
+    if args.times and not args.ground_truth:
+        raise ConfigError("--times goes with --ground-truth; a sequence has its own times.txt")
+    if args.ground_truth:
+        if not args.poses.startswith("file:"):
+            raise ConfigError(f"--ground-truth scores a trajectory file (--poses file:PATH); "
+                              f"{args.poses} computes poses from a sequence: give --sequence")
+        return GroundTruthOnly(args.ground_truth, args.times)
+    return open_sequence(args.sequence, progress=not args.quiet)
+
+
 def run(args) -> int:
     source = pose_source(args)
     if args.print_config:
@@ -184,11 +210,18 @@ def run(args) -> int:
             print("{}  # this source has no options")
             return 0
         return options.print_config(cfg)
-    seq = open_sequence(args.sequence, progress=not args.quiet)
+    seq = open_input(args)
+    out = Path(args.out)
+    outputs = [(out, "--out"), (status_path(out), "--out's status file"),
+               (out.with_name(out.stem + ".metrics.json"), "--out's metrics file")]
+    for path, what in outputs + ([(Path(args.tum), "--tum")] if args.tum else []):
+        seq.refuse_overwrite(path, what)
+        if args.poses.startswith("file:") and Path(path).resolve() == Path(args.poses[5:]).resolve():
+            raise DataError(f"{what} is the trajectory file being read (--poses {args.poses}); "
+                            "nothing was written: choose another path", path)
     t0 = time.perf_counter()
     traj = source.estimate(seq, progress=not args.quiet)
     seconds = time.perf_counter() - t0
-    out = Path(args.out)
     traj.write_kitti(out)
     if args.tum:
         traj.write_tum(args.tum)

@@ -74,4 +74,10 @@ def run(args) -> int:
         write_batch_summary(out, table.batch, ray, time.perf_counter() - t0, sys.argv)
     report = write_table_report(out, table, seqs, base, sys.argv)
     print(report.read_text())
+    failed = [(label, source) for (label, source), cell in table.cells.items() if cell.error]
+    if failed:  # the table is written, but it is not whole: say so and exit 1 (as afmap batch)
+        print(f"{len(failed)} of {len(table.cells)} runs failed: "
+              + ", ".join(f"{label} / {source}" for label, source in failed)
+              + f" (their reasons are in {report})", file=sys.stderr)
+        return 1
     return 0

@@ -27,6 +27,7 @@ from afmap_core.errors import DataError
 from afmap_core.kitti import KittiSequence
 from configs.synth import SynthConfig, make_synth_config
 from pipeline.data.kitti_writer import SequenceWriter
+from pipeline.data.synth.footprint import check_fits
 from pipeline.data.synth.render import Renderer
 from pipeline.data.synth.world import build_world
 
@@ -106,6 +107,7 @@ def generate_sequence(cfg: SynthConfig | dict, out_root: str | Path, name: str =
     seq_dir = Path(out_root) / "sequences" / name
     if state == "done":
         return KittiSequence(seq_dir)
+    check_fits(cfg, out_root)
     world = build_world(cfg)
     seq_dir.mkdir(parents=True, exist_ok=True)
     write_json(seq_dir / PARTIAL_NAME, synth_record(cfg))
