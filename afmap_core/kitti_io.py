@@ -251,11 +251,21 @@ def read_depth_png(path: str | Path) -> np.ndarray:
     return raw.astype(np.float32) / 256.0
 
 
-def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
-    """Write (H, W) float metres as 16-bit PNG of depth x 256 (0 invalid, max 255.99 m)."""
+def depth_png_values(depth: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 of float metres as a KITTI depth PNG stores them (x 256, 0 invalid)."""
     depth = np.asarray(depth, dtype=np.float64)
     d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
-    raw = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
+    return np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
+
+
+def as_stored_depth(depth: np.ndarray) -> np.ndarray:
+    """(H, W) float32 metres exactly as `read_depth_png` reads back `write_depth_png(depth)`."""
+    return depth_png_values(depth).astype(np.float32) / 256.0
+
+
+def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
+    """Write (H, W) float metres as 16-bit PNG of depth x 256 (0 invalid, max 255.99 m)."""
+    raw = depth_png_values(depth)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), raw):
             raise DataError("depth map could not be written", path)

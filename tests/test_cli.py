@@ -21,6 +21,7 @@ from pipeline.cli import build_command, main, parse
 CONFIG_COMMANDS = {
     "run": (["--sequence", "x", "--out", "o"], RunConfig),
     "depth": (["--sequence", "x", "--out", "o"], RunConfig),
+    "eval": (["--split", "s.txt", "--data-root", "d", "--out", "o"], RunConfig),
     "table": (["--sequences", "x", "--out", "o"], RunConfig),
     "batch": (["--sequences", "x", "--out", "o"], RunConfig),
     "noise-bench": (["--sequences", "x", "--out", "o"], NoiseBenchConfig),
@@ -31,7 +32,7 @@ CONFIG_COMMANDS = {
 }
 #: The commands that show progress bars, and those that take a pose source.
 PROGRESS_COMMANDS = sorted(CONFIG_COMMANDS)
-POSE_COMMANDS = ["run", "depth", "table", "batch", "demo", "poses"]
+POSE_COMMANDS = ["run", "depth", "eval", "table", "batch", "demo", "poses"]
 
 
 def _printed_config(capsys, command: str, extra: list[str]) -> str:
@@ -88,7 +89,7 @@ def test_poses_is_accepted_by_every_command_with_a_pose_source(command, capsys):
     line = [a for a in line if a not in ("--poses", "orb-mono")]
     assert main([command, *line, "--poses", "kiss-icp", "--print-config"]) == 0
     data = yaml.safe_load(capsys.readouterr().out)
-    if command in ("run", "depth", "demo"):
+    if command in ("run", "depth", "eval", "demo"):
         assert data["poses"] == "kiss-icp"
     elif command == "poses":
         assert "max_range_m" in data       # kiss-icp's options

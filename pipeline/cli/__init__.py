@@ -22,8 +22,8 @@ import typer
 
 from afmap_core.errors import AfmapError, Terminated
 from pipeline.cli import options
-from pipeline.cli.commands import (batch, demo, depth, info, noise_bench, poses, run, synth,
-                                   table, train, view)
+from pipeline.cli.commands import (batch, demo, depth, eval_split, info, noise_bench, poses,
+                                   run, synth, table, train, view)
 
 try:  # typer >= 0.22 carries its own copy of click
     from typer._click.exceptions import ClickException
@@ -31,7 +31,8 @@ except ImportError:  # pragma: no cover - older typer on the click package
     from click.exceptions import ClickException
 
 #: In the order of the stages (and of `afmap --help`).
-COMMAND_MODULES = (info, synth, poses, train, run, depth, table, noise_bench, batch, demo, view)
+COMMAND_MODULES = (info, synth, poses, train, run, depth, eval_split, table, noise_bench, batch,
+                   demo, view)
 
 DESCRIPTION = ("Offline SLAM-plus-depth mapping of KITTI odometry sequences with AFNet. "
                "Run 'afmap COMMAND --help' for the options of a command; the commands with a "
