@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import ClassVar, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from afmap_core.errors import DataError
 from configs.mapping import TsdfConfig
@@ -94,6 +94,38 @@ class RecordConfig(BaseModel):
         return {"jpeg_quality": self.jpeg_quality, "depth_encoding": self.depth_encoding}
 
 
+class AdaptConfig(BaseModel):
+    """Sequence adaptation (afnet/adaptation.py, `--adapt`): the network fine-tuned on the
+    sequence's own images under the run's poses, self-supervised (photometric consistency
+    with the window's sources and the stereo partner), before any depth is predicted."""
+
+    model_config = ConfigDict(extra="forbid")
+    enabled: bool = Field(False, description="adapt before predicting (--adapt)")
+    steps: int = Field(150, ge=1, le=100000, description="optimiser steps at most")
+    max_minutes: float | None = Field(10.0, gt=0, description="wall-clock bound of the steps")
+    lr: float = Field(5e-5, gt=0, lt=1, description="AdamW learning rate (constant)")
+    batch_size: int = Field(2, ge=1, le=64, description="windows a step")
+    layers: Literal["all", "decoders", "branches"] = Field("decoders", description=(
+        "what trains: all; decoders (all but the backbone); branches (the depth branches, "
+        "upsampler and fusion, not the matching)"))
+    single_weight: float = Field(1.0, ge=0, description="photometric term of d_single")
+    multi_weight: float = Field(1.0, ge=0, description="photometric term of d_multi")
+    fused_weight: float = Field(1.0, ge=0, description="photometric term of d_fuse")
+    stereo: bool = Field(True, description="the stereo partner (cam 0<->1, 2<->3) as one more "
+                                           "source, where the sequence has it")
+    compare_frames: int = Field(4, ge=0, le=64, description=(
+        "frames shown adapted against unadapted in the recording and report (and scored "
+        "both ways where the sequence has depth ground truth)"))
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _weights(self) -> "AdaptConfig":
+        if self.single_weight + self.multi_weight + self.fused_weight <= 0:
+            raise ValueError("adapt: at least one of single_weight, multi_weight, fused_weight "
+                             "must be > 0")
+        return self
+
+
 class RunConfig(BaseModel):
     CONFIG_NAME: ClassVar[str] = "run config"
     model_config = ConfigDict(extra="forbid")
@@ -105,6 +137,7 @@ class RunConfig(BaseModel):
     tsdf: TsdfConfig = Field(default_factory=TsdfConfig)
     evaluation: EvalConfig = Field(default_factory=EvalConfig)
     record: RecordConfig = Field(default_factory=RecordConfig)
+    adapt: AdaptConfig = Field(default_factory=AdaptConfig)
     first_frame: int = Field(0, ge=0)
     last_frame: int | None = Field(None, ge=0, description="inclusive; None = the last frame")
 

@@ -32,6 +32,19 @@ record:
   map_max_points: 50000    # the logged map is thinned to this (150000 before); map.ply keeps every point
   jpeg_quality: 90         # the camera image as JPEG; null = raw pixels
   depth_encoding: png      # depth and error maps: png | uint16 (metres x 256) | float32
+adapt:                     # sequence adaptation (--adapt; afnet/adaptation.py)
+  enabled: false
+  steps: 150
+  max_minutes: 10.0
+  lr: 5.0e-05
+  batch_size: 2
+  layers: decoders
+  single_weight: 1.0
+  multi_weight: 1.0
+  fused_weight: 1.0
+  stereo: true
+  compare_frames: 4
+  seed: 0
 first_frame: 0
 last_frame: null
 

@@ -65,6 +65,10 @@ Settings = Annotated[list[str], typer.Option(
 PrintConfig = Annotated[bool, typer.Option(
     "--print-config", help="print the effective config as YAML (loadable with --config) and exit")]
 Quiet = Annotated[bool, typer.Option("--quiet", help="no progress bars")]
+Adapt = Annotated[bool, typer.Option(
+    "--adapt", help="fine-tune the network on this sequence's own images under the run's poses "
+                    "before predicting (self-supervised; adapt.* in the config: steps, "
+                    "max_minutes, lr, layers, the losses' weights)")]
 Poses = Annotated[Optional[str], typer.Option(
     "--poses", metavar=POSE_SOURCE_METAVAR, parser=pose_source,
     help="pose source (default: the config's, gt)")]
@@ -177,5 +181,5 @@ def later(run: Callable[[SimpleNamespace], int], params: dict) -> CommandRun:
 
 
 __all__ = ["Config", "Settings", "PrintConfig", "Quiet", "Poses", "PoseList", "Sequence",
-           "SequenceOrNone", "SequenceList", "Checkpoint", "Camera", "FusionOption", "PosesConfig", "out",
+           "SequenceOrNone", "SequenceList", "Adapt", "Checkpoint", "Camera", "FusionOption", "PosesConfig", "out",
            "parse_settings", "print_config", "config_yaml", "later", "CommandRun"]

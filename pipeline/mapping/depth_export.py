@@ -215,6 +215,7 @@ class ExportSummary:
     seconds: dict[str, float]
     metrics: dict | None
     note: str = ""
+    adaptation: dict | None = None
 
 
 class DepthExport:
@@ -294,7 +295,8 @@ class DepthExport:
         self.seconds["total"] = time.perf_counter() - t_start
         metrics = self._write_metrics(scorer) if has_gt else None
         self._write_manifest(n, metrics, complete=True)
-        return ExportSummary(self.out, n, self.mode, dict(self.seconds), metrics, self.note)
+        return ExportSummary(self.out, n, self.mode, dict(self.seconds), metrics, self.note,
+                             getattr(self, "adaptation", None))
 
     def _write_metrics(self, scorer: FrameScorer) -> dict:
         import json
@@ -366,6 +368,7 @@ class SequenceDepthExport(DepthExport):
                 "branch": self.branch, "frames": [int(self.frame_ids[0]), int(self.frame_ids[-1])],
                 "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
+                "adapt": self.cfg.adapt.model_dump(mode="json") if self.cfg.adapt.enabled else None,
                 **_network_identity(self.model, self.size, self.cfg.depth.checkpoint)}
 
     def describe(self) -> dict:
@@ -373,6 +376,7 @@ class SequenceDepthExport(DepthExport):
                 "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
                 "pose_source_info": getattr(self, "pose_info", {}),
+                **({"adaptation": self.adaptation} if getattr(self, "adaptation", None) else {}),
                 "image_size": list(self.seq.image_size(self.cam)),
                 **_network_info(self.model, self.size, self.cfg.depth.checkpoint)}
 
@@ -387,6 +391,15 @@ class SequenceDepthExport(DepthExport):
         traj.write_kitti(self.out / "poses.txt")
         self.pose_info = traj.info
         self.seconds["poses"] = time.perf_counter() - t0
+        if self.cfg.adapt.enabled:  # the network fine-tuned on these images and poses first
+            from pipeline.mapping.adaptation_stage import adapt_to_run
+
+            t0 = time.perf_counter()
+            report = adapt_to_run(self.model, self.seq, self.cam, self.frame_ids, traj.poses,
+                                  self.cfg, self.out, "lidar" if self.seq.has_lidar else "none",
+                                  self._identity.get("checkpoint_sha256", ""), self.progress)
+            self.adaptation = report.as_dict()
+            self.seconds["adaptation"] = time.perf_counter() - t0
         K_img = self.seq.calib.K(self.cam)
         ids = self.frame_ids
         # At the inference size asked for, not the model's training size.

@@ -150,6 +150,8 @@ class MappingRun:
             try:
                 traj = self._timed("poses", self._run_poses)
                 self._check_poses(traj)
+                if self.cfg.adapt.enabled and self.cfg.depth.source == "network":
+                    self._timed("adaptation", lambda: self._adapt(traj))
                 stats = self._run_frames(traj)
                 self._note_peak_rss("frames")
                 if stats["complete"]:
@@ -194,6 +196,15 @@ class MappingRun:
                             f"{len(lost)} frames (no pose it could track); there is nothing to "
                             "map: check the sequence's images or scans, or choose another "
                             "pose source")
+
+    def _adapt(self, traj) -> None:
+        """Fine-tune the network on this sequence before its depth (adaptation_stage); the
+        weights go to the run folder, so a rerun reads them back."""
+        from pipeline.mapping.adaptation_stage import adapt_to_run
+
+        self.adaptation = adapt_to_run(self.model, self.seq, self.cam, self.frames, traj.poses,
+                                       self.cfg, self.folder.path, self.gt_kind,
+                                       self.ident.get("checkpoint_sha256") or "", self.progress)
 
     def _timed(self, name, fn):
         t0 = time.perf_counter()
@@ -323,6 +334,9 @@ class MappingRun:
             size = self.seq.image_size(self.cam)
         camera, estimate, evaluate, fuse, record = self._frame_stages(traj, size)
         rec = record.rec if record is not None else None
+        adaptation = getattr(self, "adaptation", None)
+        if rec is not None and adaptation is not None:
+            rec.log_adaptation(adaptation.result.losses, adaptation.depth)
         per_frame: list[dict] = []
         resumed = computed = 0
         stopped = False
@@ -421,6 +435,8 @@ class MappingRun:
         if any(f"{b}_dynamic" in r for r in per_frame for b in BRANCHES):
             out["depth_dynamic"] = {b: mean_metrics([r.get(f"{b}_dynamic") for r in per_frame])
                                     for b in BRANCHES}
+        if getattr(self, "adaptation", None) is not None:
+            out["adaptation"] = self.adaptation.as_dict()
         if self.gt_kind == "none":
             out["depth_unavailable"] = (f"no depth ground truth for camera {self.cam} (no LiDAR "
                                         "scans, no dense depth): the depth metrics are null")

@@ -101,6 +101,10 @@ ABS_REL = "metrics/abs_rel"
 POSE_STATUS_CODE = "metrics/pose_status"
 POSE_STATUS = "status/pose"
 SUMMARY = "summary"
+#: Sequence adaptation: its loss per step and a few frames unadapted / adapted.
+ADAPT_LOSS = "adaptation/loss"
+ADAPT_BEFORE = "adaptation/before"
+ADAPT_AFTER = "adaptation/after"
 
 DEFAULT_TRAJECTORY_NAME = "estimated"
 
@@ -585,6 +589,24 @@ class RunRecording:
                 raise ValueError(f"map colours: expected {pts.shape} uint8, got {cols.dtype} {cols.shape}")
         self._set_time(index, time)
         self.rec.log(MAP, rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
+
+    def log_adaptation(self, losses: list[float], frames: dict[int, tuple[np.ndarray, np.ndarray]]
+                       ) -> None:
+        """Sequence adaptation (afnet/adaptation.py): the loss of each step on its own
+        `adapt_step` timeline under `adaptation/loss`, and for a few frames the fused depth
+        unadapted against adapted, (H, W) float32 metres each, under
+        `adaptation/before` and `adaptation/after` at `frame=index`."""
+        self._check_open()
+        for step, value in enumerate(losses):
+            self.rec.set_time("adapt_step", sequence=step)
+            self.rec.log(ADAPT_LOSS, rr.Scalars(float(value)))
+        self.rec.disable_timeline("adapt_step")
+        for index, (before, after) in sorted(frames.items()):
+            self._set_time(index, None)
+            self.rec.log(ADAPT_BEFORE, self._depth(np.asarray(before, np.float32), DEPTH_COLORMAP,
+                                                   DEPTH_COLORMAP_RANGE))
+            self.rec.log(ADAPT_AFTER, self._depth(np.asarray(after, np.float32), DEPTH_COLORMAP,
+                                                  DEPTH_COLORMAP_RANGE))
 
     def log_summary(self, text: str) -> None:
         """Log the run's summary as a Markdown document (static: shown at every frame)."""

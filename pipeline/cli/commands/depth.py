@@ -75,7 +75,8 @@ def command(out: Out, sequence: options.SequenceOrNone = None, images: Images = 
             checkpoint: options.Checkpoint = None, fusion: options.FusionOption = None,
             camera: options.Camera = None, size: Size = None, branch: Branch = "fuse",
             crop: Crop = "garg", settings: options.Settings = [],  # noqa: B006
-            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False,
+            adapt: options.Adapt = False):
     return options.later(run, locals())
 
 
@@ -89,6 +90,9 @@ def run(args) -> int:
         raise ConfigError("--images needs --intrinsics FILE (a 3x3 K or a KITTI 'P2: ...' line)")
     if args.sequence and args.intrinsics:
         raise ConfigError("--intrinsics goes with --images; a sequence has its own calibration")
+    if args.images and cfg.adapt.enabled:
+        raise ConfigError("--adapt needs a sequence with poses: unordered images (--images) "
+                          "have no neighbours to rebuild each other from")
     if args.images and (args.poses or args.poses_config
                         or any(s.startswith("poses") for s in args.settings)):
         raise ConfigError("--images is single-view: unordered images have no poses, so "
@@ -129,6 +133,10 @@ def print_summary(s) -> None:
           f"{s.seconds.get('upsample_write', 0.0) / max(s.frames, 1) * 1000:.0f} ms/frame; "
           f"evaluation {s.seconds.get('evaluation', 0.0) / max(s.frames, 1) * 1000:.0f} ms/frame"
           + (f"; poses {s.seconds['poses']:.1f} s" if "poses" in s.seconds else ""))
+    if s.adaptation:
+        from pipeline.cli.commands.run import adaptation_line
+
+        print("  " + adaptation_line(s.adaptation))
     m = s.metrics
     if m is None:
         print("  no LiDAR: no metrics")

@@ -34,7 +34,7 @@ def command(sequence: options.Sequence, out: Out, config: options.Config = None,
             checkpoint: options.Checkpoint = None, fusion: options.FusionOption = None,
             camera: options.Camera = None, settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False,
-            wait: Wait = False):
+            wait: Wait = False, adapt: options.Adapt = False):
     return options.later(run, locals())
 
 
@@ -65,6 +65,8 @@ def effective_config(args):
                        ("depth.fusion", args.fusion), ("depth.camera", args.camera)):
         if value is not None:
             over[key] = value
+    if getattr(args, "adapt", False):
+        over["adapt.enabled"] = True
     return config_with_pose_options(args.config, over, pose_items, args.poses_config)
 
 
@@ -95,7 +97,19 @@ def print_summary(summary) -> None:
                       f"a1 {v['a1']:.3f}, {v['frames']} frames)")
     if m.get("trajectory"):
         print(f"ATE {m['trajectory']['ate']['rmse']:.3f} m")
+    if m.get("adaptation"):
+        print(adaptation_line(m["adaptation"]))
     print(f"map      {summary.paths.get('map')} ({summary.map_points} points)")
     print(f"mesh     {summary.paths.get('mesh')} ({summary.mesh_triangles} triangles)")
     print(f"recording {summary.paths.get('recording')}")
     print(f"metrics  {summary.paths.get('metrics')}")
+
+
+def adaptation_line(a: dict) -> str:
+    """One line of a run's sequence adaptation (metrics.json's `adaptation`)."""
+    how = "read back from adapted.pt" if a.get("resumed") else f"{a['seconds']:.0f} s"
+    line = f"adapted  {a['steps']} steps ({how})"
+    if a.get("before") and a.get("after") and a["before"]["fuse"]["frames"]:
+        line += (f"; fused AbsRel on frames {a['compared_frames']}: "
+                 f"{a['before']['fuse']['abs_rel']:.4f} -> {a['after']['fuse']['abs_rel']:.4f}")
+    return line
