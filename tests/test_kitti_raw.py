@@ -314,8 +314,9 @@ def test_malformed_oxts_line_names_file_and_line(tmp_path):
                                         r"a number"):
         _quiet(path)
     (path / "oxts" / "data" / "0000000001.txt").unlink()
-    with pytest.raises(DataError, match=r"oxts/data: frame files are not numbered 0..1: found "
-                                        r"0000000002.txt where 0000000001.txt was expected"):
+    with pytest.raises(DataError, match=r"oxts/data: frame files are not numbered consecutively "
+                                        r"from 0000000000.txt: found 0000000002.txt where "
+                                        r"0000000001.txt was expected"):
         _quiet(path)
 
 
