@@ -49,6 +49,7 @@ class LossTerms:
     conf_multi: torch.Tensor
     volume: torch.Tensor | None = None
     photometric: torch.Tensor | None = None  # the self-supervised term (afnet.photometric), when trained
+    pose: torch.Tensor | None = None  # AFNet-Pose's pose term (afnet.pose_correction), when trained
 
     def as_floats(self) -> dict[str, float]:
         return {k: float(v.detach()) for k, v in self.__dict__.items() if v is not None}

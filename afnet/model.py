@@ -38,6 +38,7 @@ from .decoder import CostPyramid, DepthBranch, DepthUpsampler
 from .features import FrameFeatures, MatchingFeatures
 from .fusion import FusionInputs, build_fusion
 from .geometry import relative_poses, scale_intrinsics, warp_images
+from .pose_correction import PoseChoice, PoseCorrection
 from .validation import InputShapeError, check_extrinsics, check_images, check_intrinsics
 
 
@@ -68,15 +69,18 @@ class DepthResult:
     conf_single_raw: torch.Tensor | np.ndarray | None = None
     conf_multi_raw: torch.Tensor | np.ndarray | None = None
     cost: torch.Tensor | None = None
+    #: AFNet-Pose: which pose each source took and both scores (afnet.pose_correction);
+    #: None without the module, and for a frame (`frame(b)`).
+    pose: "PoseChoice | None" = None
 
     def map(self, fn) -> "DepthResult":
         """A DepthResult with ``fn`` applied to every tensor (e.g. ``lambda t: t[0:1].cpu()``)."""
-        return DepthResult(**{f.name: None if getattr(self, f.name) is None else fn(getattr(self, f.name))
-                              for f in fields(self)})
+        return DepthResult(**{f.name: None if getattr(self, f.name) is None or f.name == "pose"
+                              else fn(getattr(self, f.name)) for f in fields(self)})
 
     def frame(self, b: int = 0) -> "DepthResult":
         """Sample b of a batched result as (H, W) float32 numpy arrays (no cost volume)."""
-        return DepthResult(**{f.name: None if f.name == "cost" or getattr(self, f.name) is None
+        return DepthResult(**{f.name: None if f.name in ("cost", "pose") or getattr(self, f.name) is None
                               else getattr(self, f.name)[b, 0].float().cpu().numpy()
                               for f in fields(self)})
 
@@ -134,6 +138,7 @@ class AFNet(nn.Module):
         self.single_branch = branch()
         self.upsampler = DepthUpsampler(config.depth_feature_channels, config.upsample_channels)
         self.fusion = build_fusion(config)
+        self.pose_correction = PoseCorrection(channels[-1]) if config.pose_correction else None
         self.register_buffer("depth_anchors", log_depth_bins(config.min_depth, config.max_depth, config.num_anchors))
         #: Leave the fusion out (d_fuse = d_multi, M_warp = 0, no warp): the first
         #: stage of a two-stage training (TrainConfig.optim.fusion_steps).
@@ -174,9 +179,27 @@ class AFNet(nn.Module):
         check_intrinsics(K, B)
         check_extrinsics(extrinsics, B, N)
 
+    def _images01(self, images: torch.Tensor) -> torch.Tensor:
+        mean = torch.tensor(self.config.image_mean, device=images.device).view(1, 1, 3, 1, 1)
+        std = torch.tensor(self.config.image_std, device=images.device).view(1, 1, 3, 1, 1)
+        return images * std + mean
+
     def _decode(self, images, K, extrinsics, views: list[FrameFeatures]) -> DepthResult:
         ref = views[0]
         T_src_ref = relative_poses(extrinsics)
+        pose = None
+        if self.pose_correction is not None:
+            # AFNet-Pose: the single-view branch first (it sees no multi-view feature), its
+            # depth warps each source under the input and the predicted pose, and the pose
+            # whose warp matches better is the one the cost volume and the fusion take.
+            f_single_pre = self.single_branch.decoder(list(ref.pyramid))
+            seen = torch.cat((torch.zeros_like(f_single_pre), f_single_pre, ref.pyramid[0]), 1)
+            f_single = f_single_pre + self.single_branch.exchange(seen)
+            d_single_q, conf_single_q, feat_single = self.single_branch.predict(f_single, self.depth_anchors)
+            d_single = self.upsampler(d_single_q, feat_single)
+            T_src_ref, pose = self.pose_correction(
+                ref.pyramid[-1], torch.stack([v.pyramid[-1] for v in views[1:]], 1),
+                self._images01(images), d_single, scale_intrinsics(K, 1), T_src_ref)
         sources = torch.stack([v.matching for v in views[1:]], 1)
         cost = self.cost_volume(ref.matching, sources, T_src_ref, scale_intrinsics(K, self.config.matching_scale))
         ref_matching, cost_q = ref.matching, cost
@@ -185,19 +208,23 @@ class AFNet(nn.Module):
         cost_feats = self.cost_pyramid(torch.cat((ref_matching, cost_q), 1))
 
         f_multi = self.multi_branch.decoder(cost_feats)
-        f_single = self.single_branch.decoder(list(ref.pyramid))
-        joint = torch.cat((f_multi, f_single, ref.pyramid[0]), 1)
-        if self.config.exchange == "into_multi":  # single-view: no multi-view feature in
-            seen_by_single = torch.cat((torch.zeros_like(f_multi), f_single, ref.pyramid[0]), 1)
+        if pose is None:
+            f_single = self.single_branch.decoder(list(ref.pyramid))
+            joint = torch.cat((f_multi, f_single, ref.pyramid[0]), 1)
+            if self.config.exchange == "into_multi":  # single-view: no multi-view feature in
+                seen_by_single = torch.cat((torch.zeros_like(f_multi), f_single, ref.pyramid[0]), 1)
+            else:
+                seen_by_single = joint
+            f_multi = f_multi + self.multi_branch.exchange(joint)
+            f_single = f_single + self.single_branch.exchange(seen_by_single)
+            d_single_q, conf_single_q, feat_single = self.single_branch.predict(f_single, self.depth_anchors)
+            d_single = self.upsampler(d_single_q, feat_single)
         else:
-            seen_by_single = joint
-        f_multi = f_multi + self.multi_branch.exchange(joint)
-        f_single = f_single + self.single_branch.exchange(seen_by_single)
+            joint = torch.cat((f_multi, f_single_pre, ref.pyramid[0]), 1)
+            f_multi = f_multi + self.multi_branch.exchange(joint)
 
         d_multi_q, conf_multi_q, feat_multi = self.multi_branch.predict(f_multi, self.depth_anchors)
-        d_single_q, conf_single_q, feat_single = self.single_branch.predict(f_single, self.depth_anchors)
         d_multi = self.upsampler(d_multi_q, feat_multi)
-        d_single = self.upsampler(d_single_q, feat_single)
         conf_multi = F.interpolate(conf_multi_q, scale_factor=4, mode="nearest")
         conf_single = F.interpolate(conf_single_q, scale_factor=4, mode="nearest")
         M_multi, M_single = conf_multi.clamp(0, 1), conf_single.clamp(0, 1)
@@ -205,13 +232,13 @@ class AFNet(nn.Module):
         kept_cost = cost if self.training else None
         if self.skip_fusion:
             return DepthResult(d_multi, d_single, d_multi, M_single, M_multi, torch.zeros_like(d_multi),
-                               conf_single, conf_multi, kept_cost)
+                               conf_single, conf_multi, kept_cost, pose)
         K1 = scale_intrinsics(K, 1)
         warped, valid = warp_images(images[:, 1:], d_multi.detach(), K1, T_src_ref)
         d_fuse, M_warp = self.fusion(FusionInputs(images[:, 0], warped, valid, d_single, d_multi, M_single, M_multi,
                                                   K1, T_src_ref, feat_single, feat_multi))
         return DepthResult(d_fuse, d_single, d_multi, M_single, M_multi, M_warp, conf_single, conf_multi,
-                           kept_cost)
+                           kept_cost, pose)
 
 
 def use_channels_last(model: nn.Module) -> nn.Module:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import ClassVar, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, field_validator, model_serializer, model_validator
 
 from afmap_core.errors import ConfigError
 from configs.loading import load, validate
@@ -91,6 +91,12 @@ class ModelConfig(BaseModel):
     fusion: Literal["af", "guided", "rule", "none"] = "af"
     #: Hidden channels of the AF module's convolutions.
     fusion_channels: int = 16
+    #: AFNet-Pose (the supplementary's pose correction module, afnet.pose_correction): a
+    #: PoseNet decoder on the coarsest features predicts each source's relative pose, and
+    #: per source the pose (predicted or input) whose single-view warp matches the reference
+    #: better (SSIM) goes to the cost volume and the fusion. Needs exchange "into_multi"
+    #: (the single-view depth it warps with must not depend on the poses).
+    pose_correction: bool = False
     #: Photometric scale (in [0, 1] intensity units) of the warping confidence
     #: exp(-error / scale) used by the rule fusion and by fusion "none".
     photometric_scale: float = 0.1
@@ -171,7 +177,19 @@ class ModelConfig(BaseModel):
     def _depth_range(self) -> "ModelConfig":
         if not self.max_depth > self.min_depth:
             raise ValueError(f"max_depth ({self.max_depth}) must be greater than min_depth ({self.min_depth})")
+        if self.pose_correction and self.exchange != "into_multi":
+            raise ValueError("pose_correction warps with the single-view depth, which must not "
+                             "depend on the poses: it needs exchange 'into_multi'")
         return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        """Fields added later are left out while they hold their default, so configs and
+        checkpoints written before them dump (and hash) as they did."""
+        data = handler(self)
+        if not self.pose_correction:
+            data.pop("pose_correction", None)
+        return data
 
     @property
     def size_multiple(self) -> int:

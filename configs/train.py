@@ -236,6 +236,10 @@ class TrainConfig(BaseModel):
         "weight of the loss on the cost volume itself (afnet.loss.cost_volume_loss: "
         "soft-argmax log-depth L1 + plane cross-entropy, on the samples the multi-view "
         "term sees); 0 = the paper's loss"))
+    pose_loss_weight: float = Field(0.0, ge=0, description=(
+        "weight of AFNet-Pose's pose term (afnet.pose_correction.pose_loss: L1 of the predicted "
+        "Euler angles and translation against the true relative poses, on every sample); "
+        "with model pose_correction true"))
     channels_last: bool = Field(True, description=(
         "2D convolution weights in channels_last memory format (oneDNN's fast path: "
         "16 % less time per step on this CPU, benchmarks/RESULTS_training.md)"))
@@ -283,6 +287,9 @@ class TrainConfig(BaseModel):
         if photometric and self.photometric_weight <= 0:
             raise ValueError(f"data.real {photometric} train by the photometric term only, but "
                              "photometric_weight is 0: give it a weight (e.g. 1.0)")
+        if self.pose_loss_weight > 0 and not self.model_config_resolved().pose_correction:
+            raise ValueError("pose_loss_weight trains AFNet-Pose's pose decoder: set model "
+                             "pose_correction: true (model_overrides) or leave the weight 0")
         if self.model_overrides:
             unknown = sorted(set(self.model_overrides) - set(ModelConfig.model_fields))
             if unknown:

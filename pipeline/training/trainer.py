@@ -29,9 +29,11 @@ from afmap_core.device import resolve_device
 from afmap_core.errors import CheckpointError, ConfigError
 from afmap_core.provenance import code_version, file_sha256
 from afnet.checkpoint import load_checkpoint, save_checkpoint
+from afnet.geometry import relative_poses
 from afnet.loss import afnet_loss
 from afnet.model import AFNet, use_channels_last
 from afnet.photometric import photometric_loss
+from afnet.pose_correction import pose_loss
 from configs.model import LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
 from pipeline.evaluation.depth_metrics import BRANCHES
@@ -44,6 +46,16 @@ from pipeline.training.engine import (augment_poses, global_batch_indices, init_
 from pipeline.training.samples import LoadedSequence, WindowDataset, mirror
 from pipeline.training.training_data import TrainingData, prepare_training_data
 from pipeline.training.validation import validate
+
+
+def true_relative_poses(E_input: torch.Tensor, E_true: torch.Tensor) -> torch.Tensor:
+    """The relative poses T_src_ref (B, S, 4, 4) that AFNet-Pose should predict: the true
+    ones, and the identity for an ID sample (its sources are the reference's image, with the
+    reference's pose, augment_poses)."""
+    T = relative_poses(E_true)
+    ident = (E_input[:, 1:] == E_input[:, :1]).flatten(2).all(-1)          # (B, S)
+    eye = torch.eye(4, dtype=T.dtype, device=T.device).expand_as(T)
+    return torch.where(ident[..., None, None], eye, T)
 
 
 def total_training_s(summary: dict) -> float | None:
@@ -147,7 +159,7 @@ class Trainer:
         # The depth range sets the anchors and the cost-volume planes, not the shape of any
         # weight: a run may widen it (the anchors are then this config's, not the checkpoint's).
         # Nor does the exchange's direction (the same weights, another input to one of them).
-        free = {"fusion", "min_depth", "max_depth", "exchange"}
+        free = {"fusion", "min_depth", "max_depth", "exchange", "pose_correction"}
         differ = sorted(k for k in ours if k not in free and ours[k] != theirs.get(k))
         if differ:
             raise CheckpointError(f"{path}: init_from checkpoint is of another model configuration "
@@ -158,7 +170,8 @@ class Trainer:
         state = {k: v for k, v in init.state_dict().items()
                  if (same_fusion or not k.startswith("fusion.")) and (same_range or k != "depth_anchors")}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
-        if unexpected or any(not k.startswith("fusion.") and k != "depth_anchors" for k in missing):
+        new_parts = ("fusion.", "pose_correction.")  # trained from scratch where missing
+        if unexpected or any(not k.startswith(new_parts) and k != "depth_anchors" for k in missing):
             raise CheckpointError(f"{path}: init_from tensors do not fit the model "
                                   f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
         summary = extra.get("train_summary", {})
@@ -258,8 +271,11 @@ class Trainer:
                                      self.colour_reference).to(self.device)
             images01, E, true_poses = augment_poses(images01, b["extrinsics"], cfg.augment, rng, step)
             K, depth = b["K"], b["depth"]
+            E_true = b["extrinsics"]
             if cfg.augment.flip_prob > 0:
                 flip = torch.from_numpy(rng.random(images01.shape[0]) < cfg.augment.flip_prob)
+                if cfg.pose_loss_weight > 0:
+                    E_true = mirror(images01, depth, K, E_true, flip.to(self.device))[3]
                 images01, depth, K, E = mirror(images01, depth, K, E, flip.to(self.device))
             clean01 = images01  # the photometric term rebuilds the images before colour changes
             images01 = photometric(images01.cpu(), gen, cfg.augment.photometric)
@@ -275,6 +291,9 @@ class Trainer:
                     result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
                 loss = afnet_loss(result, depth, fused_weight, model_depth_range, multi_samples,
                                   cfg.volume_loss_weight, self.model.cost_volume.depths)
+                if cfg.pose_loss_weight > 0 and result.pose is not None:
+                    loss.pose = pose_loss(result.pose, true_relative_poses(E, E_true))
+                    loss.total = loss.total + cfg.pose_loss_weight * loss.pose
                 if cfg.photometric_weight > 0:
                     selfsup = b["self_supervised"] & true_poses.to(self.device)
                     loss.photometric = sum(photometric_loss(clean01, E, K, d, selfsup)
