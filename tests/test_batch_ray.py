@@ -66,9 +66,12 @@ def _alive(pid: int) -> bool:
 
 
 def _base(ckpt) -> RunConfig:
-    # threads 1 on both paths: torch's reductions are the same on 1 thread everywhere.
+    # threads 1 on both paths: torch's reductions are the same on 1 thread everywhere. The
+    # tiny random network's depth is seen from one frame each, so its map keeps its points
+    # only with weight_threshold 0 (an empty map fails a run).
     return RunConfig.model_validate({"depth": {"checkpoint": str(ckpt), "threads": 1},
-                                     "record": {"enabled": False}})
+                                     "record": {"enabled": False},
+                                     "tsdf": {"weight_threshold": 0.0}})
 
 
 def _csv_rows(out: Path, labels) -> list[str]:
