@@ -120,11 +120,21 @@ def trainable(model: AFNet, layers: str) -> list[torch.nn.Parameter]:
     return [p for n, p in model.named_parameters() if names is None or n.split(".")[0] in names]
 
 
-def _windows(T_w_cam: np.ndarray, model: AFNet) -> list[list[int]]:
+def _windows(T_w_cam: np.ndarray, model: AFNet, min_parallax: float = 0.0,
+             partner_baseline: float = 0.0) -> list[list[int]]:
+    """The network's windows [reference, sources...] whose nearest source (or the stereo
+    partner, `partner_baseline` metres away) is at least `min_parallax` metres from the
+    reference."""
     centres = T_w_cam[:, :3, 3]
     n_src = model.config.num_views - 1
-    return [[t] + select_sources(t, centres, n_src, model.sources.min_baseline)[0]
-            for t in range(len(T_w_cam))]
+    out = []
+    for t in range(len(T_w_cam)):
+        views = [t] + select_sources(t, centres, n_src, model.sources.min_baseline)[0]
+        nearest = min(np.linalg.norm(centres[views[1:]] - centres[t], axis=1).min(),
+                      partner_baseline if partner_baseline > 0 else np.inf)
+        if nearest >= min_parallax:
+            out.append(views)
+    return out
 
 
 def adapt(model: AFNet, data: SequenceImages, cfg: AdaptConfig, out_dir: Path,
@@ -147,7 +157,13 @@ def adapt(model: AFNet, data: SequenceImages, cfg: AdaptConfig, out_dir: Path,
     device = next(model.parameters()).device
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    windows = _windows(data.T_w_cam, model)
+    stereo = data.partner is not None and cfg.stereo
+    partner_baseline = float(np.median(np.linalg.norm(
+        data.T_w_partner[:, :3, 3] - data.T_w_cam[:, :3, 3], axis=1))) if stereo else 0.0
+    min_parallax = model.sources.min_baseline if cfg.min_parallax_m is None else cfg.min_parallax_m
+    windows = _windows(data.T_w_cam, model, min_parallax, partner_baseline)
+    if not windows:  # no parallax anywhere: the images cannot teach depth, the weights stay
+        return AdaptationResult(0, 0.0, [], False, None, stereo, "no window with parallax")
     params = trainable(model, cfg.layers)
     for p in model.parameters():
         p.requires_grad_(False)
@@ -157,7 +173,6 @@ def adapt(model: AFNet, data: SequenceImages, cfg: AdaptConfig, out_dir: Path,
     K4 = torch.eye(4)
     K4[:3, :3] = torch.from_numpy(data.K).float()
     E_all = torch.from_numpy(np.linalg.inv(data.T_w_cam)).float()
-    stereo = data.partner is not None and cfg.stereo
     E_partner = torch.from_numpy(np.linalg.inv(data.T_w_partner)).float() if stereo else None
     model.eval()  # BatchNorm keeps its statistics; dropout-free network
     losses, t0, stopped = [], time.perf_counter(), "steps"

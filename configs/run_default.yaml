@@ -43,6 +43,7 @@ adapt:                     # sequence adaptation (--adapt; afnet/adaptation.py)
   multi_weight: 1.0
   fused_weight: 1.0
   stereo: true
+  min_parallax_m: null     # null: the network's sources.min_baseline
   compare_frames: 4
   seed: 0
 first_frame: 0

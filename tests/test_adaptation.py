@@ -62,7 +62,7 @@ def test_adaptation_reads_no_lidar_and_no_ground_truth(seq, tmp_path, capsys, ti
         rc, _, err = afmap(["depth", "--sequence", root / "sequences" / "00", "--poses",
                             "orb-stereo", "--camera", "2", "--checkpoint", tiny_checkpoint,
                             "--out", out, "--adapt", "--quiet", "--set", "adapt.steps=3",
-                            "adapt.compare_frames=2"], capsys)
+                            "adapt.compare_frames=2", "adapt.min_parallax_m=0"], capsys)
         assert rc == 0, err
         runs[name] = out
     a, b = _weights(runs["full"]), _weights(runs["bare"])
@@ -135,3 +135,23 @@ def test_adaptation_trains_the_chosen_layers_and_is_read_back(seq, tiny_checkpoi
     assert r2.resumed and r2.losses == r.losses
     for k, v in model.state_dict().items():
         torch.testing.assert_close(model2.state_dict()[k], v, rtol=0, atol=0)
+
+
+def test_no_parallax_no_adaptation(seq, tiny_checkpoint, tmp_path):
+    """A camera that stands still (every pose the same): no window has the parallax to fix
+    depth, so the weights stay as they were and the result says why."""
+    from afnet.adaptation import SequenceImages, adapt
+    from afnet.checkpoint import load_checkpoint
+    from configs.run import AdaptConfig
+
+    model, _ = load_checkpoint(tiny_checkpoint)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    size = (model.config.width, model.config.height)
+    still = np.tile(seq.calib.T_w_cam(seq.gt_poses[0], 2), (len(seq), 1, 1))
+    data = SequenceImages.read(len(seq), lambda i: seq.image(i, 2), seq.calib.K(2), still, size)
+    r = adapt(model, data, AdaptConfig(enabled=True, steps=3, min_parallax_m=0.3), tmp_path,
+              {"c": "tiny"}, progress=False)
+    assert r.steps == 0 and r.stopped == "no window with parallax"
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+    assert not (tmp_path / "adapted.pt").exists()

@@ -107,6 +107,8 @@ def print_summary(summary) -> None:
 
 def adaptation_line(a: dict) -> str:
     """One line of a run's sequence adaptation (metrics.json's `adaptation`)."""
+    if not a["steps"] and not a.get("resumed"):
+        return f"adapted  not at all: {a['stopped']} (adapt.min_parallax_m); the network as it was"
     how = "read back from adapted.pt" if a.get("resumed") else f"{a['seconds']:.0f} s"
     line = f"adapted  {a['steps']} steps ({how})"
     if a.get("before") and a.get("after") and a["before"]["fuse"]["frames"]:
