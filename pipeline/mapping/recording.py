@@ -32,6 +32,10 @@ and the chunk reader show them with one):
                                        0 tracked, 1 recovered, 2 interpolated, 3 lost)
     status/pose                        TextLog, pose status text
     summary                            TextDocument (Markdown), static
+    adaptation/loss                    Scalars, the adaptation's loss per step (timeline
+                                       `adapt_step`; `log_adaptation`, runs with --adapt)
+    adaptation/{before,after}          fused depth of a few frames unadapted / adapted, as
+                                       the depth maps are stored
 
 Every per-frame entity is logged on two timelines: `frame` (sequence, the
 frame index of the sequence) and `time` (duration, seconds of the sequence's
@@ -211,10 +215,31 @@ VIEW_NAMES: tuple[str, ...] = (
     VIEW_MAP, VIEW_IMAGE, VIEW_DEPTH_FUSE, VIEW_DEPTH_SINGLE, VIEW_DEPTH_MULTI,
     VIEW_CONF_SINGLE, VIEW_CONF_MULTI, VIEW_CONF_WARP, VIEW_ERROR, VIEW_ABS_REL,
     VIEW_POSE_STATUS, VIEW_SUMMARY, VIEW_STATUS_LOG)
+#: The views a run that adapted adds (`make_blueprint(adaptation=True)`). The loss is on
+#: its own timeline, so its plot fills when the time panel shows `adapt_step`.
+VIEW_ADAPT_LOSS = "Adaptation loss per step (timeline adapt_step)"
+VIEW_ADAPT_BEFORE = "Fused depth unadapted (m)"
+VIEW_ADAPT_AFTER = "Fused depth adapted (m)"
+ADAPTATION_VIEW_NAMES: tuple[str, ...] = (VIEW_ADAPT_LOSS, VIEW_ADAPT_BEFORE, VIEW_ADAPT_AFTER)
 
 
-def make_blueprint() -> rrb.Blueprint:
-    """The review layout (`VIEW_NAMES`), usable without touching it.
+def adaptation_views() -> rrb.Horizontal:
+    """The adaptation row (`ADAPTATION_VIEW_NAMES`): the loss over the steps, then the
+    compared frames' fused depth unadapted and adapted side by side (the depth colour map
+    and range of every depth view)."""
+    return rrb.Horizontal(
+        rrb.TimeSeriesView(name=VIEW_ADAPT_LOSS, origin=f"/{ADAPT_LOSS}",
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.Spatial2DView(name=VIEW_ADAPT_BEFORE, origin=f"/{ADAPT_BEFORE}"),
+        rrb.Spatial2DView(name=VIEW_ADAPT_AFTER, origin=f"/{ADAPT_AFTER}"),
+        column_shares=[2, 2, 2],
+        name="Adaptation",
+    )
+
+
+def make_blueprint(adaptation: bool = False) -> rrb.Blueprint:
+    """The review layout (`VIEW_NAMES`), usable without touching it; with `adaptation`, a
+    last row of `adaptation_views()` (`ADAPTATION_VIEW_NAMES`).
 
     Top left, the 3D map: the growing TSDF map, the estimated and ground-truth
     trajectories, the LiDAR scan and the current camera (frustum, image, fused
@@ -268,12 +293,11 @@ def make_blueprint() -> rrb.Blueprint:
         ),
         column_shares=[2, 2, 2],
     )
+    rows = [rrb.Horizontal(world, frame, column_shares=[3, 2]), plots]
+    if adaptation:
+        rows.append(adaptation_views())
     return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Horizontal(world, frame, column_shares=[3, 2]),
-            plots,
-            row_shares=[3, 1],
-        ),
+        rrb.Vertical(*rows, row_shares=[3, 1, 1][:len(rows)]),
         # The recordings list stays open (several runs are compared by switching
         # there); the selection panel would only take room from the views.
         rrb.BlueprintPanel(state="expanded"),
@@ -328,7 +352,8 @@ class RunRecording:
     path            target `.rrd` file (its folder is created)
     application_id  rerun application id ("afmap")
     recording_id    rerun recording id; None for a random one
-    blueprint       True: the default review layout (`make_blueprint()`);
+    blueprint       True: the default review layout (`make_blueprint()`, sent again with
+                    the adaptation views by `log_adaptation`);
                     a `rerun.blueprint.Blueprint`: that one; False/None: none
     jpeg_quality    1..100 stores the camera image as JPEG (`DEFAULT_JPEG_QUALITY`);
                     None stores it losslessly (raw pixels)
@@ -359,6 +384,7 @@ class RunRecording:
         self._times: dict[int, float] = {}
         self._frames_logged = 0
         self._gt_logged: np.ndarray | None = None
+        self._default_blueprint = blueprint is True
         self._pipe: rrd_sink.PipedFile | None = None
         try:
             self.rec = rr.RecordingStream(application_id=application_id,
@@ -595,8 +621,15 @@ class RunRecording:
         """Sequence adaptation (afnet/adaptation.py): the loss of each step on its own
         `adapt_step` timeline under `adaptation/loss`, and for a few frames the fused depth
         unadapted against adapted, (H, W) float32 metres each, under
-        `adaptation/before` and `adaptation/after` at `frame=index`."""
+        `adaptation/before` and `adaptation/after` at `frame=index`.
+
+        A recording with the default layout gets it again with the adaptation views
+        (`make_blueprint(adaptation=True)`, the newest blueprint is the one the viewer
+        opens): the run only knows whether it adapted after the recording is open."""
         self._check_open()
+        if self._default_blueprint and (losses or frames):
+            self.rec.send_blueprint(make_blueprint(adaptation=True), make_active=True,
+                                    make_default=True)
         for step, value in enumerate(losses):
             self.rec.set_time("adapt_step", sequence=step)
             self.rec.log(ADAPT_LOSS, rr.Scalars(float(value)))

@@ -6,6 +6,7 @@ same numbers as `*.csv` and `*.json`, and PNG plots.
 """
 from __future__ import annotations
 
+import base64
 import csv
 import io
 import math
@@ -43,6 +44,13 @@ def save_figure(fig, path: Path) -> None:
         fig.savefig(tmp, dpi=100, bbox_inches="tight")
 
 
+def png_data_uri(fig) -> str:
+    """A matplotlib figure as a PNG data: URI (report.html embeds its figures)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
 def provenance(checkpoint: str | None, protocol: str, sequences: list[str], command: list[str]
                ) -> str:
     lines = ["## How this report was made", "",
@@ -57,4 +65,5 @@ def provenance(checkpoint: str | None, protocol: str, sequences: list[str], comm
     return "\n".join(lines)
 
 
-__all__ = ["fmt", "markdown_table", "write_csv", "write_json", "save_figure", "provenance"]
+__all__ = ["fmt", "markdown_table", "write_csv", "write_json", "save_figure", "png_data_uri",
+           "provenance"]

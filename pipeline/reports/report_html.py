@@ -13,6 +13,12 @@ and metrics with the command that opens the recording (`afmap view`).
 A run without a recording (record.enabled=false) gets its top view from
 poses.txt and its frames from depth/fuse/ alone.
 
+A run that adapted (`--adapt`, metrics.json's `adaptation`) gets an Adaptation part
+(pipeline/reports/adaptation_section.py): steps, minutes, why it declined where it did, the
+loss over the steps, the compared frames' metrics before and after, and their fused depth
+unadapted against adapted from the recording. A run's own report.md has its text and
+tables too.
+
 `write_run_report(run_dir)` writes a run's own report.md (from its
 metrics.json and manifest.json) and its report.html; `afmap run` calls it.
 """
@@ -20,7 +26,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 import re
 from pathlib import Path
@@ -32,6 +37,10 @@ from afmap_core.atomic import write_text
 from pipeline.mapping import recording as R
 from pipeline.mapping.recording import (DEPTH_COLORMAP, DEPTH_COLORMAP_RANGE, ERROR_COLORMAP,
                                         ERROR_COLORMAP_RANGE, read_final_geometry)
+from pipeline.reports.adaptation_section import (HEADING as ADAPTATION_HEADING,
+                                                 adaptation_block, adaptation_figures,
+                                                 adaptation_markdown)
+from pipeline.reports.report_files import png_data_uri
 from slam_adapters.trajectory import read_kitti
 
 #: Frames shown per run (first, middle, last, ...), and runs given a section.
@@ -72,12 +81,6 @@ def _embed_images(body: str, folder: Path) -> str:
         return f'{m.group(1)}data:{mime};base64,{data}{m.group(3)}'
 
     return re.sub(r'(<img[^>]*\bsrc=")([^"]+)(")', repl, body)
-
-
-def _png_data_uri(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
 # ------------------------------------------------------------------ runs
@@ -138,7 +141,7 @@ def _top_view(run_dir: Path, label: str):
     ax.set(xlabel="x (m)", ylabel="z (m)", title=f"{label}: from above")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=8, markerscale=10)
-    uri = _png_data_uri(fig)
+    uri = png_data_uri(fig)
     plt.close(fig)
     return uri
 
@@ -169,13 +172,16 @@ def _frames_figure(frames: list[dict]):
                 m = ax.imshow(d, cmap=cmap.lower(), vmin=rng[0], vmax=rng[1])
                 fig.colorbar(m, ax=ax, fraction=0.03, pad=0.01)
             ax.set_title(f"frame {f['frame']}: {titles[kind]}", fontsize=8)
-    uri = _png_data_uri(fig)
+    uri = png_data_uri(fig)
     plt.close(fig)
     return uri
 
 
-def run_section(run_dir: Path, report_folder: Path) -> str:
-    """The HTML of one run: top view, frames, links."""
+def run_section(run_dir: Path, report_folder: Path, with_adaptation_text: bool = True) -> str:
+    """The HTML of one run: top view, frames, its adaptation (where it adapted), links.
+
+    with_adaptation_text: False leaves the adaptation's text and tables out (the page's
+    report.md, the run's own, already has them), keeping its figures."""
     import matplotlib
     matplotlib.use("Agg")
 
@@ -196,6 +202,9 @@ def run_section(run_dir: Path, report_folder: Path) -> str:
     if frames:
         figures.append(f'<img alt="frames of {html.escape(label)}" src="{_frames_figure(frames)}">')
     parts.append('<div class="figures">' + "".join(figures) + "</div>")
+    block = adaptation_block(_read_metrics(run_dir))
+    if block is not None:
+        parts.append(_adaptation_html(block, rrd, with_adaptation_text))
     links = [f'<a href="{rel}/metrics.json">metrics.json</a>'] \
         if (run_dir / "metrics.json").is_file() else []
     if rrd.is_file():
@@ -208,10 +217,34 @@ def run_section(run_dir: Path, report_folder: Path) -> str:
     return "\n".join(parts)
 
 
-def _metrics_line(run_dir: Path) -> str:
+def _adaptation_html(block: dict, rrd: Path, with_text: bool) -> str:
+    """A run's adaptation (pipeline.reports.adaptation_section): its text and tables unless
+    told not to, the loss plot and the compared frames' depth unadapted against adapted."""
+    parts = ['<div class="adaptation"><h3>Adaptation</h3>']
+    if with_text:
+        parts.append(markdown_to_html(adaptation_markdown(block, heading=False)))
+    figures = adaptation_figures(block, rrd)
+    if figures:
+        parts.append('<div class="figures">' + "".join(figures) + "</div>")
+    if block.get("compared_frames") and not rrd.is_file():
+        parts.append("<p>The compared frames' depth images are in the recording, and this run "
+                     "did not record (record.enabled).</p>")
+    parts.append("</div>")
+    return "\n".join(parts)
+
+
+def _read_metrics(run_dir: Path) -> dict:
+    """The run's metrics.json, or {} where it has none (or none that reads)."""
     try:
         m = json.loads((run_dir / "metrics.json").read_text())
     except (OSError, ValueError):
+        return {}
+    return m if isinstance(m, dict) else {}
+
+
+def _metrics_line(run_dir: Path) -> str:
+    m = _read_metrics(run_dir)
+    if not m:
         return ""
     bits = [f"pose source {m.get('pose_source')}", f"{m.get('frames')} frames"]
     for b, v in (m.get("depth") or {}).items():
@@ -234,7 +267,9 @@ def write_report_html(report_md: str | Path, runs: list[Path] | None = None) -> 
     title = next((ln[2:].strip() for ln in text.splitlines() if ln.startswith("# ")), "afmap report")
     body = _embed_images(markdown_to_html(text), folder)
     runs = find_runs(folder) if runs is None else runs
-    sections = [run_section(r, folder) for r in runs]
+    own_adaptation = any(ln.strip() == ADAPTATION_HEADING for ln in text.splitlines())
+    sections = [run_section(r, folder, not (own_adaptation and r.resolve() == folder.resolve()))
+                for r in runs]
     if len(runs) > 1 and any((r / "run.rrd").is_file() for r in runs):
         dirs = " ".join(str(r) for r in runs if (r / "run.rrd").is_file())
         sections.insert(0, "<p>Compare the runs side by side in one viewer: "
@@ -271,6 +306,9 @@ def write_run_report(run_dir: str | Path) -> Path:
         t = m["trajectory"]
         lines += ["", f"Trajectory: ATE {t['ate']['rmse']:.3f} m over "
                       f"{t['drift']['path_length_m']:.1f} m."]
+    block = adaptation_block(m)
+    if block is not None:
+        lines += ["", adaptation_markdown(block)]
     files = [f"[`{n}`]({n})" for n in ("map.ply", "mesh.ply", "run.rrd", "metrics.json",
                                         "manifest.json") if (run_dir / n).is_file()]
     lines += ["", "Files: " + ", ".join(files) + "."]
