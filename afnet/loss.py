@@ -152,7 +152,7 @@ def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float 
           for name in ("d_single", "d_multi", "d_fuse")}
     conf = {}
     for branch in ("single", "multi"):
-        target, omega = confidence_target(getattr(result, f"d_{branch}"), depth_gt)
+        target, omega = confidence_target(result.depth(branch), depth_gt)
         raw = getattr(result, f"conf_{branch}_raw")
         conf[branch] = _masked_mean((raw - target).abs(), omega.float())
     total = l1["d_single"] + l1["d_multi"] + fused_weight * l1["d_fuse"] + conf["single"] + conf["multi"]

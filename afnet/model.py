@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from configs.model import ModelConfig
+from configs.model import BRANCHES, ModelConfig
 from configs.sources import SourceSelection
 
 from .backbones import build_backbone
@@ -72,6 +72,12 @@ class DepthResult:
     #: AFNet-Pose: which pose each source took and both scores (afnet.pose_correction);
     #: None without the module, and for a frame (`frame(b)`).
     pose: "PoseChoice | None" = None
+
+    def depth(self, branch: str):
+        """The depth of `branch`, one of BRANCHES ("fuse", "single", "multi")."""
+        if branch not in BRANCHES:
+            raise ValueError(f"no depth branch {branch!r}: one of {', '.join(BRANCHES)}")
+        return getattr(self, f"d_{branch}")
 
     def map(self, fn) -> "DepthResult":
         """A DepthResult with ``fn`` applied to every tensor (e.g. ``lambda t: t[0:1].cpu()``)."""

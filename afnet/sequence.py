@@ -224,6 +224,26 @@ class SequenceDepthEstimator:
         self._cache = FeatureCache(model)
         self._centres = None
 
+    @classmethod
+    def for_camera(cls, model: AFNet, seq, cam: int, poses_w_cam0, *,
+                   frames: list[int] | None = None,
+                   image: Callable[[int], np.ndarray] | None = None,
+                   size: tuple[int, int] | None = None,
+                   sources: SourceSelection | None = None) -> "SequenceDepthEstimator":
+        """The random-access estimator over camera `cam` of the sequence `seq` (anything with
+        `calib.K(cam)`, `calib.T_w_cam(T_w_cam0, cam)`, `image(t, cam)` and a length, as
+        `afmap_core`'s sequences and raw drives have): its frame i is the sequence's frame
+        `frames[i]` (every frame when None), posed by `poses_w_cam0` ((N, 4, 4) T_w_cam0 of
+        every sequence frame, indexed by the sequence's frame). `image(t)`: the sequence
+        frame's image when the camera's own is not wanted (e.g. grey); `size` = (W, H)
+        inference at another size than the network's."""
+        ids = list(range(len(seq))) if frames is None else list(frames)
+        image = image or (lambda t: seq.image(t, cam))
+        calib = seq.calib
+        return cls(model, len(ids), lambda i: image(ids[i]), calib.K(cam),
+                   lambda i: np.linalg.inv(calib.T_w_cam(poses_w_cam0[ids[i]], cam)),
+                   size=size, sources=sources)
+
     @property
     def encode_calls(self) -> int:
         return self._cache.encode_calls

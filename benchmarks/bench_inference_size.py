@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -42,16 +41,15 @@ def synthetic(model, size: tuple[int, int]) -> tuple[dict, float]:
     """-> (AbsRel per branch over both worlds, seconds per frame)."""
     from pipeline.data.sequence_spec import open_sequence
     from afnet.sequence import SequenceDepthEstimator
-    from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, depth_metrics,
-                                                   mean_metrics, to_image_size)
+    from pipeline.evaluation.depth_metrics import (
+        AFNET_PROTOCOL, depth_metrics, mean_metrics, to_image_size)
+    from configs.model import BRANCHES
 
     rows = {b: [] for b in BRANCHES}
     frames, seconds = 0, 0.0
     for seed in (4000, 4001):
         seq = open_sequence(f"synth:{seed}:40:640x192", progress=False)
-        T = seq.calib.T_w_cam(seq.gt_poses, 2)
-        stage = SequenceDepthEstimator(model, len(seq), lambda t, s=seq: s.image(t, 2), seq.calib.K(2),
-                                       lambda t, T=T: np.linalg.inv(T[t]), size=size)
+        stage = SequenceDepthEstimator.for_camera(model, seq, 2, seq.gt_poses, size=size)
         for t in range(len(seq)):
             t0 = time.perf_counter()
             d = stage.estimate(t)
@@ -59,7 +57,7 @@ def synthetic(model, size: tuple[int, int]) -> tuple[dict, float]:
             frames += 1
             gt = seq.dense_depth(t, 2)
             for b in rows:
-                rows[b].append(depth_metrics(to_image_size(getattr(d, f"d_{b}"), (640, 192)), gt, AFNET_PROTOCOL))
+                rows[b].append(depth_metrics(to_image_size(d.depth(b), (640, 192)), gt, AFNET_PROTOCOL))
     return {b: mean_metrics(m)["abs_rel"] for b, m in rows.items()}, seconds / frames
 
 

@@ -25,6 +25,11 @@ PRESET_DIR = Path(__file__).resolve().parent
 #: and MobileNetV2 downsample 32x; the UNet heads downsample the 1/4-res maps 8x).
 SIZE_MULTIPLE = 32
 
+#: The network's three depths (afnet.model.DepthResult d_fuse, d_single, d_multi), by the
+#: name a run, a report and a config use for each: the adaptive fusion, the single-view
+#: branch and the multi-view (cost-volume) branch. `DepthResult.depth(branch)` reads one.
+BRANCHES = ("fuse", "single", "multi")
+
 #: The model-config key that held the source-frame baseline before it moved to
 #: configs.sources.SourceSelection; checkpoints written then still store it.
 LEGACY_SOURCE_KEY = "source_min_baseline"

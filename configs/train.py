@@ -7,6 +7,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from afmap_core.errors import ConfigError
 from configs.model import LEGACY_SOURCE_KEY, ModelConfig, load_preset
+from configs.poses import OPTION_MODELS, source_name
 from configs.sources import SourceSelection
 from configs.synth import WorldConfig
 
@@ -66,8 +67,6 @@ class RealDriveData(BaseModel):
 
     @model_validator(mode="after")
     def _pose_options(self) -> "RealDriveData":
-        from configs.poses import OPTION_MODELS, source_name
-
         if self.pose_options:
             model = OPTION_MODELS.get(source_name(self.poses))
             if model is None:

@@ -46,7 +46,7 @@ def main() -> None:
     from afmap_core.provenance import file_sha256
     from configs.run import DepthStageConfig
     from afnet.checkpoint import load_depth_model
-    from pipeline.evaluation.depth_metrics import BRANCHES
+    from configs.model import BRANCHES
     from pipeline.experiments.noise_bench import run_noise_bench
 
     torch.set_num_threads(2)

@@ -27,7 +27,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -42,17 +41,16 @@ def pure_matcher_reaction(model, seqs, cam: int = 2, delta: float = DELTA) -> di
     from afmap_core.geometry import resize_image
     from afnet.pose_noise import noise_signs
     from afnet.sequence import SequenceDepthEstimator
-    from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
+    from pipeline.evaluation.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
+    from configs.model import BRANCHES
     from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 
     proto = PROTOCOLS["afnet"]
     size = (model.config.width, model.config.height)
     rows = {b: {"true": [], "scaled": []} for b in BRANCHES}
     for seq in seqs:
-        T_w_cam = seq.calib.T_w_cam(seq.gt_poses, cam)
         K_img = seq.calib.K(cam)
-        stage = SequenceDepthEstimator(model, len(seq), lambda t, s=seq: s.image(t, cam), K_img,
-                                       lambda t, T=T_w_cam: np.linalg.inv(T[t]))
+        stage = SequenceDepthEstimator.for_camera(model, seq, cam, seq.gt_poses)
         kind = ground_truth_kind(seq, cam)
         signs = noise_signs(len(seq), 0)  # the bench's halves (seed 0, every frame)
         for t in range(len(seq)):
@@ -61,7 +59,7 @@ def pure_matcher_reaction(model, seqs, cam: int = 2, delta: float = DELTA) -> di
             d = stage.estimate(t, "0", 1)
             c = 1.0 + int(signs[t]) * delta
             for b in BRANCHES:
-                pred = getattr(d, f"d_{b}")
+                pred = d.depth(b)
                 rows[b]["true"].append(depth_metrics(pred, gt, proto))
                 rows[b]["scaled"].append(depth_metrics(c * pred, gt, proto))
     out = {}

@@ -69,7 +69,7 @@ def heldout_sequences(model_cfg, seeds=(4000, 4001), frames: int = 40, cache_pre
 def scores(cfg, model, data, seqs) -> tuple[dict, dict]:
     """-> (validation AbsRel per branch as the trainer of `cfg` scores it on `data`,
     held-out AbsRel per branch on `seqs`), rounded to 1e-4."""
-    from pipeline.evaluation.depth_metrics import BRANCHES
+    from configs.model import BRANCHES
     from pipeline.experiments.noise_bench import run_noise_bench
     from pipeline.training.validation import validate
 

@@ -62,7 +62,7 @@ def main() -> None:
     from afnet.checkpoint import load_checkpoint
     from configs.loading import load
     from configs.train import TrainConfig
-    from pipeline.evaluation.depth_metrics import BRANCHES
+    from configs.model import BRANCHES
     from pipeline.experiments.noise_bench import run_noise_bench
     from pipeline.experiments.real_frames import score_real, table
 

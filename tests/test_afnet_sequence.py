@@ -77,3 +77,57 @@ def test_too_short_sequence():
     K = pinhole_intrinsics(H, W)[0][:3, :3].numpy()
     with pytest.raises(AfmapError, match="too short"):
         list(SequenceDepthEstimator(model, K_image=K).run(frames))
+
+
+class _Calib:
+    """A two-camera rig: camera 2 sits 0.5 m to the right of camera 0."""
+
+    def __init__(self, K):
+        self._K = K
+        self.T_cam2_cam0 = np.eye(4)
+        self.T_cam2_cam0[0, 3] = -0.5
+
+    def K(self, cam):
+        return self._K
+
+    def T_w_cam(self, T_w_cam0, cam):
+        return T_w_cam0 @ np.linalg.inv(self.T_cam2_cam0 if cam == 2 else np.eye(4))
+
+
+class _Sequence:
+    def __init__(self, images, K):
+        self.images, self.calib = images, _Calib(K)
+
+    def __len__(self):
+        return len(self.images)
+
+    def image(self, t, cam):
+        return self.images[t] if cam == 2 else 255 - self.images[t]
+
+
+def test_for_camera_is_the_hand_built_estimator_over_a_subset_of_frames():
+    # The one factory every stage uses: estimator frame i is sequence frame frames[i], posed
+    # by the camera's own T_w_cam from the run's T_w_cam0, with the camera's own images.
+    torch.manual_seed(0)
+    model = AFNet(tiny_config()).eval()
+    images = _images(8, seed=3)
+    K = pinhole_intrinsics(H, W)[0][:3, :3].double().numpy()
+    T_w_cam0 = np.linalg.inv(forward_motion_extrinsics(8).numpy())
+    seq = _Sequence(images, K)
+    frames = [1, 2, 4, 5, 7]
+    T_w_cam2 = seq.calib.T_w_cam(T_w_cam0, 2)
+    by_hand = SequenceDepthEstimator(model, len(frames), lambda i: images[frames[i]], K,
+                                     lambda i: np.linalg.inv(T_w_cam2[frames[i]]))
+    factory = SequenceDepthEstimator.for_camera(model, seq, 2, T_w_cam0, frames=frames)
+    for i in (2, 0, 4):
+        a, b = factory.estimate(i), by_hand.estimate(i)
+        for name in FIELDS:
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-6, err_msg=name)
+    # Camera 0's images (here the inverted ones) give another depth.
+    other = SequenceDepthEstimator.for_camera(model, seq, 0, T_w_cam0, frames=frames).estimate(2)
+    assert np.abs(other.d_fuse - factory.estimate(2).d_fuse).max() > 1e-3
+    # depth(branch) reads the branch; an unknown name says which exist.
+    r = factory.estimate(2)
+    assert r.depth("multi") is r.d_multi and r.depth("fuse") is r.d_fuse
+    with pytest.raises(ValueError, match="fuse, single, multi"):
+        r.depth("stereo")

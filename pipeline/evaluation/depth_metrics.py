@@ -38,9 +38,6 @@ METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a
 # KITTI's full-resolution image size that the AFNet crop is defined at.
 KITTI_FULL_SIZE = (1241, 376)
 
-#: AFNet's three depth maps (DepthResult d_fuse, d_single, d_multi), as every stage stores,
-#: scores and reports them.
-BRANCHES = ("fuse", "single", "multi")
 
 
 @dataclass(frozen=True)

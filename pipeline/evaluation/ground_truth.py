@@ -15,12 +15,16 @@ from afmap_core.kitti import KittiSequence
 GROUND_TRUTHS = ("auto", "dense", "lidar", "none")
 
 
-def ground_truth_kind(seq: KittiSequence, cam: int, wanted: str = "auto") -> str:
+def ground_truth_kind(seq: KittiSequence, cam: int, wanted: str = "auto", *,
+                      dense: bool = True) -> str:
     """"dense", "lidar" or "none" for camera `cam` of `seq`; `wanted` one of GROUND_TRUTHS.
 
-    A kind asked for by name that the sequence lacks is a DataError naming it."""
+    "auto" takes the synthetic worlds' dense depth where there is one (unless `dense` is
+    False: scoring at the image's own resolution, which only the LiDAR is projected at),
+    else the projected LiDAR, else none. A kind asked for by name that the sequence lacks
+    is a DataError naming it."""
     if wanted == "auto":
-        if seq.has_dense_depth(cam):
+        if dense and seq.has_dense_depth(cam):
             return "dense"
         return "lidar" if seq.has_lidar else "none"
     if wanted == "dense" and not seq.has_dense_depth(cam):

@@ -7,7 +7,11 @@ the LiDAR gives the corners' depth, the camera their motion.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
+
+from afmap_core.geometry import lidar_depth
+from slam_adapters.rotations import interpolate_pose
 
 
 def lidar_pnp_reference(seq, cam: int = 2, step: int = 2) -> np.ndarray:
@@ -16,11 +20,6 @@ def lidar_pnp_reference(seq, cam: int = 2, step: int = 2) -> np.ndarray:
     frame k + step with Lucas-Kanade, PnP-RANSAC (1 px) for the motion, chained; frames
     between steps interpolated. Metric without any scale assumption; moving objects are
     RANSAC's outliers."""
-    import cv2
-
-    from afmap_core.geometry import lidar_depth
-    from slam_adapters.rotations import interpolate_pose
-
     K = seq.calib.K(cam)
     W, H = seq.image_size(cam)
     T_velo = seq.calib.T_cam_velo(cam)

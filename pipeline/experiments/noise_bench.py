@@ -27,9 +27,10 @@ from afmap_core.kitti import KittiSequence
 from afnet.checkpoint import load_depth_model
 from afnet.pose_noise import BENCHMARK_SETTINGS, noise_signs
 from afnet.sequence import SequenceDepthEstimator
+from configs.model import BRANCHES
 from configs.run import DepthStageConfig
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
+from pipeline.evaluation.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 from pipeline.mapping.batch import RayOptions, ray_session, worker_model
 
@@ -84,10 +85,8 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
     if gt_kind == "none":
         raise DataError(f"the noise benchmark needs ground-truth depth: camera {cam} has no dense "
                         "depth and the sequence has no LiDAR", seq.path)
-    T_w_cam = seq.calib.T_w_cam(seq.gt_poses, cam)
     K_img = seq.calib.K(cam)
-    stage = SequenceDepthEstimator(model, len(seq), lambda t: seq.image(t, cam), K_img,
-                                   lambda t: np.linalg.inv(T_w_cam[t]))
+    stage = SequenceDepthEstimator.for_camera(model, seq, cam, seq.gt_poses)
     frames = list(range(0, len(seq), every))
     signs = noise_signs(len(frames), seed)
     rows = {s: {b: [] for b in BRANCHES} for s in settings}
@@ -98,7 +97,7 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
         for s in settings:
             d = stage.estimate(t, s, int(signs[i]))
             for b in BRANCHES:
-                rows[s][b].append(depth_metrics(getattr(d, f"d_{b}"), gt, proto))
+                rows[s][b].append(depth_metrics(d.depth(b), gt, proto))
     return rows
 
 

@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from afnet.sequence import SequenceDepthEstimator
+from configs.model import BRANCHES
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.evaluation.depth_metrics import (BRANCHES, PROTOCOLS, depth_metrics, mean_metrics,
-                                               scale_ratio_summary, to_image_size)
-from pipeline.evaluation.ground_truth import ground_truth_depth
+from pipeline.evaluation.depth_metrics import (
+    PROTOCOLS, depth_metrics, mean_metrics, scale_ratio_summary, to_image_size)
+from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 from slam_adapters import get_pose_source
 from slam_adapters.base import grey_image
 
@@ -38,24 +39,23 @@ def score_real(model, drive: str | Path, first: int, stop: int, poses: str = "ki
     "depth": {t: (H, W) fused depth at full resolution}, "gt": {t: (H, W) LiDAR depth}}."""
 
     seq = open_sequence(str(drive), progress=False)
-    T_w_cam0 = seq.gt_poses if poses == "gt" else get_pose_source(poses).estimate(seq).poses
-    T_w_cam = seq.calib.T_w_cam(T_w_cam0, camera)
+    T_w_cam0 = get_pose_source(poses).estimate(seq).poses
+    gt_kind = ground_truth_kind(seq, camera, "lidar")
     K_img = seq.calib.K(camera)
     # size: inference at another size than the training one
     def image(t):
         return grey_image(seq, t, camera) if grey else seq.image(t, camera)
 
-    stage = SequenceDepthEstimator(model, len(seq), image, K_img,
-                                   lambda t: np.linalg.inv(T_w_cam[t]), size=size)
+    stage = SequenceDepthEstimator.for_camera(model, seq, camera, T_w_cam0, image=image, size=size)
     proto = PROTOCOLS[protocol]
     rows = {b: {"raw": [], "median_scaled": []} for b in BRANCHES}
     constant, fused, gts = [], {}, {}
     for t in range(first, stop):
         w, h = seq.image_size(camera)
-        gt = ground_truth_depth(seq, "lidar", t, camera, K_img, (w, h))
+        gt = ground_truth_depth(seq, gt_kind, t, camera, K_img, (w, h))
         d = stage.estimate(t)
         for b in BRANCHES:
-            full = to_image_size(getattr(d, f"d_{b}"), (w, h))
+            full = to_image_size(d.depth(b), (w, h))
             rows[b]["raw"].append(depth_metrics(full, gt, proto))
             rows[b]["median_scaled"].append(depth_metrics(full, gt, proto, median_scaling=True))
             if b == "fuse":

@@ -39,8 +39,8 @@ from afmap_core.kitti_raw import raw_frame_name
 from afmap_core.kitti_splits import SplitDrive, read_annotated_depth, read_split, resolve_split
 from afmap_core.provenance import file_sha256, package_versions
 from afnet.sequence import SequenceDepthEstimator
-from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
-                                               to_image_size)
+from configs.model import BRANCHES
+from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS, to_image_size
 from pipeline.evaluation.ground_truth import ground_truth_depth
 from pipeline.mapping.depth_export import FrameScorer, _network_identity, _network_info
 from pipeline.mapping.run_outputs import RunFolder, run_key
@@ -237,15 +237,13 @@ class SplitEvaluation:
     def _estimator(self, d: SplitDrive) -> SequenceDepthEstimator:
         poses = self._poses(d)
         drive, cam = d.drive, d.camera
-        return SequenceDepthEstimator(
-            self.model, len(drive), lambda i: drive.image(i, cam), drive.calib.K(cam),
-            lambda i: np.linalg.inv(drive.calib.T_w_cam(poses[i], cam)), size=self.size)
+        return SequenceDepthEstimator.for_camera(self.model, drive, cam, poses, size=self.size)
 
     def _score(self, d: SplitDrive, f, stage: SequenceDepthEstimator) -> dict:
         drive, cam = d.drive, d.camera
         size = drive.image_size(cam)
         t0 = time.perf_counter()
-        net = getattr(stage.estimate(f.index), f"d_{self.branch}")
+        net = stage.estimate(f.index).depth(self.branch)
         full = to_image_size(net, size)
         if self.save_depth:
             kitti_io.write_depth_png(self.depth_path(d, f.entry.frame), full)

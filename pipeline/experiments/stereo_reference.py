@@ -20,8 +20,10 @@ import cv2
 import numpy as np
 
 from afnet.sequence import SequenceDepthEstimator
+from configs.model import BRANCHES
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.evaluation.depth_metrics import BRANCHES, DepthProtocol, depth_metrics, mean_metrics, to_image_size
+from pipeline.evaluation.depth_metrics import (
+    DepthProtocol, depth_metrics, mean_metrics, to_image_size)
 
 STEREO_MAX_DEPTH_M = 40.0
 STEREO_PROTOCOL = DepthProtocol("stereo", 3.0, STEREO_MAX_DEPTH_M, "garg")
@@ -76,9 +78,7 @@ def score_stereo(model, sequence: str | Path, first: int = 0, stop: int | None =
     stop = len(seq) if stop is None else stop
     K = seq.calib.K(left)
     B = seq.calib.baseline(right, left)
-    T_w_cam = seq.calib.T_w_cam(seq.gt_poses, left)
-    stage = SequenceDepthEstimator(model, len(seq), lambda t: seq.image(t, left), K,
-                                   lambda t: np.linalg.inv(T_w_cam[t]), size=size)
+    stage = SequenceDepthEstimator.for_camera(model, seq, left, seq.gt_poses, size=size)
     rows = {b: [] for b in BRANCHES}
     ratios = {b: [] for b in BRANCHES}
     coverage = []
@@ -88,7 +88,7 @@ def score_stereo(model, sequence: str | Path, first: int = 0, stop: int | None =
         coverage.append(valid.sum() / max(STEREO_PROTOCOL.crop_mask(*ref.shape).sum(), 1))
         d = stage.estimate(t)
         for b in BRANCHES:
-            full = to_image_size(getattr(d, f"d_{b}"), ref.shape[::-1])
+            full = to_image_size(d.depth(b), ref.shape[::-1])
             rows[b].append(depth_metrics(full, ref, STEREO_PROTOCOL))
             ratios[b].append(_band_ratios(full, ref, valid))
     out = {"frames": [first, stop], "protocol": STEREO_PROTOCOL.describe(),

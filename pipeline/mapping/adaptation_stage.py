@@ -19,7 +19,8 @@ import numpy as np
 
 from afnet.adaptation import AdaptationResult, SequenceImages, adapt
 from afnet.sequence import SequenceDepthEstimator
-from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, depth_metrics, mean_metrics
+from configs.model import BRANCHES
+from pipeline.evaluation.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth
 
 #: The stereo partner of each camera (KITTI's rig: grey 0/1, colour 2/3).
@@ -43,12 +44,6 @@ class AdaptationReport:
         return {**self.result.as_dict(), "compared_frames": self.frames,
                 "protocol": f"{self.protocol} (at the network's size)",
                 "before": self.before, "after": self.after}
-
-
-def _estimator(model, seq, cam: int, frames: list[int], T_w_cam: np.ndarray):
-    K = seq.calib.K(cam)
-    return SequenceDepthEstimator(model, len(frames), lambda i: seq.image(frames[i], cam), K,
-                                  lambda i: np.linalg.inv(T_w_cam[i]))
 
 
 def adapt_to_run(model, seq, cam: int, frames: list[int], poses_w_cam0: np.ndarray, cfg,
@@ -76,8 +71,9 @@ def adapt_to_run(model, seq, cam: int, frames: list[int], poses_w_cam0: np.ndarr
     before_rows, after_rows, depth = [], [], {}
     if picks:
         protocol = PROTOCOLS[cfg.evaluation.protocol]
-        est_before = _estimator(unadapted, seq, cam, frames, T_w_cam)
-        est_after = _estimator(model, seq, cam, frames, T_w_cam)
+        est_before = SequenceDepthEstimator.for_camera(unadapted, seq, cam, poses_w_cam0,
+                                                        frames=frames)
+        est_after = SequenceDepthEstimator.for_camera(model, seq, cam, poses_w_cam0, frames=frames)
         for i in picks:
             b, a = est_before.estimate(i), est_after.estimate(i)
             depth[frames[i]] = (b.d_fuse, a.d_fuse)
@@ -85,7 +81,7 @@ def adapt_to_run(model, seq, cam: int, frames: list[int], poses_w_cam0: np.ndarr
             if gt_kind != "none":
                 gt = ground_truth_depth(seq, gt_kind, frames[i], cam, data.K, size)
             for rows, r in ((before_rows, b), (after_rows, a)):
-                rows.append({br: (None if gt is None else depth_metrics(getattr(r, f"d_{br}"), gt,
+                rows.append({br: (None if gt is None else depth_metrics(r.depth(br), gt,
                                                                          protocol))
                              for br in BRANCHES})
     def mean(rows):

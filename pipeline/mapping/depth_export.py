@@ -42,10 +42,12 @@ from afmap_core.kitti import frame_name
 from afmap_core.kitti_raw import KittiRawDrive
 from afmap_core.provenance import file_sha256, package_versions
 from afnet.sequence import SequenceDepthEstimator, single_view_depth
-from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, BRANCHES, METRIC_NAMES, PROTOCOLS,
-                                               DepthProtocol, depth_metrics, mean_metrics,
-                                               scale_ratio_summary, to_image_size)
-from pipeline.evaluation.ground_truth import ground_truth_depth
+from configs.model import BRANCHES
+from pipeline.evaluation.depth_metrics import (
+    AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS, DepthProtocol, depth_metrics, mean_metrics,
+    scale_ratio_summary, to_image_size)
+from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
+from pipeline.mapping.adaptation_stage import adapt_to_run
 from pipeline.mapping.run_outputs import RunFolder, run_key
 from slam_adapters.registry import get_pose_source
 
@@ -356,6 +358,8 @@ class SequenceDepthExport(DepthExport):
     def check(self) -> None:
         self.seq.require_camera(self.cam)
         self.seq.check_image_sizes([self.cam])
+        #: scored against the LiDAR at the image's own size, where the sequence has one
+        self.gt_kind = ground_truth_kind(self.seq, self.cam, dense=False)
         if len(self.frame_ids) < self.model.config.num_views:
             raise DataError(f"{len(self.frame_ids)} frames are too few for windows of "
                             f"{self.model.config.num_views} frames", self.seq.path)
@@ -392,28 +396,24 @@ class SequenceDepthExport(DepthExport):
         self.pose_info = traj.info
         self.seconds["poses"] = time.perf_counter() - t0
         if self.cfg.adapt.enabled:  # the network fine-tuned on these images and poses first
-            from pipeline.mapping.adaptation_stage import adapt_to_run
-
             t0 = time.perf_counter()
             report = adapt_to_run(self.model, self.seq, self.cam, self.frame_ids, traj.poses,
-                                  self.cfg, self.out, "lidar" if self.seq.has_lidar else "none",
+                                  self.cfg, self.out, self.gt_kind,
                                   self._identity.get("checkpoint_sha256", ""), self.progress)
             self.adaptation = report.as_dict()
             self.seconds["adaptation"] = time.perf_counter() - t0
         K_img = self.seq.calib.K(self.cam)
         ids = self.frame_ids
         # At the inference size asked for, not the model's training size.
-        stage = SequenceDepthEstimator(
-            self.model, len(ids), lambda i: self.seq.image(ids[i], self.cam), K_img,
-            lambda i: np.linalg.inv(self.seq.calib.T_w_cam(traj.poses[ids[i]], self.cam)), size=self.size)
+        stage = SequenceDepthEstimator.for_camera(self.model, self.seq, self.cam, traj.poses,
+                                                  frames=ids, size=self.size)
         size = self.seq.image_size(self.cam)
-        gt_kind = "lidar" if self.seq.has_lidar else "none"
         for i in tqdm(range(len(ids)), desc=f"depth ({self.branch})", unit="frame",
                       disable=not self.progress, dynamic_ncols=True):
             t0 = time.perf_counter()
-            d = getattr(stage.estimate(i), f"d_{self.branch}")
+            d = stage.estimate(i).depth(self.branch)
             t0 = self._add("network", t0)
-            gt = ground_truth_depth(self.seq, gt_kind, ids[i], self.cam, K_img, size)
+            gt = ground_truth_depth(self.seq, self.gt_kind, ids[i], self.cam, K_img, size)
             self._add("evaluation", t0)
             yield ids[i], name_of(ids[i]), size, d, gt
 

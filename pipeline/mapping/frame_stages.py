@@ -29,8 +29,9 @@ from afmap_core.kitti import KittiSequence, frame_name
 from afnet.model import DepthResult
 from afnet.sequence import SequenceDepthEstimator
 from configs.mapping import TsdfConfig
+from configs.model import BRANCHES
 from configs.run import RecordConfig
-from pipeline.evaluation.depth_metrics import BRANCHES, depth_metrics
+from pipeline.evaluation.depth_metrics import depth_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth
 from pipeline.mapping.dynamic_regions import dynamic_region_mask
 from pipeline.mapping.run_outputs import RunFolder
@@ -201,7 +202,7 @@ class EvaluateStage:
             dyn = self._instance_dynamic_mask(t, view, gt, depth)
         metrics = {}
         for b in BRANCHES:
-            d = getattr(depth, f"d_{b}")
+            d = depth.depth(b)
             metrics[b] = depth_metrics(d, gt, self.protocol) if gt is not None else None
             if dyn is not None and gt is not None:
                 metrics[f"{b}_dynamic"] = depth_metrics(d, gt, self.protocol, dyn)

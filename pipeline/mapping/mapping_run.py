@@ -39,11 +39,13 @@ from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError, DataError, PoseError
 from afmap_core.kitti import KittiSequence
 from afmap_core.provenance import file_sha256, package_versions
+from configs.model import BRANCHES
 from configs.run import RunConfig
 from afnet.checkpoint import resolve_checkpoint
 from afnet.sequence import SequenceDepthEstimator
-from pipeline.evaluation.depth_metrics import BRANCHES, PROTOCOLS, mean_metrics
+from pipeline.evaluation.depth_metrics import PROTOCOLS, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_kind
+from pipeline.mapping.adaptation_stage import adapt_to_run
 from pipeline.mapping.frame_stages import (DepthCamera, EstimateStage, EvaluateStage, FrameResult,
                                            FuseStage, RecordStage, StoredDataWarning, status_name)
 from pipeline.mapping.run_outputs import RunFolder, run_key
@@ -200,8 +202,6 @@ class MappingRun:
     def _adapt(self, traj) -> None:
         """Fine-tune the network on this sequence before its depth (adaptation_stage); the
         weights go to the run folder, so a rerun reads them back."""
-        from pipeline.mapping.adaptation_stage import adapt_to_run
-
         self.adaptation = adapt_to_run(self.model, self.seq, self.cam, self.frames, traj.poses,
                                        self.cfg, self.folder.path, self.gt_kind,
                                        self.ident.get("checkpoint_sha256") or "", self.progress)
@@ -303,10 +303,8 @@ class MappingRun:
         camera = DepthCamera(self.seq, self.cam, traj, size)
         depth_stage = None
         if cfg.depth.source == "network":
-            frames = self.frames
-            depth_stage = SequenceDepthEstimator(
-                self.model, len(frames), lambda i: camera.image(frames[i]), camera.K_image,
-                lambda i: np.linalg.inv(camera.T_w_cam(frames[i])))
+            depth_stage = SequenceDepthEstimator.for_camera(self.model, self.seq, self.cam,
+                                                            traj.poses, frames=self.frames)
         estimate = EstimateStage(self.folder, camera, self.frames, depth_stage,
                                  on_recompute=self._note_recomputed)
         evaluate = EvaluateStage(camera, self.gt_kind, PROTOCOLS[cfg.evaluation.protocol],

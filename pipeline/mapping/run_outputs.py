@@ -35,7 +35,7 @@ from afmap_core.atomic import atomic_path, write_json
 from afmap_core.errors import DataError
 from afmap_core.kitti import frame_name
 from afmap_core.locks import FolderLock
-from pipeline.evaluation.depth_metrics import BRANCHES
+from configs.model import BRANCHES
 
 LOCK_NAME = ".afmap.lock"
 
@@ -168,7 +168,7 @@ class RunFolder:
     def write_frame(self, t: int, depth) -> None:
         """depth: one frame's afnet.model.DepthResult ((H, W) numpy arrays)."""
         for b in BRANCHES:
-            kitti_io.write_depth_png(self.depth_path(b, t), getattr(depth, f"d_{b}"))
+            kitti_io.write_depth_png(self.depth_path(b, t), depth.depth(b))
         with atomic_path(self.confidence_path(t)) as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, M_single=depth.M_single.astype(np.float16),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from afmap_core.atomic import write_text
-from pipeline.evaluation.depth_metrics import BRANCHES
+from configs.model import BRANCHES
 from pipeline.mapping.run_outputs import safe_name
 from pipeline.reports.report_files import (fmt, markdown_table, provenance, save_figure, write_csv,
                                            write_json)

@@ -34,9 +34,8 @@ from afnet.loss import afnet_loss
 from afnet.model import AFNet, use_channels_last
 from afnet.photometric import photometric_loss
 from afnet.pose_correction import pose_loss
-from configs.model import LEGACY_SOURCE_KEY
+from configs.model import BRANCHES, LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
-from pipeline.evaluation.depth_metrics import BRANCHES
 from pipeline.training.appearance import randomise
 from pipeline.training.augment import greyscale, photometric
 from pipeline.training.budget import Budget, MinutesOneCycle

@@ -33,6 +33,7 @@ from configs.synth import SynthConfig, WorldConfig
 from configs.train import ColourReference, RealDriveData, TrainConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.data.synth import generate_sequence
+from pipeline.training.appearance import colour_statistics
 from pipeline.training.engine import DistInfo
 from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence
 from slam_adapters import get_pose_source
@@ -87,8 +88,6 @@ def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequen
 def colour_reference(refs: list[ColourReference], size: tuple[int, int]) -> np.ndarray | None:
     """(R, 6) colour statistics (per-channel mean, deviation in [0, 1]) of the frames of
     `refs` at `size` = (W, H): their images only, no depth, poses or LiDAR."""
-    from pipeline.training.appearance import colour_statistics
-
     if not refs:
         return None
     stats = []

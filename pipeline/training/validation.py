@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import torch
 
-from configs.model import ModelConfig
-from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, BRANCHES, depth_metrics, mean_metrics
+from configs.model import BRANCHES, ModelConfig
+from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
 from pipeline.training.engine import normalise, prepare_batch
 from pipeline.training.samples import LoadedSequence
 from pipeline.training.training_data import windows
@@ -44,6 +44,6 @@ def validate_on(model, model_cfg: ModelConfig, sequences: list[LoadedSequence],
         r = model(normalise(b["images01"], model_cfg), b["K"], b["extrinsics"])
         gt = b["depth"][0, 0].cpu().numpy()
         for name in per:
-            pred = getattr(r, f"d_{name}")[0, 0].cpu().numpy()
+            pred = r.depth(name)[0, 0].cpu().numpy()
             per[name].append(depth_metrics(pred, gt, AFNET_PROTOCOL))
     return {name: mean_metrics(m) for name, m in per.items()}

@@ -6,12 +6,12 @@ from typing import Annotated, Literal, Optional
 import typer
 
 from afmap_core.errors import ConfigError
+from configs.model import BRANCHES
 from configs.synth import parse_size
 from pipeline.cli import options
 from pipeline.cli.commands.run import effective_config
 from pipeline.cli.options import POSE_OPTIONS_HELP
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.evaluation.depth_metrics import BRANCHES
 
 DESCRIPTION = """\
 Run AFNet on every frame and write one KITTI depth PNG per frame at the input image's full

@@ -6,11 +6,11 @@ from typing import Annotated, Literal, Optional
 import typer
 
 from afmap_core.errors import ConfigError
+from configs.model import BRANCHES
 from configs.synth import parse_size
 from pipeline.cli import options
 from pipeline.cli.commands.run import effective_config
 from pipeline.cli.options import POSE_OPTIONS_HELP
-from pipeline.evaluation.depth_metrics import BRANCHES
 
 DESCRIPTION = """\
 Run AFNet on every frame of a KITTI evaluation split, each frame with its neighbours in its
