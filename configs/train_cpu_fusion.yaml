@@ -5,7 +5,8 @@
 # optim.steps 0: no branch step; 300 steps of the fusion module alone
 # (afnet.fusion.GuidedFusion, from scratch; the joint run's AF module is dropped)
 # on the same augmented training batches, the branches in eval mode.
-# Why: scripts/fusion_design_probe.py found a fusion fitted to the final branches
+# Why: the fusion design probe (checkpoints/README.md, "Guided fusion and two-stage
+# training") found a fusion fitted to the final branches
 # better than one trained alongside them, and the guided inputs better again;
 # two-stage runs that trained the branches without the AF module
 # (configs/train_cpu_two_stage.yaml, configs/train_cpu_guided.yaml) got weaker

@@ -2,7 +2,7 @@
 #   .venv/bin/afmap train --config configs/train_cpu_two_stage.yaml
 # Stage 1, 4400 steps: the branches with the paper's loss less its fused term
 # (the fusion is left out). Stage 2, 1000 steps: only the fusion module trains,
-# on the frozen final branches (scripts/fusion_design_probe.py measured why: a
+# on the frozen final branches (the fusion design probe, checkpoints/README.md, measured why: a
 # fusion fitted to the final branches picks better than one trained alongside
 # them). Steps cut from 5000 to 4400 so that both stages fit in 90 min.
 # Data, seeds, augmentation and source frames as configs/train_cpu.yaml.

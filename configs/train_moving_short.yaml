@@ -1,6 +1,7 @@
 # Diagnostic run (12 min): does the multi-view branch use the poses when the ego keeps
-# moving? No stop in the drive, no pose noise, 600 steps. Checked with
-#   .venv/bin/python scripts/pose_sensitivity.py checkpoints/afnet_cpu.pt runs/train_moving_short/model.pt
+# moving? No stop in the drive, no pose noise, 600 steps. Checked with scripts/pose_sensitivity.py
+# (removed in issue 39); its figures: checkpoints/README.md, "Diagnostic: moving data makes the
+# multi-view branch use the poses".
 model: cpu
 # Adjacent source frames (the paper's windows): this run was made before sources.min_baseline.
 sources:

@@ -105,7 +105,8 @@ class DepthScaler:
     model: AFNet in eval mode (`afnet.checkpoint.load_depth_model`). image_of(i):
     the (H, W) grey or (H, W, 3) RGB uint8 image of frame i of the tracked camera.
     K: its (3, 3) intrinsics at that size. `samples`: per keyframe measured, a KeyframeSample
-    (what the scale was taken from; scripts/probe_depth_scale.py reads it).
+    (what the scale was taken from: its points, map and network depths;
+    benchmarks/RESULTS_poses.md's keyframe-by-keyframe comparison with the LiDAR reads them).
     """
 
     def __init__(self, cfg: DepthScaleConfig, model, image_of: Callable[[int], np.ndarray],

@@ -103,7 +103,8 @@ def test_keyframe_scale_takes_the_dense_points_and_falls_back_to_the_landmarks(m
     assert s_lm == pytest.approx(1.0, rel=1e-6) and n_lm == len(xy)
     # An earlier view that gives no points (no motion): the landmarks again.
     assert scaler.keyframe_scale(0, points, xy, (img, np.eye(4)))[0] == pytest.approx(1.0)
-    # Each measurement is kept with what it was taken from (scripts/probe_depth_scale.py).
+    # Each measurement is kept with what it was taken from (read keyframe by keyframe in
+    # benchmarks/RESULTS_poses.md).
     dense, landmarks, still = scaler.samples
     assert dense.dense and not landmarks.dense and not still.dense
     assert len(dense.xy) == len(dense.map_depth) == len(dense.net_depth) > 1000

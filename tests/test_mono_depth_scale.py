@@ -236,9 +236,9 @@ def test_depth_scale_on_a_real_drive_within_issue_20s_bound(kitti_06_scale_error
 @pytest.mark.slow
 def test_depth_scale_on_the_raw_drive_against_kiss_icp():
     """The raw excerpt (camera 2, stop-and-go traffic, no ground-truth poses): the monocular
-    map's unit drifts 11 % over the drive (scripts/probe_depth_scale.py), which the running
-    median of the last keyframe scales follows late (-4.9 % against kiss-icp's path); the
-    centred median (the default) does not. Measured: -2.8 % centred, -4.9 % running."""
+    map's unit drifts 11 % over the drive (benchmarks/RESULTS_poses.md, keyframe by
+    keyframe), which the running median of the last keyframe scales follows late (-4.9 %
+    against kiss-icp's path); the centred median (the default) does not. Measured: -2.8 % centred, -4.9 % running."""
     if not SHIPPED_CHECKPOINT.is_file():
         pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
     from pipeline.data.sequence_spec import open_sequence
