@@ -91,12 +91,49 @@ class RealDriveData(BaseModel):
         return self
 
 
+class SplitData(BaseModel):
+    """A KITTI split over KITTI's layouts (pipeline/training/split_data.py): every frame of
+    `file` the reference of a training window with its drive neighbours as sources, its
+    target the annotated depth (or the projected LiDAR); `val_file`'s frames scored at each
+    validation, never trained on. Each line names its camera (data.camera does not apply)."""
+
+    model_config = ConfigDict(extra="forbid")
+    file: str = Field(description=(
+        "the training split: the released 'date drive mode frame' lines (e.g. "
+        "kitti_eigen_train.txt), Monodepth's, or image paths"))
+    data_root: str = Field(description=(
+        "the folder holding rawdata/<date>/<drive> and train/, val/ (KITTI's "
+        "depth-annotated release)"))
+    gt: Literal["annotated", "lidar"] = Field("annotated", description=(
+        "the target: KITTI's annotated depth (the paper's) or the raw LiDAR projected"))
+    poses: str = Field("gt", description=(
+        "pose source of the windows: gt (the drives' OXTS, as the release), file:DIR "
+        "(DIR/<drive>.txt, as afmap eval writes them), kiss-icp, ..."))
+    pose_options: dict = Field(default_factory=dict, description=(
+        "options of that pose source (configs/poses.py)"))
+    val_file: str | None = Field(None, description=(
+        "a split scored at each validation (e.g. kitti_eigen_val.txt), never trained on"))
+
+    @model_validator(mode="after")
+    def _pose_options(self) -> "SplitData":
+        if self.pose_options:
+            model = OPTION_MODELS.get(source_name(self.poses))
+            if model is None:
+                raise ValueError(f"pose source {self.poses!r} takes no pose_options "
+                                 f"(got {', '.join(self.pose_options)})")
+            model.model_validate(self.pose_options)
+        return self
+
+
 class DataConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     synthetic: SyntheticData | None = Field(default_factory=SyntheticData)
     kitti: KittiData | None = None
     real: list[RealDriveData] = Field(default_factory=list, description=(
         "real drives with LiDAR: part trained on, part held back"))
+    split: SplitData | None = Field(None, description=(
+        "a KITTI split (the released kitti_eigen_train.txt) over KITTI raw and the "
+        "depth-annotated release"))
     camera: int = Field(2, ge=0, le=3)
 
 
@@ -111,6 +148,12 @@ class OptimConfig(BaseModel):
         "joint steps (with fusion_steps: steps of the branches); 0 only with init_from "
         "and fusion_steps, a run that trains just the fusion on a trained checkpoint"))
     pct_start: float = Field(0.1, gt=0, lt=1)
+    anneal_strategy: Literal["cos", "linear"] = Field("cos", description=(
+        "how the one-cycle rate rises and falls (schedule 'steps'); 'linear' is the released "
+        "AFNet trainer's"))
+    cycle_momentum: bool = Field(True, description=(
+        "cycle AdamW's beta1 against the rate (torch's OneCycleLR default; schedule "
+        "'steps'); the released AFNet trainer keeps it fixed"))
     grad_clip: float = Field(5.0, gt=0)
     fusion_steps: int = Field(0, ge=0, description=(
         "a second stage of this many steps after `steps`: only the fusion module trains "
@@ -148,6 +191,9 @@ class OptimConfig(BaseModel):
                                  "(train the fusion in a run of its own)")
             if self.steps == 0:
                 raise ValueError("schedule 'minutes' needs steps > 0 (the most it takes)")
+            if self.anneal_strategy != "cos" or not self.cycle_momentum:
+                raise ValueError("anneal_strategy and cycle_momentum shape schedule 'steps'; "
+                                 "schedule 'minutes' keeps its own one-cycle rate")
         return self
 
     @property
@@ -280,8 +326,9 @@ class TrainConfig(BaseModel):
         if self.optim.steps == 0 and not (self.init_from and self.optim.fusion_steps):
             raise ValueError("optim.steps 0 trains nothing but a fusion stage: it needs "
                              "init_from (the trained branches) and optim.fusion_steps > 0")
-        if self.data.synthetic is None and self.data.kitti is None and not self.data.real:
-            raise ValueError("data needs 'synthetic', 'kitti' or 'real'")
+        if self.data.synthetic is None and self.data.kitti is None and not self.data.real \
+                and self.data.split is None:
+            raise ValueError("data needs 'synthetic', 'kitti', 'real' or 'split'")
         photometric = [d.path for d in self.data.real if d.supervision == "photometric"]
         if photometric and self.photometric_weight <= 0:
             raise ValueError(f"data.real {photometric} train by the photometric term only, but "

@@ -1,6 +1,6 @@
 """`afmap eval`: KITTI splits and the depth-annotated layout, built from the real raw excerpt.
 
-The fixture lays out what a KITTI download looks like (rawdata/<date>/<drive> beside
+The fixture (tests/split_layout.py) lays out what a KITTI download looks like (rawdata/<date>/<drive> beside
 train|val/<drive>/proj_depth/groundtruth/image_02) in a tmp dir: two drives on two days cut
 from the excerpt (symlinked images and scans, the day's calibration files), annotated depth
 PNGs made from the LiDAR by the project's projection (pipeline.evaluation.ground_truth) as
@@ -9,7 +9,6 @@ KITTI 16-bit PNGs, and a split over some of their frames in the released format.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +19,8 @@ from afmap_core.errors import DataError
 from afmap_core.kitti_splits import annotated_depth_path, read_split, resolve_split
 from pipeline.cli import main
 from tests.conftest import SHARED, require_shared
+from tests.split_layout import DRIVE, DRIVES, RAW_DATE, SPLIT, drive_dir, write_layout
 
-RAW_DATE = ("data", "kitti_raw", "2011_09_26")
-DRIVE = "2011_09_26_drive_0000_sync"
-#: (date, drive number, mode, the excerpt's frames it holds): two days, two drives.
-DRIVES = (("2011_09_26", "0000", "train", range(0, 12)),
-          ("2011_09_29", "0001", "val", range(30, 42)))
-#: The split's frames per drive (ends included: their windows take sources on one side).
-SPLIT = {"0000": (4, 0, 9, 5, 11), "0001": (35, 31, 40)}
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
 GROUPS = ("afnet", "kitti", "kitti_median")
 
@@ -35,39 +28,10 @@ GROUPS = ("afnet", "kitti", "kitti_median")
 pytestmark = pytest.mark.filterwarnings("ignore::afmap_core.kitti_raw.MissingDataWarning")
 
 
-def _drive_dir(root: Path, date: str, num: str) -> Path:
-    return root / "rawdata" / date / f"{date}_drive_{num}_sync"
-
-
 @pytest.fixture(scope="module")
 def layout(tmp_path_factory) -> Path:
     """The data root: rawdata/ with two cut drives, train|val/ with annotated depth."""
-    src_day = require_shared(*RAW_DATE)
-    src = src_day / DRIVE
-    root = tmp_path_factory.mktemp("kitti")
-    from afmap_core.kitti_raw import KittiRawDrive
-    from pipeline.evaluation.ground_truth import ground_truth_depth
-
-    for date, num, mode, frames in DRIVES:
-        day = root / "rawdata" / date
-        day.mkdir(parents=True, exist_ok=True)
-        for calib in src_day.glob("calib_*.txt"):
-            (day / calib.name).write_text(calib.read_text())  # calibration per day
-        drive = _drive_dir(root, date, num)
-        for sub, ext in (("image_02/data", "png"), ("velodyne_points/data", "bin")):
-            (drive / sub).mkdir(parents=True)
-            for i in frames:
-                os.symlink(src / sub / f"{i:010d}.{ext}", drive / sub / f"{i:010d}.{ext}")
-        seq = KittiRawDrive(drive)
-        K, size = seq.calib.K(2), seq.image_size(2)
-        for frame in SPLIT[num]:
-            index = frame - seq.first_frame
-            gt = ground_truth_depth(seq, "lidar", index, 2, K, size)
-            kitti_io.write_depth_png(annotated_depth_path(root, mode, drive.name, frame), gt)
-    lines = [f"{date} {num} {mode} {f}" for date, num, mode, _ in DRIVES for f in SPLIT[num]]
-    lines.insert(3, lines.pop())  # the drives interleaved: a split is in any order
-    (root / "split.txt").write_text("\n".join(lines) + "\n")
-    return root
+    return write_layout(tmp_path_factory.mktemp("kitti"))
 
 
 def _eval(layout: Path, out: Path, ckpt: Path, *extra: str, split: Path | None = None) -> int:
@@ -89,7 +53,7 @@ def depth_runs(layout, lidar_eval, tiny_checkpoint, tmp_path_factory) -> dict[st
     """`afmap depth` on each whole drive with the poses the evaluation used (file:)."""
     runs = {}
     for date, num, _, _ in DRIVES:
-        drive = _drive_dir(layout, date, num)
+        drive = drive_dir(layout, date, num)
         out = tmp_path_factory.mktemp("depth") / num
         poses = lidar_eval / "poses" / f"{drive.name}.txt"
         assert main(["depth", "--sequence", str(drive), "--poses", f"file:{poses}",

@@ -46,6 +46,10 @@ class LoadedSequence:
     def __len__(self) -> int:
         return len(self.images)
 
+    def has_depth(self, t: int) -> bool:
+        """Frame t has a depth target (a window of it trains the depth)."""
+        return bool((self.depth[t] > 0).any())
+
     def frames(self, first: int, stop: int) -> "LoadedSequence":
         """The frames [first, stop) alone (a window never reaches outside them)."""
         if not 0 <= first < stop <= len(self):
@@ -144,7 +148,7 @@ class WindowDataset(torch.utils.data.Dataset):
         self.min_baseline = min_baseline
         repeats = repeats or [1] * len(sequences)
         self.index = [(s, t) for s, seq in enumerate(sequences) for t in range(len(seq))
-                      if len(seq) > num_sources and (seq.self_supervised or (seq.depth[t] > 0).any())
+                      if len(seq) > num_sources and (seq.self_supervised or seq.has_depth(t))
                       for _ in range(repeats[s])]
         if not self.index:
             raise DataError("no usable frames: no sequence has a frame with valid depth and "

@@ -135,8 +135,9 @@ class Trainer:
             self.scheduler = MinutesOneCycle(self.optimizer, o.max_lr, o.pct_start)
         else:
             self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
-                self.optimizer, max_lr=o.max_lr, total_steps=o.steps,
-                pct_start=o.pct_start) if o.steps else None
+                self.optimizer, max_lr=o.max_lr, total_steps=o.steps, pct_start=o.pct_start,
+                anneal_strategy=o.anneal_strategy, cycle_momentum=o.cycle_momentum
+            ) if o.steps else None
         self.fusion_optimizer = self.fusion_scheduler = None
         if o.fusion_steps:
             self.fusion_optimizer = torch.optim.AdamW(self.model.fusion.parameters(), lr=o.fusion_max_lr,

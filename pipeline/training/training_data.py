@@ -12,6 +12,8 @@ config and seeds give the same samples in the same order:
     kitti       the train sequences (training), the val sequences (validation)
     real        per drive its train frames (training, `repeat` times each) and its
                 val frames (`real_val`, scored but never trained on)
+    split       per drive of the split file its frames (training), per drive of its
+                val_file (validation): `split_data`, read frame by frame
 
 `Trainer` trains on it; the probes in scripts/ take it as the trainer does.
 """
@@ -36,6 +38,7 @@ from pipeline.data.synth import generate_sequence
 from pipeline.training.appearance import colour_statistics
 from pipeline.training.engine import DistInfo
 from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence
+from pipeline.training.split_data import split_sequences
 from slam_adapters import get_pose_source
 
 
@@ -154,6 +157,10 @@ def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
                 if k.poses != "gt":
                     poses = get_pose_source(k.poses).estimate(seq).poses
                 out.append(load_sequence(seq, d.camera, size, poses, ground_truth="lidar"))
+    if d.split is not None:
+        train += split_sequences(d.split, d.split.file, size)
+        if d.split.val_file is not None:
+            val += split_sequences(d.split, d.split.val_file, size)
     repeats = [1] * len(train)
     real_val = []
     for drive in d.real:
