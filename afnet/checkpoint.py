@@ -341,4 +341,5 @@ def load_depth_model(cfg: DepthStageConfig, device: torch.device):
             model = new
     if cfg.sources is not None:
         model.sources = cfg.sources
+    model.use_pose_correction = cfg.pose_correction
     return model.to(device).eval()

@@ -22,6 +22,7 @@ sequence computes them once per frame (`afnet.sequence`).
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -70,7 +71,8 @@ class DepthResult:
     conf_multi_raw: torch.Tensor | np.ndarray | None = None
     cost: torch.Tensor | None = None
     #: AFNet-Pose: which pose each source took and both scores (afnet.pose_correction);
-    #: None without the module, and for a frame (`frame(b)`).
+    #: None without the module (or with it switched off). A frame's (`frame(b)`) holds
+    #: that frame's choice as numpy arrays.
     pose: "PoseChoice | None" = None
 
     def depth(self, branch: str):
@@ -85,10 +87,13 @@ class DepthResult:
                               else fn(getattr(self, f.name)) for f in fields(self)})
 
     def frame(self, b: int = 0) -> "DepthResult":
-        """Sample b of a batched result as (H, W) float32 numpy arrays (no cost volume)."""
-        return DepthResult(**{f.name: None if f.name in ("cost", "pose") or getattr(self, f.name) is None
-                              else getattr(self, f.name)[b, 0].float().cpu().numpy()
-                              for f in fields(self)})
+        """Sample b of a batched result as (H, W) float32 numpy arrays (no cost volume;
+        AFNet-Pose's choice as that sample's, `PoseChoice.frame`)."""
+        out = DepthResult(**{f.name: None if f.name in ("cost", "pose") or getattr(self, f.name) is None
+                             else getattr(self, f.name)[b, 0].float().cpu().numpy()
+                             for f in fields(self)})
+        out.pose = self.pose.frame(b) if self.pose is not None else None
+        return out
 
 
 def normalize_image(image, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225)) -> torch.Tensor:
@@ -145,12 +150,32 @@ class AFNet(nn.Module):
         self.upsampler = DepthUpsampler(config.depth_feature_channels, config.upsample_channels)
         self.fusion = build_fusion(config)
         self.pose_correction = PoseCorrection(channels[-1]) if config.pose_correction else None
+        #: AFNet-Pose's module takes part (False: the input poses, as AFNet without it;
+        #: `pose_correction_off()` switches it off for a block).
+        self.use_pose_correction = True
         self.register_buffer("depth_anchors", log_depth_bins(config.min_depth, config.max_depth, config.num_anchors))
         #: Leave the fusion out (d_fuse = d_multi, M_warp = 0, no warp): the first
         #: stage of a two-stage training (TrainConfig.optim.fusion_steps).
         self.skip_fusion = False
 
     # ---- per-frame part ------------------------------------------------------
+    @property
+    def has_pose_correction(self) -> bool:
+        """True for AFNet-Pose: the model has the pose correction module."""
+        return self.pose_correction is not None
+
+    @contextmanager
+    def pose_correction_off(self):
+        """`with model.pose_correction_off():` the window's input poses go to the cost
+        volume and the fusion unchanged, as in AFNet without the module (the same weights
+        otherwise: what the pose-noise benchmark's AFNet row runs)."""
+        before = self.use_pose_correction
+        self.use_pose_correction = False
+        try:
+            yield self
+        finally:
+            self.use_pose_correction = before
+
     def encode(self, images: torch.Tensor) -> FrameFeatures:
         """images (M, 3, H, W) normalised -> FrameFeatures of those M frames."""
         pyramid = self.backbone(images)
@@ -194,7 +219,7 @@ class AFNet(nn.Module):
         ref = views[0]
         T_src_ref = relative_poses(extrinsics)
         pose = None
-        if self.pose_correction is not None:
+        if self.pose_correction is not None and self.use_pose_correction:
             # AFNet-Pose: the single-view branch first (it sees no multi-view feature), its
             # depth warps each source under the input and the predicted pose, and the pose
             # whose warp matches better is the one the cost volume and the fusion take.

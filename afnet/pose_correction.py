@@ -67,6 +67,22 @@ class PoseChoice:
     euler: torch.Tensor
     translation: torch.Tensor
 
+    def frame(self, b: int = 0) -> "PoseChoice":
+        """Sample b as numpy arrays: predicted, ssim_input, ssim_predicted (S,), euler and
+        translation (S, 3), what one frame of a run keeps."""
+        def np_(x):
+            return x[b].detach().float().cpu().numpy() if x.dtype != torch.bool \
+                else x[b].detach().cpu().numpy()
+        return PoseChoice(np_(self.predicted), np_(self.ssim_input), np_(self.ssim_predicted),
+                          np_(self.euler), np_(self.translation))
+
+    def summary(self) -> dict:
+        """One frame's choice as metrics.json keeps it: per source, whether the module's
+        pose was taken and both SSIM scores."""
+        return {"predicted": [bool(v) for v in self.predicted],
+                "ssim_input": [float(v) for v in self.ssim_input],
+                "ssim_predicted": [float(v) for v in self.ssim_predicted]}
+
 
 class PoseCorrection(nn.Module):
     def __init__(self, channels: int, hidden: int = 128):

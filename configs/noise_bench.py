@@ -18,3 +18,6 @@ class NoiseBenchConfig(BaseModel):
     protocol: Literal["afnet", "kitti"] = "afnet"
     every: int = Field(1, ge=1, description="use every N-th frame")
     seed: int = Field(0, ge=0, description="seed of the +delta / -delta halves")
+    compare_pose_correction: bool = Field(True, description=(
+        "with an AFNet-Pose checkpoint (model.pose_correction), also run the benchmark with "
+        "its pose correction module off, the paper's AFNet row beside AFNet-Pose"))

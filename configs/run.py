@@ -55,6 +55,10 @@ class DepthStageConfig(BaseModel):
     sources: SourceSelection | None = Field(
         None, description="which frames are a window's sources; null = the policy the "
                           "checkpoint was trained with (the shipped one: at least 0.7 m away)")
+    pose_correction: bool = Field(True, description=(
+        "AFNet-Pose checkpoints (model.pose_correction): false switches the pose correction "
+        "module off, so the window's input poses go to the multi-view branch as they are "
+        "(AFNet's column beside AFNet-Pose's in the SLAM-pose table); no effect otherwise"))
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int = Field(0, ge=0, description="torch threads; 0 = torch's default")
 

@@ -127,3 +127,58 @@ def test_training_afnet_pose_from_a_plain_checkpoint(tmp_path):
     assert pose["finished"]
     rows = (tmp_path / "pose" / "metrics.csv").read_text().splitlines()
     assert "loss_pose" in rows[0]
+
+
+def test_a_run_says_which_pose_each_source_took(tmp_path, monkeypatch):
+    # AFNet-Pose in a mapping run: per frame, which pose each source took and both SSIM
+    # scores go to metrics.json (per_frame and a run summary), the run folder (a resumed
+    # run reads them back) and the recording. The module is made to take its own pose for
+    # the first source and the input pose for the second, so the share is known: 1/2.
+    import json
+
+    from afnet.checkpoint import save_checkpoint
+    from afnet.model import AFNet
+    from afnet.pose_correction import PoseChoice
+    from configs.loading import load
+    from configs.run import RunConfig
+    from configs.synth import SynthConfig
+    from pipeline.data.synth import generate_sequence
+    from pipeline.mapping.mapping_run import MappingRun
+    from rerun.chunk import RrdReader
+
+    def first_source_predicted(self, f_ref, f_src, images01, d_single, K, T_input):
+        T_pred, euler, t = self.predict(f_ref, f_src)
+        take = torch.zeros(T_pred.shape[:2], dtype=torch.bool)
+        take[:, 0] = True
+        s_in = torch.full(take.shape, 0.5)
+        s_pr = torch.where(take, 0.75, 0.25)
+        chosen = torch.where(take[..., None, None], T_pred, T_input)
+        return chosen, PoseChoice(take, s_in, s_pr, euler, t)
+
+    monkeypatch.setattr(PoseCorrection, "forward", first_source_predicted)
+    seq = generate_sequence(SynthConfig(seed=21, frames=6, width=416, height=128),
+                            tmp_path / "seq", "00", progress=False)
+    torch.manual_seed(0)
+    cfg = ModelConfig.model_validate({**TINY_MODEL, "exchange": "into_multi", "pose_correction": True})
+    save_checkpoint(AFNet(cfg), tmp_path / "pose.pt")
+    run_cfg = load(RunConfig, None, {"depth.checkpoint": str(tmp_path / "pose.pt"),
+                                     "depth.threads": 1, "tsdf.weight_threshold": 0.0})
+    out = tmp_path / "run"
+    MappingRun(run_cfg, seq, out, progress=False, stop_after=3).run()
+    MappingRun(run_cfg, seq, out, progress=False).run()  # frames 0-2 read back from the folder
+    metrics = json.loads((out / "metrics.json").read_text())
+    for row in metrics["per_frame"]:
+        assert row["pose_correction"] == {"predicted": [True, False], "ssim_input": [0.5, 0.5],
+                                          "ssim_predicted": [0.75, 0.25]}, row["frame"]
+    summary = metrics["pose_correction"]
+    assert summary["frames"] == 6 and summary["sources"] == 12
+    assert summary["predicted_taken"] == 6 and summary["predicted_share"] == 0.5
+    assert summary["ssim_taken_mean"] == pytest.approx(0.625)  # 0.75 taken, 0.5 kept
+    frames: dict[str, set] = {}
+    for chunk in RrdReader(out / "run.rrd").stream():
+        if not chunk.is_static and "frame" in chunk.timeline_names:
+            rows = chunk.to_record_batch().column("frame").to_pylist()
+            frames.setdefault(str(chunk.entity_path).strip("/"), set()).update(rows)
+    for entity in ("metrics/pose_correction/predicted_share", "metrics/pose_correction/ssim_input",
+                   "metrics/pose_correction/ssim_predicted"):
+        assert frames.get(entity) == set(range(6)), entity

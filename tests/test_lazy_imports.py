@@ -15,6 +15,7 @@ LIBRARY = ("afmap_core", "afnet", "configs", "pipeline", "slam_adapters")
 DEFERRED = {
     ("pipeline/mapping/mapping_run.py", "pipeline.mapping.recording"): "rerun",
     ("pipeline/mapping/run_outputs.py", "afnet.model"): "torch",
+    ("pipeline/mapping/run_outputs.py", "afnet.pose_correction"): "torch",
     ("slam_adapters/depth_scale.py", "afnet.sequence"): "torch",
     ("slam_adapters/orb_mono.py", "afnet.checkpoint"): "torch",
     ("slam_adapters/orb_mono.py", "configs.run"): "torch",

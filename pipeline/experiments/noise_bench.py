@@ -10,6 +10,11 @@ are averaged per setting; R-Rel = mean + standard deviation (population) of a
 branch's AbsRel over the five settings.
 
 Each frame's features are computed once and reused by every setting and window.
+
+With an AFNet-Pose checkpoint (the pose correction module, afnet.pose_correction) the
+benchmark is run twice over the same frames: as loaded (the paper's AFNet-Pose row) and with
+the module switched off (`AFNet.pose_correction_off`, the input poses as they are: the AFNet
+row), so the two rows differ by the module only.
 """
 from __future__ import annotations
 
@@ -43,6 +48,8 @@ class NoiseBenchResult:
     per_sequence: dict = field(default_factory=dict)
     # overall[setting][branch] -> mean metrics over all frames of all sequences
     overall: dict = field(default_factory=dict)
+    #: AFNet-Pose: the same benchmark with the pose correction module off (None otherwise)
+    pose_off: "NoiseBenchResult | None" = None
 
     def r_rel(self, branch: str, where: dict | None = None) -> float:
         where = self.overall if where is None else where
@@ -50,29 +57,54 @@ class NoiseBenchResult:
         return float(np.mean(values) + np.std(values))
 
     def as_dict(self) -> dict:
-        return {"settings": list(self.settings), "sequences": self.sequences,
-                "overall": self.overall, "per_sequence": self.per_sequence,
-                "r_rel": {b: self.r_rel(b) for b in BRANCHES},
-                "r_rel_per_sequence": {n: {b: self.r_rel(b, v) for b in BRANCHES}
-                                       for n, v in self.per_sequence.items()}}
+        out = {"settings": list(self.settings), "sequences": self.sequences,
+               "overall": self.overall, "per_sequence": self.per_sequence,
+               "r_rel": {b: self.r_rel(b) for b in BRANCHES},
+               "r_rel_per_sequence": {n: {b: self.r_rel(b, v) for b in BRANCHES}
+                                      for n, v in self.per_sequence.items()}}
+        if self.pose_off is not None:
+            out["pose_correction_off"] = self.pose_off.as_dict()
+            out["pose_correction_gain"] = self.pose_correction_gain()
+        return out
+
+    def pose_correction_gain(self) -> dict:
+        """{setting: {branch: relative AbsRel change of AFNet-Pose against the module off}}
+        (negative: the module lowers the error); {} without the module."""
+        if self.pose_off is None:
+            return {}
+        return {s: {b: self.overall[s][b]["abs_rel"] / self.pose_off.overall[s][b]["abs_rel"] - 1.0
+                    for b in BRANCHES} for s in self.settings}
 
 
 def run_noise_bench(model, sequences: list[KittiSequence], cam: int = 2,
                     settings: tuple[str, ...] | None = None, protocol: str = "afnet",
-                    seed: int = 0, every: int = 1, progress: bool = True) -> NoiseBenchResult:
-    """Run the benchmark with `model` (AFNet, eval mode) on ground-truth poses."""
+                    seed: int = 0, every: int = 1, progress: bool = True,
+                    compare_pose_correction: bool = True) -> NoiseBenchResult:
+    """Run the benchmark with `model` (AFNet, eval mode) on ground-truth poses; with an
+    AFNet-Pose model and `compare_pose_correction`, also with its module off (`pose_off`)."""
 
     settings = tuple(settings or BENCHMARK_SETTINGS)
-    rows = [(str(seq.path), sequence_rows(model, seq, cam, settings, protocol, seed, every,
-                                          progress)) for seq in sequences]
-    return combine_rows(settings, rows)
+
+    def bench(pose_off: bool) -> NoiseBenchResult:
+        return combine_rows(settings, [
+            (str(seq.path), sequence_rows(model, seq, cam, settings, protocol, seed, every,
+                                          progress, pose_off)) for seq in sequences])
+
+    result = bench(False)
+    if compare_pose_correction and model.has_pose_correction:
+        result.pose_off = bench(True)
+    return result
 
 
 def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...],
                   protocol: str = "afnet", seed: int = 0, every: int = 1,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, pose_off: bool = False) -> dict:
     """One sequence's per-frame metrics: rows[setting][branch] -> list of metric dicts
-    (one per frame; None without ground truth). A Ray task runs one (pipeline/mapping/batch.py)."""
+    (one per frame; None without ground truth); `pose_off`: AFNet-Pose's module switched
+    off. A Ray task runs one (pipeline/mapping/batch.py)."""
+    if pose_off:
+        with model.pose_correction_off():
+            return sequence_rows(model, seq, cam, settings, protocol, seed, every, progress)
     from tqdm import tqdm
 
     proto = PROTOCOLS[protocol]
@@ -90,7 +122,8 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
     frames = list(range(0, len(seq), every))
     signs = noise_signs(len(frames), seed)
     rows = {s: {b: [] for b in BRANCHES} for s in settings}
-    for i, t in enumerate(tqdm(frames, desc=f"noise bench {seq.path.name}",
+    label = " (pose correction off)" if not model.use_pose_correction else ""
+    for i, t in enumerate(tqdm(frames, desc=f"noise bench {seq.path.name}{label}",
                                disable=not progress, unit="frame")):
         _, K = resize_image(seq.image(t, cam), K_img, size)
         gt = ground_truth_depth(seq, gt_kind, t, cam, K, size)
@@ -120,7 +153,8 @@ def combine_rows(settings: tuple[str, ...], named_rows: list[tuple[str, dict]]
 
 # ---------------------------------------------------------------------- on Ray
 def noise_rows_task(depth_cfg: dict, sequence: str, settings: tuple[str, ...], protocol: str,
-                    seed: int, every: int, cwd: str, gpus: float = 0.0) -> dict:
+                    seed: int, every: int, cwd: str, gpus: float = 0.0,
+                    compare_pose_correction: bool = True) -> dict:
     """A Ray task: the pose-noise benchmark's per-frame rows of one sequence."""
     if os.path.isdir(cwd):
         os.chdir(cwd)
@@ -130,16 +164,22 @@ def noise_rows_task(depth_cfg: dict, sequence: str, settings: tuple[str, ...], p
     try:
         cfg = DepthStageConfig.model_validate(depth_cfg)
         model = worker_model(cfg, resolve_device(cfg.device), note, load_depth_model)
-        rows = sequence_rows(model, open_sequence(sequence, progress=False), cfg.camera,
-                             tuple(settings), protocol, seed, every, progress=False)
+        seq = open_sequence(sequence, progress=False)
+        rows = sequence_rows(model, seq, cfg.camera, tuple(settings), protocol, seed, every,
+                             progress=False)
+        rows_off = sequence_rows(model, seq, cfg.camera, tuple(settings), protocol, seed, every,
+                                 progress=False, pose_off=True) \
+            if compare_pose_correction and model.has_pose_correction else None
     except AfmapError as exc:
         return {"error": str(exc)}
-    return {"rows": rows, "worker": {"pid": os.getpid(), "host": socket.gethostname(), **note}}
+    return {"rows": rows, "rows_pose_off": rows_off,
+            "worker": {"pid": os.getpid(), "host": socket.gethostname(), **note}}
 
 
 def run_noise_bench_on_ray(depth_cfg, sequences: list, options: RayOptions,
                            settings: tuple[str, ...] | None = None, protocol: str = "afnet",
-                           seed: int = 0, every: int = 1, progress: bool = True):
+                           seed: int = 0, every: int = 1, progress: bool = True,
+                           compare_pose_correction: bool = True):
     """pipeline.experiments.noise_bench.run_noise_bench with one Ray task per sequence; the same result
     (the rows are gathered in sequence order and averaged here). A sequence that fails
     is an AfmapError naming it, as on the sequential path."""
@@ -152,7 +192,8 @@ def run_noise_bench_on_ray(depth_cfg, sequences: list, options: RayOptions,
             num_cpus=options.cpus_per_run, num_gpus=options.gpus_per_run,
             max_retries=options.retries, retry_exceptions=False, name="afmap-noise-bench")
         refs = [task.remote(depth_cfg.model_dump(mode="json"), str(Path(n).resolve()), settings,
-                            protocol, seed, every, os.getcwd(), options.gpus_per_run)
+                            protocol, seed, every, os.getcwd(), options.gpus_per_run,
+                            compare_pose_correction)
                 for n in names]
         results = {}
         with tqdm(total=len(refs), desc="sequences", unit="seq", disable=not progress) as bar:
@@ -169,4 +210,8 @@ def run_noise_bench_on_ray(depth_cfg, sequences: list, options: RayOptions,
     for name, ref in zip(names, refs):
         if "error" in results[ref]:
             raise DataError(f"noise bench of {name} failed: {results[ref]['error']}")
-    return combine_rows(settings, [(n, results[r]["rows"]) for n, r in zip(names, refs)])
+    result = combine_rows(settings, [(n, results[r]["rows"]) for n, r in zip(names, refs)])
+    if all(results[r].get("rows_pose_off") is not None for r in refs):
+        result.pose_off = combine_rows(settings, [(n, results[r]["rows_pose_off"])
+                                                  for n, r in zip(names, refs)])
+    return result

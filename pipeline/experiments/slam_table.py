@@ -34,6 +34,13 @@ class Cell:
         return m["abs_rel"] if m["frames"] else None
 
     @property
+    def pose_correction_share(self) -> float | None:
+        """AFNet-Pose: the share of the run's sources that took the module's pose (None
+        without the module or when it was switched off)."""
+        pc = (self.metrics or {}).get("pose_correction")
+        return pc["predicted_share"] if pc else None
+
+    @property
     def ate(self) -> float | None:
         if not self.metrics:
             return None

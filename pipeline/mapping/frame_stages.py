@@ -134,8 +134,12 @@ class FrameResult:
 
     @property
     def row(self) -> dict:
-        """The frame's entry in metrics.json's per_frame list."""
-        return {"frame": self.t, "status": status_name(self.status), **self.score.metrics}
+        """The frame's entry in metrics.json's per_frame list (with AFNet-Pose, which pose
+        each source took and both scores under "pose_correction")."""
+        row = {"frame": self.t, "status": status_name(self.status), **self.score.metrics}
+        if self.depth.pose is not None:
+            row["pose_correction"] = self.depth.pose.summary()
+        return row
 
 
 # ---------------------------------------------------------------------- estimate
@@ -281,7 +285,8 @@ class RecordStage:
                       d_fuse=depth.d_fuse, d_single=depth.d_single, d_multi=depth.d_multi,
                       m_single=depth.M_single, m_multi=depth.M_multi, m_warp=depth.M_warp,
                       depth_error=err, lidar_points=lidar, abs_rel=abs_rel,
-                      status=status_name(frame.status))
+                      status=status_name(frame.status),
+                      pose_choice=None if depth.pose is None else depth.pose.summary())
         upto = self.frames[: i + 1]
         # The whole ground truth each time: the recording logs it once, as it never changes.
         gt_poses = seq.gt_poses[self.frames] if seq.gt_poses is not None else None

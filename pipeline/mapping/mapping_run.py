@@ -119,6 +119,21 @@ class RunSummary:
     paths: dict[str, str] = field(default_factory=dict)
 
 
+def pose_correction_summary(choices: list[dict]) -> dict:
+    """AFNet-Pose over a run: of the frames' sources (per_frame "pose_correction"), how many
+    took the module's pose, and the mean SSIM of the warps under the input and under the
+    taken pose."""
+    taken = [p for c in choices for p in c["predicted"]]
+    s_in = [s for c in choices for s in c["ssim_input"]]
+    s_pr = [s for c in choices for s in c["ssim_predicted"]]
+    s_taken = [b if p else a for c in choices
+               for p, a, b in zip(c["predicted"], c["ssim_input"], c["ssim_predicted"])]
+    return {"frames": len(choices), "sources": len(taken),
+            "predicted_taken": int(sum(taken)), "predicted_share": float(np.mean(taken)),
+            "ssim_input_mean": float(np.mean(s_in)), "ssim_predicted_mean": float(np.mean(s_pr)),
+            "ssim_taken_mean": float(np.mean(s_taken))}
+
+
 class MappingRun:
     """One mapping run of `sequence` into `out_dir` with `cfg`."""
 
@@ -435,6 +450,9 @@ class MappingRun:
                                     for b in BRANCHES}
         if getattr(self, "adaptation", None) is not None:
             out["adaptation"] = self.adaptation.as_dict()
+        choices = [r["pose_correction"] for r in per_frame if "pose_correction" in r]
+        if choices:
+            out["pose_correction"] = pose_correction_summary(choices)
         if self.gt_kind == "none":
             out["depth_unavailable"] = (f"no depth ground truth for camera {self.cam} (no LiDAR "
                                         "scans, no dense depth): the depth metrics are null")

@@ -104,6 +104,11 @@ GROUND_TRUTH_TRAJECTORY = "world/trajectory/ground_truth"
 ABS_REL = "metrics/abs_rel"
 POSE_STATUS_CODE = "metrics/pose_status"
 POSE_STATUS = "status/pose"
+#: AFNet-Pose: per frame, the share of its sources that took the module's pose, and the mean
+#: SSIM of the warps under the input and under the predicted pose.
+POSE_CORRECTION_SHARE = "metrics/pose_correction/predicted_share"
+POSE_CORRECTION_SSIM_INPUT = "metrics/pose_correction/ssim_input"
+POSE_CORRECTION_SSIM_PREDICTED = "metrics/pose_correction/ssim_predicted"
 SUMMARY = "summary"
 #: Sequence adaptation: its loss per step and a few frames unadapted / adapted.
 ADAPT_LOSS = "adaptation/loss"
@@ -480,7 +485,8 @@ class RunRecording:
                   d_multi: np.ndarray, m_single: np.ndarray, m_multi: np.ndarray,
                   m_warp: np.ndarray, depth_error: np.ndarray | None = None,
                   lidar_points: np.ndarray | None = None, abs_rel: float | None = None,
-                  status: PoseStatus | int | str = PoseStatus.TRACKED) -> None:
+                  status: PoseStatus | int | str = PoseStatus.TRACKED,
+                  pose_choice: dict | None = None) -> None:
         """Log one frame at `frame=index`, `time=time` (seconds).
 
         image        (H, W) or (H, W, 3) uint8, the camera's image
@@ -495,6 +501,8 @@ class RunRecording:
         abs_rel      AbsRel of d_fuse for this frame; None (or NaN) when there is no gt
         status       pose status: a `PoseStatus`, its value or its name in any case
                      ("tracked", "recovered", "interpolated", "lost")
+        pose_choice  AFNet-Pose's choice (`PoseChoice.summary()`: per source "predicted",
+                     "ssim_input", "ssim_predicted"), or None without the module
         """
         self._check_open()
         image = np.asarray(image)
@@ -541,6 +549,11 @@ class RunRecording:
         pose_status = PoseStatus.of(status)
         rec.log(POSE_STATUS, rr.TextLog(pose_status.name.lower(), level=_STATUS_LEVEL[pose_status]))
         rec.log(POSE_STATUS_CODE, rr.Scalars(float(pose_status)))
+        if pose_choice is not None:
+            rec.log(POSE_CORRECTION_SHARE, rr.Scalars(float(np.mean(pose_choice["predicted"]))))
+            rec.log(POSE_CORRECTION_SSIM_INPUT, rr.Scalars(float(np.mean(pose_choice["ssim_input"]))))
+            rec.log(POSE_CORRECTION_SSIM_PREDICTED,
+                    rr.Scalars(float(np.mean(pose_choice["ssim_predicted"]))))
         self._frames_logged += 1
         if self._frames_logged % FLUSH_EVERY_FRAMES == 0:
             # Wait for the file sink to catch up: on busy cores its encoder falls

@@ -63,6 +63,10 @@ def run_key(identity: dict) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 
 
+#: AFNet-Pose's choice of a frame as the confidence file stores it (keys pose_<field>).
+POSE_CHOICE_FIELDS = ("predicted", "ssim_input", "ssim_predicted", "euler", "translation")
+
+
 class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -166,14 +170,17 @@ class RunFolder:
             self.depth_path(b, t).exists() for b in BRANCHES)
 
     def write_frame(self, t: int, depth) -> None:
-        """depth: one frame's afnet.model.DepthResult ((H, W) numpy arrays)."""
+        """depth: one frame's afnet.model.DepthResult ((H, W) numpy arrays); AFNet-Pose's
+        choice (depth.pose) goes into the confidence file beside the confidences."""
         for b in BRANCHES:
             kitti_io.write_depth_png(self.depth_path(b, t), depth.depth(b))
+        pose = {} if depth.pose is None else {
+            f"pose_{k}": getattr(depth.pose, k) for k in POSE_CHOICE_FIELDS}
         with atomic_path(self.confidence_path(t)) as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, M_single=depth.M_single.astype(np.float16),
                                     M_multi=depth.M_multi.astype(np.float16),
-                                    M_warp=depth.M_warp.astype(np.float16))
+                                    M_warp=depth.M_warp.astype(np.float16), **pose)
 
     def read_frame(self, t: int, size: tuple[int, int] | None = None):
         """The stored DepthResult of frame t ((H, W) numpy arrays, no raw confidences);
@@ -185,6 +192,8 @@ class RunFolder:
         try:
             with np.load(self.confidence_path(t)) as z:
                 c = {k: z[k].astype(np.float32) for k in ("M_single", "M_multi", "M_warp")}
+                pose = {k: z[f"pose_{k}"] for k in POSE_CHOICE_FIELDS} \
+                    if "pose_predicted" in z.files else None
         except Exception:  # noqa: BLE001 - a damaged zip raises many kinds; all mean the same
             raise DataError("confidence file of a finished frame cannot be read",
                             self.confidence_path(t)) from None
@@ -193,5 +202,10 @@ class RunFolder:
             raise DataError(f"stored frame has maps of sizes {sorted(shapes)}; expected "
                             f"{size[0] if size else '?'}x{size[1] if size else '?'} for all",
                             self.confidence_path(t))
-        return DepthResult(d["fuse"], d["single"], d["multi"], c["M_single"], c["M_multi"],
-                           c["M_warp"])
+        out = DepthResult(d["fuse"], d["single"], d["multi"], c["M_single"], c["M_multi"],
+                          c["M_warp"])
+        if pose is not None:
+            from afnet.pose_correction import PoseChoice  # torch, as DepthResult above
+
+            out.pose = PoseChoice(**pose)
+        return out

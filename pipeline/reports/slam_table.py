@@ -30,6 +30,11 @@ def write_table_report(out: Path, table, seqs, base, command) -> Path:
             rows.append(["", names[b]] + [("failed" if c.error else fmt(c.abs_rel(b))) for c in cells])
             csv_rows.append([label, f"abs_rel_{b}"] + [("failed" if c.error else c.abs_rel(b))
                                                        for c in cells])
+        if any(c.pose_correction_share is not None for c in cells):  # an AFNet-Pose checkpoint
+            rows.append(["", "AFNet-Pose: sources on its pose"] + [
+                "failed" if c.error else fmt(c.pose_correction_share, 3) for c in cells])
+            csv_rows.append([label, "pose_correction_share"] + [
+                "failed" if c.error else c.pose_correction_share for c in cells])
         for s, c in zip(table.sources, cells):
             if c.error:
                 failures.append(f"- **{label} / {s}** failed: {c.error}")
@@ -38,7 +43,8 @@ def write_table_report(out: Path, table, seqs, base, command) -> Path:
         "sources": table.sources, "sequences": table.sequences,
         "cells": {f"{q}|{s}": {"run": str(c.run_dir), "error": c.error,
                                "ate_m": c.ate if not c.error else None,
-                               "abs_rel": {b: c.abs_rel(b) for b in BRANCHES} if not c.error else None}
+                               "abs_rel": {b: c.abs_rel(b) for b in BRANCHES} if not c.error else None,
+                               "pose_correction": (c.metrics or {}).get("pose_correction")}
                   for (q, s), c in table.cells.items()}})
     plots = []
     for label, seq in seqs:

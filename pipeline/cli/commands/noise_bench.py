@@ -75,11 +75,13 @@ def run(args) -> int:
     if ray is not None:  # one Ray task per sequence, the model loaded once per worker
         result = run_noise_bench_on_ray(depth_cfg, seqs, ray, protocol=cfg.protocol,
                                         seed=cfg.seed, every=cfg.every,
-                                        progress=not args.quiet)
+                                        progress=not args.quiet,
+                                        compare_pose_correction=cfg.compare_pose_correction)
     else:
         model = load_depth_model(depth_cfg, resolve_device(depth_cfg.device))
         result = run_noise_bench(model, seqs, depth_cfg.camera, protocol=cfg.protocol,
-                                 seed=cfg.seed, every=cfg.every, progress=not args.quiet)
+                                 seed=cfg.seed, every=cfg.every, progress=not args.quiet,
+                                 compare_pose_correction=cfg.compare_pose_correction)
     report = write_noise_report(Path(args.out), result, depth_cfg.checkpoint, cfg.protocol,
                                 sys.argv)
     print(report.read_text())
