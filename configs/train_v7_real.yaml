@@ -1,9 +1,11 @@
-# Recipe v7, stage 2 (next session; not run yet): from the synthetic-only stage 1
+# Recipe v7, stage 2 (run in session 21, 2026-12-25: 7148 steps in 125.1 min, AMD EPYC 2 cores;
+# checkpoints/stages/v7_real.pt, its weights stored as float16): from the synthetic-only stage 1
 # (checkpoints/stages/v7_synthetic.pt, committed), the synthetic worlds with their new looks
 # beside the raw drive's frames 0-39 at far fewer repeats than the shipped chain's 40 (issue 37:
 # the shipped checkpoint fits the one drive), and AFNet-Pose's pose decoder trained from
 # scratch on the pose-noise samples (pose_correction, pose_loss_weight). Frames 40-55 stay held
-# back and only scored. On a minutes schedule inside one session's 150 minutes:
+# back and only scored. On a minutes schedule inside one session's 150 minutes (125 here, to
+# leave the session time to score it):
 #   .venv/bin/afmap train --config configs/train_v7_real.yaml
 model: cpu
 sources:
@@ -41,7 +43,7 @@ optim:
   steps: 12000
   pct_start: 0.1
   grad_clip: 5.0
-  max_minutes: 140
+  max_minutes: 125
   schedule: minutes
 augment:
   pose_noise_prob: 0.4
