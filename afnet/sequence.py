@@ -35,6 +35,7 @@ from configs.sources import SourceSelection
 
 from .features import FrameFeatures
 from .model import AFNet, DepthResult, normalize_image
+from .precision import inference_precision
 from .pose_noise import perturb_extrinsics, setting_delta
 
 
@@ -187,6 +188,7 @@ class SequenceDepthEstimator:
     grey replicated to three channels, as the released code feeds them. `sources`
     (configs.sources.SourceSelection, `select_sources`) says which frames a window takes,
     by default the model's own (`AFNet.sources`: what its checkpoint was trained with).
+    `precision` ("fp32", "bf16", "fp16"): the network under torch.autocast (afnet.precision).
 
     Two ways in, one way through the network:
 
@@ -207,7 +209,8 @@ class SequenceDepthEstimator:
     def __init__(self, model: AFNet, n_frames: int | None = None,
                  image_of: Callable[[int], np.ndarray] | None = None, K_image=None,
                  E_of: Callable[[int], np.ndarray] | None = None, *,
-                 size: tuple[int, int] | None = None, sources: SourceSelection | None = None):
+                 size: tuple[int, int] | None = None, sources: SourceSelection | None = None,
+                 precision: str = "fp32"):
         if K_image is None:
             raise AfmapError("SequenceDepthEstimator needs K_image, the (3, 3) intrinsics of the images")
         self.model = model  # in eval mode: the caller's to set, as it is the caller's model
@@ -220,6 +223,8 @@ class SequenceDepthEstimator:
         self.sources = sources or model.sources
         self.num_sources = self.cfg.num_views - 1
         self.device = next(model.parameters()).device
+        inference_precision(self.device, precision)  # an unknown one is an error here
+        self.precision = precision
         self.K = None  # (3, 3) at the network's size, set by the first frame
         self._cache = FeatureCache(model)
         self._centres = None
@@ -229,20 +234,22 @@ class SequenceDepthEstimator:
                    frames: list[int] | None = None,
                    image: Callable[[int], np.ndarray] | None = None,
                    size: tuple[int, int] | None = None,
-                   sources: SourceSelection | None = None) -> "SequenceDepthEstimator":
+                   sources: SourceSelection | None = None,
+                   precision: str = "fp32") -> "SequenceDepthEstimator":
         """The random-access estimator over camera `cam` of the sequence `seq` (anything with
         `calib.K(cam)`, `calib.T_w_cam(T_w_cam0, cam)`, `image(t, cam)` and a length, as
         `afmap_core`'s sequences and raw drives have): its frame i is the sequence's frame
         `frames[i]` (every frame when None), posed by `poses_w_cam0` ((N, 4, 4) T_w_cam0 of
         every sequence frame, indexed by the sequence's frame). `image(t)`: the sequence
         frame's image when the camera's own is not wanted (e.g. grey); `size` = (W, H)
-        inference at another size than the network's."""
+        inference at another size than the network's; `precision` "fp32", "bf16" or "fp16"
+        (afnet.precision: the network under torch.autocast)."""
         ids = list(range(len(seq))) if frames is None else list(frames)
         image = image or (lambda t: seq.image(t, cam))
         calib = seq.calib
         return cls(model, len(ids), lambda i: image(ids[i]), calib.K(cam),
                    lambda i: np.linalg.inv(calib.T_w_cam(poses_w_cam0[ids[i]], cam)),
-                   size=size, sources=sources)
+                   size=size, sources=sources, precision=precision)
 
     @property
     def encode_calls(self) -> int:
@@ -259,7 +266,8 @@ class SequenceDepthEstimator:
     def _add(self, t: int, image: np.ndarray, extrinsic) -> None:
         img, self.K = self.network_image(image)
         x = normalize_image(img, self.cfg.image_mean, self.cfg.image_std)
-        self._cache.add(t, x, np.asarray(extrinsic, dtype=np.float64))
+        with inference_precision(self.device, self.precision):
+            self._cache.add(t, x, np.asarray(extrinsic, dtype=np.float64))
 
     def _depth(self, t: int, sources: list[int], setting: str = "0", sign: int = 1) -> DepthResult:
         """The window of reference t with `sources` (all cached) through the network."""
@@ -272,7 +280,8 @@ class SequenceDepthEstimator:
             E = perturb_extrinsics(E, 1.0 + sign * delta)
         K4 = torch.eye(4, device=self.device)
         K4[:3, :3] = torch.as_tensor(self.K, dtype=torch.float32)
-        return self.model.forward_with_features(images, K4[None], E, features).frame(0)
+        with inference_precision(self.device, self.precision):
+            return self.model.forward_with_features(images, K4[None], E, features).frame(0)
 
     # ---- random access -------------------------------------------------------
     def centres(self) -> np.ndarray:

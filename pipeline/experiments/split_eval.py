@@ -34,6 +34,7 @@ import numpy as np
 
 from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
+from afmap_core.device import describe_device
 from afmap_core.errors import ConfigError, DataError
 from afmap_core.kitti_raw import raw_frame_name
 from afmap_core.kitti_splits import SplitDrive, read_annotated_depth, read_split, resolve_split
@@ -79,12 +80,14 @@ class SplitEvaluation:
 
     cfg: the run config (poses, pose_options, depth); model: AFNet in eval mode; size: the
     network's (width, height); gt: 'annotated' or 'lidar'; protocol: the standard one's
-    crop ('kitti' Garg, 'kitti-eigen'); save_depth: keep the depth PNGs.
+    crop ('kitti' Garg, 'kitti-eigen'); save_depth: keep the depth PNGs; precision: the
+    network's ('fp32', or autocast 'bf16' / 'fp16': afnet.precision).
     """
 
     def __init__(self, cfg, split: str | Path, data_root: str | Path, model, out_dir,
                  size: tuple[int, int], gt: str = "annotated", branch: str = "fuse",
-                 protocol: str = "kitti", save_depth: bool = False, progress: bool = True):
+                 protocol: str = "kitti", save_depth: bool = False, progress: bool = True,
+                 precision: str = "fp32"):
         if gt not in GROUND_TRUTHS:
             raise ConfigError(f"--gt {gt!r}: expected one of {', '.join(GROUND_TRUTHS)}")
         if branch not in BRANCHES:
@@ -96,7 +99,7 @@ class SplitEvaluation:
         self.split, self.data_root = Path(split), Path(data_root)
         self.out = Path(out_dir)
         self.gt, self.branch, self.protocol = gt, branch, PROTOCOLS[protocol]
-        self.save_depth, self.progress = save_depth, progress
+        self.save_depth, self.progress, self.precision = save_depth, progress, precision
         self.seconds: dict[str, float] = {"poses": 0.0, "network": 0.0, "evaluation": 0.0}
 
     # ------------------------------------------------------------------ checks
@@ -139,6 +142,8 @@ class SplitEvaluation:
                 "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
                 "save_depth": self.save_depth,
+                # fp32 left out, so folders evaluated before the option resume as they were.
+                **({} if self.precision == "fp32" else {"precision": self.precision}),
                 **_network_identity(self.model, self.size, self.cfg.depth.checkpoint)}
 
     def describe(self) -> dict:
@@ -146,6 +151,8 @@ class SplitEvaluation:
                 "ground_truth": self.gt, "ground_truth_description": GT_DESCRIPTION[self.gt],
                 "branch": self.branch, "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
+                "precision": self.precision,
+                "device": describe_device(next(self.model.parameters()).device),
                 **_network_info(self.model, self.size, self.cfg.depth.checkpoint)}
 
     # ------------------------------------------------------------------ paths
@@ -237,7 +244,8 @@ class SplitEvaluation:
     def _estimator(self, d: SplitDrive) -> SequenceDepthEstimator:
         poses = self._poses(d)
         drive, cam = d.drive, d.camera
-        return SequenceDepthEstimator.for_camera(self.model, drive, cam, poses, size=self.size)
+        return SequenceDepthEstimator.for_camera(self.model, drive, cam, poses, size=self.size,
+                                                 precision=self.precision)
 
     def _score(self, d: SplitDrive, f, stage: SequenceDepthEstimator) -> dict:
         drive, cam = d.drive, d.camera

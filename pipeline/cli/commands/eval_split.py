@@ -58,6 +58,12 @@ Crop = Annotated[Literal["garg", "eigen"], typer.Option(
     "--crop", help="crop of the standard KITTI protocol")]
 SaveDepth = Annotated[bool, typer.Option(
     "--save-depth", help="also write OUT/depth/<drive>/<frame>.png (16-bit, metres x 256)")]
+Precision = Annotated[Literal["fp32", "bf16", "fp16"], typer.Option(
+    "--precision", help="the network in fp32, or under autocast in bf16 (CPU or CUDA) or fp16 "
+                        "(CUDA)")]
+ChannelsLast = Annotated[bool, typer.Option(
+    "--channels-last", help="2D convolutions in channels_last memory format (faster on most "
+                            "GPUs and with oneDNN on the CPU)")]
 
 
 def register(app: typer.Typer) -> None:
@@ -70,7 +76,8 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
             poses: options.Poses = None, poses_config: options.PosesConfig = None,
             config: options.Config = None, checkpoint: options.Checkpoint = None,
             fusion: options.FusionOption = None, size: Size = None, branch: Branch = "fuse",
-            crop: Crop = "garg", save_depth: SaveDepth = False,
+            crop: Crop = "garg", save_depth: SaveDepth = False, precision: Precision = "fp32",
+            channels_last: ChannelsLast = False,
             settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False):
     camera = None  # each split line names its camera
@@ -96,21 +103,31 @@ def run(args) -> int:
 
     import torch
 
-    from afmap_core.device import resolve_device
+    from afmap_core.device import describe_device, resolve_device
     from afnet.checkpoint import load_depth_model
+    from afnet.model import use_channels_last
+    from afnet.precision import inference_precision
     from pipeline.experiments.split_eval import SplitEvaluation
     from pipeline.mapping.depth_export import check_size
     from pipeline.reports.split_eval import write_eval_report
 
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)
-    model = load_depth_model(cfg.depth, resolve_device(cfg.depth.device))
+    device = resolve_device(cfg.depth.device)
+    inference_precision(device, args.precision)  # fp16 on the CPU: an error before any work
+    model = load_depth_model(cfg.depth, device)
+    if args.channels_last:
+        use_channels_last(model)
+    if not args.quiet:
+        print(f"network on {describe_device(device)}, {args.precision}"
+              f"{', channels_last' if args.channels_last else ''}")
     size = (model.config.width, model.config.height) if args.size is None \
         else check_size(parse_size(args.size), model.config.size_multiple)
     protocol = "kitti" if args.crop == "garg" else "kitti-eigen"
     evaluation = SplitEvaluation(cfg, args.split, args.data_root, model, args.out, size,
                                  gt=args.gt, branch=args.branch, protocol=protocol,
-                                 save_depth=args.save_depth, progress=not args.quiet)
+                                 save_depth=args.save_depth, progress=not args.quiet,
+                                 precision=args.precision)
     s = evaluation.run()
     report = write_eval_report(s.out_dir, s.metrics)
     print_summary(s, report)
