@@ -54,7 +54,7 @@ def _depth(model, drive, poses, precision="fp32"):
     return est.estimate(1)
 
 
-@pytest.mark.slow  # the shipped network twice on one window: seconds on idle cores
+@pytest.mark.slow  # the shipped network on one window twice: 5-11 s of CPU time each
 def test_bf16_autocast_depth_is_fp32_depth_to_bf16_precision(window):
     model, drive, poses = window
     fp32, bf16 = _depth(model, drive, poses), _depth(model, drive, poses, "bf16")
@@ -67,7 +67,7 @@ def test_bf16_autocast_depth_is_fp32_depth_to_bf16_precision(window):
         assert not np.array_equal(a, b)  # bf16 did run
 
 
-@pytest.mark.slow  # the shipped network twice on one window: seconds on idle cores
+@pytest.mark.slow  # the shipped network on one window twice: 5-11 s of CPU time each
 def test_channels_last_gives_the_same_depth(window):
     from afnet.checkpoint import load_depth_model
     from afnet.model import use_channels_last

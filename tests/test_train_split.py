@@ -141,7 +141,7 @@ def test_a_missing_split_frame_is_an_error_before_training(layout, tmp_path):
         prepare_training_data(_cfg(layout, tmp_path / "run", file=str(bad)))
 
 
-@pytest.mark.slow  # 8 steps of a tiny network at 128x64: half a minute on 2 idle cores
+@pytest.mark.slow  # 8 steps of a tiny network at 128x64 (the module: 15 s of CPU time)
 def test_training_from_a_split_resumes_and_the_loss_falls(layout, tmp_path):
     from pipeline.training.trainer import Trainer
 
