@@ -21,9 +21,9 @@ lidar_stride, map_every, map_max_points); each variant is its own file,
 replay_f<frames>_<tag>.rrd.
 
 Then, `--repeats` times: starts `afmap view --web`'s server on it, opens the
-URL in a fresh headless Chromium (software GL, as tests/test_review_browser.py
-does) and screenshots it until the map and the depth views have drawn and two
-screenshots in a row agree (all data in). "Open" is the wall time from
+URL in a fresh headless Chromium (software GL, benchmarks/browser_checks.py, as
+tests/test_review_browser.py does) and screenshots it until the map and the depth views
+have drawn and two screenshots in a row agree (all data in). "Open" is the wall time from
 starting the server to that screenshot; the server's start-up (ports
 listening) and the page load are printed apart, with the machine's load
 average, since software GL shares the CPUs with whatever else runs, and the CPU
@@ -41,7 +41,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))
 
 
 def make_run(frames: int, seed: int, out: Path) -> Path:
@@ -149,11 +148,10 @@ def _cpu_seconds() -> dict:
 
 
 def open_once(rrd: Path, shot: Path) -> dict:
-    from test_review_browser import open_page, require_browser, viewer_ready, wait_drawn
-
+    from benchmarks.browser_checks import find_browser, open_page, viewer_ready, wait_drawn
     from pipeline.cli.commands.view import serve_web
 
-    sync_playwright, exe = require_browser()
+    sync_playwright, exe = find_browser()
     t0 = time.monotonic()
     with serve_web([rrd], log_dir=shot.parent) as viewer, sync_playwright() as p:
         t_serve = time.monotonic() - t0

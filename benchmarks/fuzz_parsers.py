@@ -1,10 +1,10 @@
-"""Fuzz every parser of tests/test_fuzz_parsers.py with many examples, once, and time it.
+"""Fuzz every parser of benchmarks/fuzz_targets.py with many examples, once, and time it.
 
     nice -n 19 .venv/bin/python benchmarks/fuzz_parsers.py --examples 100000 [--only NAME ...]
 
-Runs the same strategies and checks as the CI test (an input may parse, or raise
-an AfmapError; anything else is a failure), with random (not derandomised)
-examples and no shrinking, and prints one Markdown table row per parser:
+Runs the same strategies and checks as the CI test, tests/test_fuzz_parsers.py (an
+input may parse, or raise an AfmapError; anything else is a failure), with random (not
+derandomised) examples and no shrinking, and prints one Markdown table row per parser:
 examples run, unexpected exceptions, seconds. --budget-s stops a parser early
 (recorded as fewer examples) on a machine that cannot fit the full count.
 """
@@ -24,7 +24,7 @@ def run_parser(name: str, examples: int, budget_s: float | None
     from hypothesis import HealthCheck, Phase, given, settings
 
     from afmap_core.errors import AfmapError
-    from tests.test_fuzz_parsers import PARSERS
+    from benchmarks.fuzz_targets import PARSERS
 
     strategy, check = PARSERS[name]
     count, failures = [0], []
@@ -56,7 +56,7 @@ def run_parser(name: str, examples: int, budget_s: float | None
 
 
 def main() -> int:
-    from tests.test_fuzz_parsers import PARSERS
+    from benchmarks.fuzz_targets import PARSERS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", type=int, default=100_000, help="examples per parser")

@@ -219,3 +219,18 @@ def load_preset(name: str) -> ModelConfig:
         known = sorted(p.stem.removeprefix("afnet_") for p in PRESET_DIR.glob("afnet_*.yaml"))
         raise ConfigError(f"{path}: no model preset named {name!r}; known presets: {known}")
     return load(ModelConfig, path)
+
+
+def tiny_model_options() -> dict:
+    """The ModelConfig fields of a small AFNet for the tests and benchmarks of the stages
+    around the network (tests/conftest.py's TINY_MODEL, benchmarks/kill_resume.py): with
+    random weights, their plumbing does not depend on how good the depth is, and it keeps them
+    to seconds. A new dict at each call. (afnet.synthetic.tiny_config is a narrower one for
+    the network's own forward-pass checks; this one is kept here, beside the config and
+    without torch, because tests/conftest.py must not load torch before pytest_configure.)"""
+    return {
+        "backbone": "mobilenet_v2", "num_depth_bins": 16, "num_anchors": 32,
+        "matching_channels": 8, "decoder_channels": [16, 32, 64], "exchange_channels": 16,
+        "head_channels": 16, "depth_feature_channels": 16, "upsample_channels": 8,
+        "fusion": "af", "height": 64, "width": 224,
+    }

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from configs.model import tiny_model_options
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("AFMAP_SHARED", REPO.parent / "shared"))
 KITTI = SHARED / "data" / "kitti_odometry"
@@ -38,12 +40,8 @@ def synth_cache(request, tmp_path_factory) -> Path:
 
 #: A small AFNet (random weights, seed 0) for the tests of the stages around the network:
 #: their plumbing does not depend on how good the depth is, and it keeps them to seconds.
-TINY_MODEL = {
-    "backbone": "mobilenet_v2", "num_depth_bins": 16, "num_anchors": 32,
-    "matching_channels": 8, "decoder_channels": [16, 32, 64], "exchange_channels": 16,
-    "head_channels": 16, "depth_feature_channels": 16, "upsample_channels": 8,
-    "fusion": "af", "height": 64, "width": 224,
-}
+#: Defined in configs.model, which benchmarks/kill_resume.py shares.
+TINY_MODEL = tiny_model_options()
 
 
 @pytest.fixture(scope="session")

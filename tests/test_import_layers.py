@@ -16,7 +16,7 @@ def test_import_contracts_are_kept(monkeypatch, capsys):
     code = lint_imports(config_filename=str(REPO / "pyproject.toml"), no_cache=True, no_logo=True)
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "2 kept, 0 broken" in out
+    assert "3 kept, 0 broken" in out
 
 
 def test_a_broken_contract_is_reported(tmp_path, monkeypatch, capsys):

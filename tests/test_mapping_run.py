@@ -77,7 +77,7 @@ def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
     for every PoseStatus."""
     from pipeline.mapping.recording import POSE_STATUS, POSE_STATUS_CODE
     from slam_adapters.trajectory import PoseStatus, read_status, status_path
-    from tests.recording_checks import read_scalars, read_text_logs
+    from pipeline.mapping.recording_checks import read_scalars, read_text_logs
 
     out = tmp_path / "run"
     given, _ = _run_with_every_pose_status(synth_seq, out)
@@ -93,7 +93,7 @@ def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
 def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
     from pipeline.mapping.mapping_run import MappingRun
     from pipeline.mapping.recording import entities_per_frame
-    from tests.recording_checks import check_recording, verify_with_cli
+    from pipeline.mapping.recording_checks import check_recording, verify_with_cli
 
     cfg = _cfg(tiny_checkpoint)
     full = MappingRun(cfg, synth_seq, tmp_path / "full", progress=False).run()
@@ -212,7 +212,7 @@ def test_logged_map_is_thinned_but_map_ply_keeps_every_point(synth_seq, tiny_che
     import open3d as o3d
 
     from pipeline.mapping.mapping_run import MappingRun
-    from tests.recording_checks import read_point_counts
+    from pipeline.mapping.recording_checks import read_point_counts
 
     cfg = _cfg(tiny_checkpoint, **{"depth.source": "ground-truth", "record.map_max_points": 1000})
     MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()

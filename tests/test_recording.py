@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.mapping import recording as R
-from tests import recording_checks as RC
+from pipeline.mapping import recording_checks as RC
 
 H, W = 32, 64
 N = 5

@@ -56,7 +56,8 @@ so `run.rrd` only ever holds a complete run.
 
 `read_final_geometry(rrd)` reads back what a recording ends with (the last
 trajectories, ground truth and map: afmap view's comparison, report.html's top
-view). The tests' readers and checkers are in tests/recording_checks.py.
+view). The tests' readers and checkers (what a recording lacks) are in
+pipeline/mapping/recording_checks.py.
 """
 from __future__ import annotations
 

@@ -1,6 +1,10 @@
-"""Reading a run's recording back and checking it: what the tests use to see that a
-recording (pipeline/mapping/recording.py) holds every entity at every frame, opens with its
-blueprint, and verifies with rerun's own CLI."""
+"""Reading a run's recording back and checking it: what the tests and
+benchmarks/kill_resume.py use to see that a recording (pipeline/mapping/recording.py) holds
+every entity at every frame, opens with its blueprint, and verifies with rerun's own CLI.
+
+`check_recording` here lists what a recording lacks (entities, components, the blueprint);
+`pipeline.mapping.recording.check_recording` only asks whether rerun can read the file.
+(Moved from tests/ so that benchmarks import nothing from tests.)"""
 from __future__ import annotations
 
 import dataclasses
