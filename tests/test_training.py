@@ -95,7 +95,7 @@ def test_bad_configs_fail_before_work(tmp_path):
     with pytest.raises(ConfigError, match=r"optim.max_lr"):
         load(TrainConfig, p)
     p.write_text(yaml.safe_dump({"data": {"synthetic": None, "kitti": None}}))
-    with pytest.raises(ConfigError, match="'synthetic', 'kitti' or 'real'"):
+    with pytest.raises(ConfigError, match="'synthetic', 'kitti', 'real' or 'split'"):
         load(TrainConfig, p)
     p.write_text(yaml.safe_dump({"model": "cpu", "model_overrides": {"source_baseline": 1.0}}))
     with pytest.raises(ConfigError, match=r"unknown model config keys \['source_baseline'\]"):
