@@ -204,12 +204,15 @@ def test_the_blueprint_of_a_run_that_adapted_views_adaptation():
     assert plain == set(R.VIEW_NAMES) and not plain & set(R.ADAPTATION_VIEW_NAMES)
 
 
-def _last_blueprint_origins(rrd: Path) -> dict[str, str]:
-    """view name -> space origin in the last blueprint the file carries (the one sent last,
-    which the viewer opens); {} without a blueprint."""
+def _blueprint_origins(rrd: Path) -> list[dict[str, str]]:
+    """Per blueprint the file carries: view name -> space origin. The reader lists the
+    blueprint stores in no fixed order (a CI run under xdist read the first one sent last),
+    so the tests look for the blueprint that has a view rather than at a position."""
     reader = RrdReader(rrd)
-    origins: dict[str, str] = {}
-    for store in list(reader.blueprints())[-1:]:
+    out = []
+    for store in reader.blueprints():
+        origins: dict[str, str] = {}
+        out.append(origins)
         for chunk in reader.stream(store=store):
             batch = chunk.to_record_batch()
             if "ViewBlueprint:display_name" not in batch.schema.names:
@@ -218,7 +221,13 @@ def _last_blueprint_origins(rrd: Path) -> dict[str, str]:
                                     batch.column("ViewBlueprint:space_origin").to_pylist()):
                 if name and origin:
                     origins[name[0]] = origin[0]
-    return origins
+    return out
+
+
+def _last_blueprint_origins(rrd: Path) -> dict[str, str]:
+    """The views of the blueprint with the most views (the adaptation's, where one was
+    sent: it adds a row to the default layout); {} without a blueprint."""
+    return max(_blueprint_origins(rrd), key=len, default={})
 
 
 def test_the_recording_of_a_run_that_adapted_opens_with_its_views(tmp_path):
