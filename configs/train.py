@@ -40,6 +40,17 @@ class KittiData(BaseModel):
     poses: str = "gt"
 
 
+def check_pose_options(poses: str, options: dict) -> None:
+    """ValueError unless `options` are options of the pose source `poses` (a typo or a bad
+    value is an error when the config loads)."""
+    if options:
+        model = OPTION_MODELS.get(source_name(poses))
+        if model is None:
+            raise ValueError(f"pose source {poses!r} takes no pose_options "
+                             f"(got {', '.join(options)})")
+        model.model_validate(options)
+
+
 class RealDriveData(BaseModel):
     """Frames of one real drive (a KITTI raw drive or odometry sequence folder) with
     LiDAR ground truth: `train_frames` are trained on; `val_frames` are held back and
@@ -67,12 +78,7 @@ class RealDriveData(BaseModel):
 
     @model_validator(mode="after")
     def _pose_options(self) -> "RealDriveData":
-        if self.pose_options:
-            model = OPTION_MODELS.get(source_name(self.poses))
-            if model is None:
-                raise ValueError(f"pose source {self.poses!r} takes no pose_options "
-                                 f"(got {', '.join(self.pose_options)})")
-            model.model_validate(self.pose_options)  # a typo or a bad value: an error here
+        check_pose_options(self.poses, self.pose_options)
         return self
 
     @model_validator(mode="after")
@@ -116,12 +122,7 @@ class SplitData(BaseModel):
 
     @model_validator(mode="after")
     def _pose_options(self) -> "SplitData":
-        if self.pose_options:
-            model = OPTION_MODELS.get(source_name(self.poses))
-            if model is None:
-                raise ValueError(f"pose source {self.poses!r} takes no pose_options "
-                                 f"(got {', '.join(self.pose_options)})")
-            model.model_validate(self.pose_options)
+        check_pose_options(self.poses, self.pose_options)
         return self
 
 
