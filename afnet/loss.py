@@ -123,7 +123,8 @@ def volume_terms(cost: torch.Tensor, log_gt: torch.Tensor, mask: torch.Tensor, l
 def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float = 1.0,
                model_depth_range: tuple[float, float] | None = None,
                multi_samples: torch.Tensor | None = None, volume_weight: float = 0.0,
-               plane_depths: torch.Tensor | None = None) -> LossTerms:
+               plane_depths: torch.Tensor | None = None,
+               image_samples: torch.Tensor | None = None) -> LossTerms:
     """The paper's loss for one batch.
 
     result: the model output; depth_gt (B, 1, H, W) metres, 0 (or negative /
@@ -134,7 +135,9 @@ def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float 
     multi-view L1 term counts (None: all). Samples with perturbed poses can be
     left out of it, so the multi-view branch is never taught to give the right
     depth from wrong poses (which it can only do by ignoring them); the fused,
-    single-view and confidence terms still see every sample.
+    single-view and confidence terms still see every sample. image_samples: (B,) bool,
+    the samples whose single-view, fused and confidence terms count (None: all); a
+    scaled world (its scale told by the poses only) is left out of them.
     """
     if depth_gt.shape != result.d_multi.shape:
         raise InputShapeError(f"depth_gt has shape {tuple(depth_gt.shape)}, the prediction "
@@ -143,16 +146,20 @@ def afnet_loss(result: DepthResult, depth_gt: torch.Tensor, fused_weight: float 
     if model_depth_range is not None:
         lo, hi = model_depth_range
         depth_gt = torch.where((depth_gt >= lo) & (depth_gt <= hi), depth_gt, torch.zeros_like(depth_gt))
-    valid = (depth_gt > 0).float()
-    valid_multi = valid
+    valid_all = (depth_gt > 0).float()
+    valid, valid_multi = valid_all, valid_all
     if multi_samples is not None:
-        valid_multi = valid * multi_samples.to(valid.dtype).view(-1, 1, 1, 1)
+        valid_multi = valid_all * multi_samples.to(valid_all.dtype).view(-1, 1, 1, 1)
+    if image_samples is not None:
+        valid = valid_all * image_samples.to(valid_all.dtype).view(-1, 1, 1, 1)
     l1 = {name: _masked_mean((getattr(result, name) - depth_gt).abs(),
                              valid_multi if name == "d_multi" else valid)
           for name in ("d_single", "d_multi", "d_fuse")}
     conf = {}
     for branch in ("single", "multi"):
         target, omega = confidence_target(result.depth(branch), depth_gt)
+        if image_samples is not None:
+            omega = omega & image_samples.to(omega.device).view(-1, 1, 1, 1)
         raw = getattr(result, f"conf_{branch}_raw")
         conf[branch] = _masked_mean((raw - target).abs(), omega.float())
     total = l1["d_single"] + l1["d_multi"] + fused_weight * l1["d_fuse"] + conf["single"] + conf["multi"]

@@ -253,6 +253,14 @@ class AugmentConfig(BaseModel):
         "per sample, mirror every view left-right (images, depth, cx and the poses "
         "mirrored alike, so the geometry stays consistent)"))
     appearance: AppearanceConfig = Field(default_factory=AppearanceConfig)
+    world_scale_prob: float = Field(0.0, ge=0, le=1, description=(
+        "per sample left with its true poses, the chance that its world is scaled by s: every "
+        "camera's translation and the ground-truth depth times s, the images unchanged. Such a "
+        "world agrees with its poses and only the poses tell its scale, so the multi-view "
+        "branch learns to follow them; the single-view, fused and confidence terms leave "
+        "these samples out (the images cannot tell s)"))
+    world_scale_max: float = Field(0.2, ge=0, le=1, description=(
+        "s = exp(U(-ln(1 + m), ln(1 + m))) for this m"))
     multi_loss: Literal["all", "true_poses"] = Field("all", description=(
         "which samples the multi-view L1 term sees: 'true_poses' leaves out the samples "
         "whose poses were perturbed (pose noise, ID), so the branch is not taught to "

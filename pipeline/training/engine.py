@@ -107,3 +107,26 @@ def augment_poses(images01: torch.Tensor, extrinsics: torch.Tensor, aug, rng: np
             extrinsics[b] = perturb_extrinsics(extrinsics[b], c)
             true_poses[b] = False
     return images01, extrinsics, true_poses
+
+
+def scale_worlds(extrinsics: torch.Tensor, depth: torch.Tensor, true_poses: torch.Tensor, aug,
+                 rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Scale whole worlds (aug.world_scale_prob, aug.world_scale_max) for the multi-view branch.
+
+    extrinsics (B, N, 4, 4) world-to-camera; depth (B, 1, H, W) metres; true_poses (B,) bool,
+    the samples whose poses were not perturbed (only those are scaled). A world scaled by s
+    has X' = s X, so every camera's translation becomes s t and every depth s d; the images
+    do not change. -> (extrinsics, depth, scaled (B,) bool)."""
+
+    scaled = torch.zeros(extrinsics.shape[0], dtype=torch.bool)
+    if aug.world_scale_prob <= 0 or aug.world_scale_max <= 0:
+        return extrinsics, depth, scaled
+    extrinsics, depth = extrinsics.clone(), depth.clone()
+    top = float(np.log1p(aug.world_scale_max))
+    for b in range(extrinsics.shape[0]):
+        if rng.random() < aug.world_scale_prob and bool(true_poses[b]):
+            s = float(np.exp(rng.uniform(-top, top)))
+            extrinsics[b, :, :3, 3] *= s
+            depth[b] *= s
+            scaled[b] = True
+    return extrinsics, depth, scaled

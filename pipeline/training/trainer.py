@@ -41,7 +41,7 @@ from pipeline.training.augment import greyscale, photometric
 from pipeline.training.budget import Budget, MinutesOneCycle
 from pipeline.training.engine import (augment_poses, global_batch_indices, init_distributed,
                                       load_training_checkpoint, normalise, prepare_batch,
-                                      save_training_checkpoint)
+                                      save_training_checkpoint, scale_worlds)
 from pipeline.training.samples import LoadedSequence, WindowDataset, mirror
 from pipeline.training.training_data import TrainingData, prepare_training_data
 from pipeline.training.validation import validate
@@ -168,7 +168,8 @@ class Trainer:
         same_range = (init.config.min_depth, init.config.max_depth) == (self.model_cfg.min_depth,
                                                                          self.model_cfg.max_depth)
         state = {k: v for k, v in init.state_dict().items()
-                 if (same_fusion or not k.startswith("fusion.")) and (same_range or k != "depth_anchors")}
+                 if (same_fusion or not k.startswith("fusion.")) and (same_range or k != "depth_anchors")
+                 and (self.model_cfg.pose_correction or not k.startswith("pose_correction."))}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
         new_parts = ("fusion.", "pose_correction.")  # trained from scratch where missing
         if unexpected or any(not k.startswith(new_parts) and k != "depth_anchors" for k in missing):
@@ -272,6 +273,9 @@ class Trainer:
             images01, E, true_poses = augment_poses(images01, b["extrinsics"], cfg.augment, rng, step)
             K, depth = b["K"], b["depth"]
             E_true = b["extrinsics"]
+            E, depth, scaled = scale_worlds(E, depth, true_poses, cfg.augment, rng)
+            # a scaled sample kept its true poses: its true poses are the scaled ones
+            E_true = torch.where(scaled.to(E.device).view(-1, 1, 1, 1), E, E_true)
             if cfg.augment.flip_prob > 0:
                 flip = torch.from_numpy(rng.random(images01.shape[0]) < cfg.augment.flip_prob)
                 if cfg.pose_loss_weight > 0:
@@ -289,8 +293,9 @@ class Trainer:
             else:
                 if stand_in:  # stage 1: sqrt(d_s d_m) stands in for the fusion left out
                     result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
+                image_samples = (~scaled).to(self.device) if bool(scaled.any()) else None
                 loss = afnet_loss(result, depth, fused_weight, model_depth_range, multi_samples,
-                                  cfg.volume_loss_weight, self.model.cost_volume.depths)
+                                  cfg.volume_loss_weight, self.model.cost_volume.depths, image_samples)
                 if cfg.pose_loss_weight > 0 and result.pose is not None:
                     loss.pose = pose_loss(result.pose, true_relative_poses(E, E_true))
                     loss.total = loss.total + cfg.pose_loss_weight * loss.pose

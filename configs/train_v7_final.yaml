@@ -1,0 +1,71 @@
+# Recipe v7, stage 3, the last (issue 37's 360 minutes: 110.0 + 125.1 before it, 115 here): from stage 2
+# (checkpoints/stages/v7_real.pt), the same data, AFNet-Pose left out (it did not help: its pose
+# never won the SSIM test, checkpoints/README.md), and worlds scaled as a whole
+# (augment.world_scale_prob): translation and depth times s in [1/1.25, 1.25], the images
+# unchanged, so only the poses tell the scale and the multi-view branch is taught to follow
+# them (stage 2's multi-view moved 1.3 % where the poses moved 5 %). Such samples teach the
+# multi-view and cost-volume terms only. Fewer pose-noise samples than stage 2, so that more
+# keep their true poses. A lower peak learning rate (a fine-tune).
+#   .venv/bin/afmap train --config configs/train_v7_final.yaml
+model: cpu
+sources:
+  min_baseline: 0.7
+model_overrides:
+  max_depth: 80.0
+  fusion: af
+  exchange: into_multi
+  pose_correction: false
+init_from: checkpoints/stages/v7_real.pt
+data:
+  synthetic:
+    train_seeds: [1000, 1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010, 1011,
+                  1012, 1013, 1014, 1015, 1016, 1017, 1018, 1019, 1020, 1021, 1022, 1023,
+                  1024, 1025, 1026, 1027, 1028, 1029, 1030, 1031]
+    val_seeds: [9000, 9001]
+    frames: 100
+    cache_dir: cache/synth
+    extra_worlds:
+      - {parked_cars: 0.0, trees: 0.0, max_speed: 32.0, cruise_min: 0.9,
+         curve_radius_m: [500.0, 1000.0], building_setback_m: 30.0, furniture: false, stop: false}
+    extra_world_seeds: [1000, 1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010]
+  real:
+    - path: ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync
+      train_frames: [0, 40]
+      val_frames: [40, 56]
+      poses: kiss-icp
+      camera: 2
+      repeat: 10
+  camera: 2
+optim:
+  max_lr: 2.0e-4
+  weight_decay: 1.0e-2
+  batch_size: 4
+  steps: 12000
+  pct_start: 0.1
+  grad_clip: 5.0
+  max_minutes: 115
+  schedule: minutes
+augment:
+  pose_noise_prob: 0.3
+  pose_noise_max_delta: 0.1
+  identity_prob: 0.1
+  photometric: 1.5
+  grey_prob: 0.15
+  flip_prob: 0.5
+  multi_loss: true_poses
+  world_scale_prob: 0.6
+  world_scale_max: 0.25
+  appearance:
+    prob: 0.7
+    colour_reference:
+      - path: ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync
+        camera: 2
+        frames: [0, 40]
+volume_loss_weight: 1.0
+loss_in_model_depth_range: true
+seed: 0
+threads: 2
+val_every: 800
+checkpoint_every: 100
+out_dir: runs/v7_final
+device: auto
