@@ -120,19 +120,21 @@ def trainable(model: AFNet, layers: str) -> list[torch.nn.Parameter]:
     return [p for n, p in model.named_parameters() if names is None or n.split(".")[0] in names]
 
 
-def _windows(T_w_cam: np.ndarray, model: AFNet, min_parallax: float = 0.0,
-             partner_baseline: float = 0.0) -> list[list[int]]:
-    """The network's windows [reference, sources...] whose nearest source (or the stereo
-    partner, `partner_baseline` metres away) is at least `min_parallax` metres from the
-    reference."""
+def _windows(T_w_cam: np.ndarray, model: AFNet, min_parallax: float = 0.0) -> list[list[int]]:
+    """The network's windows [reference, sources...] whose nearest temporal source is at
+    least `min_parallax` metres from the reference.
+
+    Only the temporal sources count: the photometric loss takes the per-pixel minimum over
+    every source, so one source that barely moved rebuilds the reference at any depth and
+    the window teaches nothing, whatever the stereo partner adds. (Counting the partner as
+    the nearest source declined every window of KITTI's rig, whose partner is 0.54 m away,
+    below the shipped 0.7 m: benchmarks/RESULTS_adaptation.md.)"""
     centres = T_w_cam[:, :3, 3]
     n_src = model.config.num_views - 1
     out = []
     for t in range(len(T_w_cam)):
         views = [t] + select_sources(t, centres, n_src, model.sources.min_baseline)[0]
-        nearest = min(np.linalg.norm(centres[views[1:]] - centres[t], axis=1).min(),
-                      partner_baseline if partner_baseline > 0 else np.inf)
-        if nearest >= min_parallax:
+        if np.linalg.norm(centres[views[1:]] - centres[t], axis=1).min() >= min_parallax:
             out.append(views)
     return out
 
@@ -158,10 +160,8 @@ def adapt(model: AFNet, data: SequenceImages, cfg: AdaptConfig, out_dir: Path,
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     stereo = data.partner is not None and cfg.stereo
-    partner_baseline = float(np.median(np.linalg.norm(
-        data.T_w_partner[:, :3, 3] - data.T_w_cam[:, :3, 3], axis=1))) if stereo else 0.0
     min_parallax = model.sources.min_baseline if cfg.min_parallax_m is None else cfg.min_parallax_m
-    windows = _windows(data.T_w_cam, model, min_parallax, partner_baseline)
+    windows = _windows(data.T_w_cam, model, min_parallax)
     if not windows:  # no parallax anywhere: the images cannot teach depth, the weights stay
         return AdaptationResult(0, 0.0, [], False, None, stereo, "no window with parallax")
     params = trainable(model, cfg.layers)

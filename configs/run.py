@@ -118,8 +118,9 @@ class AdaptConfig(BaseModel):
     stereo: bool = Field(True, description="the stereo partner (cam 0<->1, 2<->3) as one more "
                                            "source, where the sequence has it")
     min_parallax_m: float | None = Field(None, ge=0, description=(
-        "windows whose nearest source (the stereo partner included) is closer than this to the "
-        "reference are left out (null: the network's own sources.min_baseline, 0.7 m for the "
+        "windows whose nearest temporal source is closer than this to the reference are left "
+        "out (the stereo partner does not count: the per-pixel minimum over the sources lets "
+        "a source that barely moved rebuild any depth) (null: the network's own sources.min_baseline, 0.7 m for the "
         "shipped one): where the camera barely moves the images do not fix the depth (the raw "
         "excerpt's frames 40-55, 0.7 m in all, lost 35 % adapted on alone); with no window "
         "left adaptation is skipped, and says so"))

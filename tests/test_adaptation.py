@@ -155,3 +155,25 @@ def test_no_parallax_no_adaptation(seq, tiny_checkpoint, tmp_path):
     for k, v in model.state_dict().items():
         torch.testing.assert_close(v, before[k], rtol=0, atol=0)
     assert not (tmp_path / "adapted.pt").exists()
+
+
+def test_the_stereo_partner_does_not_decline_a_moving_window():
+    """The windows' parallax is the temporal sources': on KITTI's rig (partner 0.54 m away,
+    below the 0.7 m minimum) a camera moving 0.9 m a frame keeps its windows, and one that
+    stands still loses them, partner or not."""
+    from types import SimpleNamespace
+
+    from afnet.adaptation import _windows
+
+    model = SimpleNamespace(config=SimpleNamespace(num_views=3),
+                            sources=SimpleNamespace(min_baseline=0.7))
+    moving = np.tile(np.eye(4), (12, 1, 1))
+    moving[:, 2, 3] = 0.9 * np.arange(12)
+    windows = _windows(moving, model, min_parallax=0.7)
+    assert len(windows) == 12 and all(len(w) == 3 and w[0] == t for t, w in enumerate(windows))
+    assert all(min(abs(s - w[0]) for s in w[1:]) >= 1 for w in windows)
+    still = np.tile(np.eye(4), (12, 1, 1))
+    assert _windows(still, model, min_parallax=0.7) == []
+    crawling = np.tile(np.eye(4), (12, 1, 1))
+    crawling[:, 2, 3] = 0.05 * np.arange(12)  # 0.55 m over the sequence: no source 0.7 m away
+    assert _windows(crawling, model, min_parallax=0.7) == []
