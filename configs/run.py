@@ -60,6 +60,9 @@ class DepthStageConfig(BaseModel):
         "module off, so the window's input poses go to the multi-view branch as they are "
         "(AFNet's column beside AFNet-Pose's in the SLAM-pose table); no effect otherwise"))
     device: Literal["auto", "cpu", "cuda"] = "auto"
+    precision: Literal["fp32", "bf16", "fp16"] = Field("fp32", description=(
+        "the network in fp32, or under torch.autocast in bf16 (CPU or CUDA) or fp16 (CUDA "
+        "only: an error before any work elsewhere); afnet.precision states what it costs"))
     threads: int = Field(0, ge=0, description="torch threads; 0 = torch's default")
 
 

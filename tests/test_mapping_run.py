@@ -252,3 +252,28 @@ def test_run_names_every_pose_status_and_fuses_no_lost_frame(synth_seq, tmp_path
         fuse(FrameResult(0, 0, np.eye(4), s, view, DepthResult(d, d, d, d, d, d),
                          FrameScore(None, None, {})))
     assert len(integrated) == len(PoseStatus) - 1
+
+
+def test_depth_precision_bf16_runs_and_fp16_on_the_cpu_fails_before_work(synth_seq, tiny_checkpoint,
+                                                                          tmp_path):
+    """depth.precision: bf16 autocast on the CPU moves the depth by what bf16 costs (8
+    significant bits) and no more; fp16 needs CUDA and says so before anything is written."""
+    from afmap_core import kitti_io
+    from afmap_core.errors import ConfigError
+    from pipeline.mapping.mapping_run import MappingRun
+
+    cpu = {"record.enabled": False, "depth.device": "cpu"}
+    with pytest.raises(ConfigError, match="'fp16' needs a CUDA device"):
+        MappingRun(_cfg(tiny_checkpoint, **cpu, **{"depth.precision": "fp16"}), synth_seq,
+                   tmp_path / "fp16", progress=False).run()
+    assert not (tmp_path / "fp16").exists()
+    depth = {}
+    for precision in ("fp32", "bf16"):
+        out = tmp_path / precision
+        MappingRun(_cfg(tiny_checkpoint, **cpu, **{"depth.precision": precision}), synth_seq, out,
+                   progress=False, stop_after=1).run()
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["identity"]["config"]["depth"]["precision"] == precision
+        depth[precision] = kitti_io.read_depth_png(sorted((out / "depth" / "fuse").glob("*.png"))[0])
+    rel = np.abs(depth["bf16"] - depth["fp32"]) / np.maximum(depth["fp32"], 1e-3)
+    assert 0 < np.median(rel) < 0.02, np.median(rel)

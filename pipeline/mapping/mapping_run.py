@@ -42,6 +42,7 @@ from afmap_core.provenance import file_sha256, package_versions
 from configs.model import BRANCHES
 from configs.run import RunConfig
 from afnet.checkpoint import resolve_checkpoint
+from afnet.precision import inference_precision
 from afnet.sequence import SequenceDepthEstimator
 from pipeline.evaluation.depth_metrics import PROTOCOLS, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_kind
@@ -244,6 +245,7 @@ class MappingRun:
             # The thread count decides the float summation order (docs/conventions.md).
             self.process["torch_threads"] = torch.get_num_threads()
             self.device = resolve_device(self.cfg.depth.device)
+            inference_precision(self.device, self.cfg.depth.precision)  # fp16 on a CPU: fails now
             # Through the module: afmap batch's worker swaps in its model-keeping loader.
             self.model = afnet.checkpoint.load_depth_model(self.cfg.depth, self.device)
             if len(self.frames) < self.model.config.num_views:
@@ -319,7 +321,8 @@ class MappingRun:
         depth_stage = None
         if cfg.depth.source == "network":
             depth_stage = SequenceDepthEstimator.for_camera(self.model, self.seq, self.cam,
-                                                            traj.poses, frames=self.frames)
+                                                            traj.poses, frames=self.frames,
+                                                            precision=cfg.depth.precision)
         estimate = EstimateStage(self.folder, camera, self.frames, depth_stage,
                                  on_recompute=self._note_recomputed)
         evaluate = EvaluateStage(camera, self.gt_kind, PROTOCOLS[cfg.evaluation.protocol],
