@@ -294,6 +294,10 @@ class TrainConfig(BaseModel):
         "weight of AFNet-Pose's pose term (afnet.pose_correction.pose_loss: L1 of the predicted "
         "Euler angles and translation against the true relative poses, on every sample); "
         "with model pose_correction true"))
+    precision: Literal["fp32", "bf16", "fp16"] = Field("fp32", description=(
+        "the forward pass and loss in fp32, or under torch.autocast in bf16 (CPU or CUDA) or "
+        "fp16 (CUDA only, with a gradient scaler; an error before any work elsewhere); the "
+        "weights and the optimiser stay fp32"))
     channels_last: bool = Field(True, description=(
         "2D convolution weights in channels_last memory format (oneDNN's fast path: "
         "16 % less time per step on this CPU, benchmarks/RESULTS_training.md)"))

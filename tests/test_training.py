@@ -655,3 +655,21 @@ def test_photometric_drive_trains_without_depth_ground_truth(tmp_path):
     with pytest.raises(ValueError, match="val_frames"):
         _cfg(tmp_path, tmp_path, data={"synthetic": None, "real": [dict(real[0], val_frames=[6, 8])]},
              photometric_weight=1.0)
+
+
+def test_bf16_training_learns_and_fp16_needs_cuda(tmp_path, cache):
+    """precision: bf16 autocast on the CPU trains (finite, falling loss, the weights move and
+    stay fp32); fp16 on a CPU is a ConfigError before any data is made."""
+    from pipeline.training.trainer import Trainer
+
+    with pytest.raises(ConfigError, match="'fp16' needs a CUDA device"):
+        Trainer(_cfg(tmp_path, cache, precision="fp16", device="cpu"), progress=False)
+    cfg = _cfg(tmp_path, cache, steps=8, precision="bf16", device="cpu",
+               optim={"batch_size": 2, "steps": 8, "max_lr": 1e-3, "pct_start": 0.3})
+    Trainer(cfg, progress=False).run()
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    header, values = rows[0].split(","), [r.split(",") for r in rows[1:]]
+    loss = [float(v[header.index("loss")]) for v in values]  # the running loss at each validation
+    assert all(np.isfinite(loss)) and loss[-1] < loss[0], loss
+    weights = _weights(tmp_path / "run" / "last.pt")
+    assert all(v.dtype != torch.bfloat16 for v in weights.values())

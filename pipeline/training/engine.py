@@ -71,8 +71,12 @@ def global_batch_indices(n: int, batch: int, step: int, seed: int) -> np.ndarray
 
 
 def prepare_batch(batch: dict, model_cfg, device: torch.device) -> dict:
-    """uint8 images -> float [0, 1]; everything on `device`."""
-    out = {k: v.to(device) for k, v in batch.items()}
+    """uint8 images -> float [0, 1]; everything on `device` (on CUDA through pinned host
+    memory, copied without blocking)."""
+    if device.type == "cuda":
+        out = {k: v.pin_memory().to(device, non_blocking=True) for k, v in batch.items()}
+    else:
+        out = {k: v.to(device) for k, v in batch.items()}
     out["images01"] = out.pop("images").float().div_(255.0)
     return out
 

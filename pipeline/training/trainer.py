@@ -34,6 +34,7 @@ from afnet.loss import afnet_loss
 from afnet.model import AFNet, use_channels_last
 from afnet.photometric import photometric_loss
 from afnet.pose_correction import pose_loss
+from afnet.precision import inference_precision
 from configs.model import BRANCHES, LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
 from pipeline.training.appearance import randomise
@@ -85,6 +86,9 @@ class Trainer:
         self.resume = resume
         self.progress = progress
         self.device = resolve_device(cfg.device)
+        inference_precision(self.device, cfg.precision)  # fp16 on a CPU: fails before any work
+        #: fp16 needs its gradients scaled (bf16 and fp32 do not): a no-op unless enabled.
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=cfg.precision == "fp16")
         self.dist = init_distributed(self.device)
         #: The code that trains: taken now, so that edits made while a long run
         #: goes on are not credited to it (a resumed run keeps its first version).
@@ -284,30 +288,37 @@ class Trainer:
             clean01 = images01  # the photometric term rebuilds the images before colour changes
             images01 = photometric(images01.cpu(), gen, cfg.augment.photometric)
             images01 = greyscale(images01, gen, cfg.augment.grey_prob).to(self.device)
-            result = net(normalise(images01, self.model_cfg), K, E)
+            autocast = inference_precision(self.device, cfg.precision)
+            with autocast:
+                result = net(normalise(images01, self.model_cfg), K, E)
             multi_samples = true_poses.to(self.device) if cfg.augment.multi_loss == "true_poses" else None
             if fusion_stage:
-                loss = afnet_loss(result, depth, 1.0, model_depth_range)
+                with autocast:
+                    loss = afnet_loss(result, depth, 1.0, model_depth_range)
                 self._fusion_step(loss.depth_fuse)
                 value = float(loss.depth_fuse.detach())
             else:
                 if stand_in:  # stage 1: sqrt(d_s d_m) stands in for the fusion left out
                     result.d_fuse = torch.sqrt(result.d_single.clamp(min=1e-3) * result.d_multi.clamp(min=1e-3))
                 image_samples = (~scaled).to(self.device) if bool(scaled.any()) else None
-                loss = afnet_loss(result, depth, fused_weight, model_depth_range, multi_samples,
-                                  cfg.volume_loss_weight, self.model.cost_volume.depths, image_samples)
-                if cfg.pose_loss_weight > 0 and result.pose is not None:
-                    loss.pose = pose_loss(result.pose, true_relative_poses(E, E_true))
-                    loss.total = loss.total + cfg.pose_loss_weight * loss.pose
-                if cfg.photometric_weight > 0:
-                    selfsup = b["self_supervised"] & true_poses.to(self.device)
-                    loss.photometric = sum(photometric_loss(clean01, E, K, d, selfsup)
-                                           for d in (result.d_single, result.d_multi, result.d_fuse))
-                    loss.total = loss.total + cfg.photometric_weight * loss.photometric
+                with autocast:
+                    loss = afnet_loss(result, depth, fused_weight, model_depth_range, multi_samples,
+                                      cfg.volume_loss_weight, self.model.cost_volume.depths,
+                                      image_samples)
+                    if cfg.pose_loss_weight > 0 and result.pose is not None:
+                        loss.pose = pose_loss(result.pose, true_relative_poses(E, E_true))
+                        loss.total = loss.total + cfg.pose_loss_weight * loss.pose
+                    if cfg.photometric_weight > 0:
+                        selfsup = b["self_supervised"] & true_poses.to(self.device)
+                        loss.photometric = sum(photometric_loss(clean01, E, K, d, selfsup)
+                                               for d in (result.d_single, result.d_multi, result.d_fuse))
+                        loss.total = loss.total + cfg.photometric_weight * loss.photometric
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.total.backward()
+                self.scaler.scale(loss.total).backward()
+                self.scaler.unscale_(self.optimizer)
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), o.grad_clip)
-                self.optimizer.step()
+                self.scaler.step(self.optimizer)
+                self.scaler.update()
                 if o.schedule == "steps":
                     self.scheduler.step()
                 value = float(loss.total.detach())
@@ -353,13 +364,15 @@ class Trainer:
     def _fusion_step(self, loss: torch.Tensor) -> None:
         params = list(self.model.fusion.parameters())
         self.fusion_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        self.scaler.scale(loss).backward()
+        self.scaler.unscale_(self.fusion_optimizer)
         if self.dist.world > 1:
             for p in params:
                 torch.distributed.all_reduce(p.grad)
                 p.grad /= self.dist.world
         torch.nn.utils.clip_grad_norm_(params, self.cfg.optim.grad_clip)
-        self.fusion_optimizer.step()
+        self.scaler.step(self.fusion_optimizer)
+        self.scaler.update()
         self.fusion_scheduler.step()
 
     def _validate(self, val: list[LoadedSequence]) -> dict:
