@@ -149,7 +149,7 @@ def _cpu_seconds() -> dict:
 
 def open_once(rrd: Path, shot: Path) -> dict:
     from benchmarks.browser_checks import find_browser, open_page, viewer_ready, wait_drawn
-    from pipeline.cli.commands.view import serve_web
+    from pipeline.mapping.viewer import serve_web
 
     sync_playwright, exe = find_browser()
     t0 = time.monotonic()

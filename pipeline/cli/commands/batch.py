@@ -6,16 +6,12 @@ failure and where its time went. Exit status 1 when a run failed.
 """
 from __future__ import annotations
 
-import functools
-import inspect
 import json
-import typing
 from pathlib import Path
 
 import typer
 
-from pipeline.cli import options
-from pipeline.cli.commands import table
+from pipeline.cli import common, options
 
 HELP = ("Map every sequence with every pose source, one Ray task per (sequence, pose source) "
         "run, on a local Ray in this process or on the cluster of --address / RAY_ADDRESS. Each "
@@ -33,24 +29,16 @@ def register(app: typer.Typer) -> None:
                            "--address)")(command)
 
 
-@functools.wraps(table.command)
+# The table's own typed options, less --ray (always on here), so both commands take the
+# same options and cannot drift apart.
+@common.with_options_of(common.table_options, drop=("ray",))
 def command(**params):
     return options.later(run, {**params, "ray": True})
 
 
-# The table's own typed options, less --ray (always on here), so both commands take the
-# same options and cannot drift apart.
-_hints = typing.get_type_hints(table.command, include_extras=True)
-_signature = inspect.signature(table.command)
-command.__signature__ = _signature.replace(parameters=[
-    p.replace(annotation=_hints[p.name]) for p in _signature.parameters.values()
-    if p.name != "ray"])
-command.__annotations__ = {k: v for k, v in _hints.items() if k != "ray"}
-
-
 def run(args) -> int:
     args.ray = True
-    code = table.run(args)
+    code = common.run_table(args)
     if args.print_config:
         return code
     out = Path(args.out)

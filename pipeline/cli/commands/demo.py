@@ -14,7 +14,7 @@ import typer
 
 from configs.synth import SynthConfig
 from pipeline.cli import options
-from pipeline.cli.commands.run import config_with_pose_options, print_summary, split_pose_settings
+from pipeline.cli.common import config_with_pose_options, print_run_summary, split_pose_settings
 from pipeline.cli.options import parse_settings
 from pipeline.data.synth import generate_sequence
 from pipeline.reports.demo import write_demo_report
@@ -78,7 +78,7 @@ def run(args) -> int:
     seq = generate_sequence(synth, out / "data", "00", progress=progress)
     print(f"[2/2] mapping {seq.path} with {cfg.poses} poses")
     summary = MappingRun(cfg, seq, out / "run", progress=progress).run()
-    print_summary(summary)
+    print_run_summary(summary)
     report = out / "run" / "report.md"
     write_demo_report(report, summary)
     from pipeline.reports.report_html import write_report_html

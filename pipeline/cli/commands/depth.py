@@ -9,7 +9,7 @@ from afmap_core.errors import ConfigError
 from configs.model import BRANCHES
 from configs.synth import parse_size
 from pipeline.cli import options
-from pipeline.cli.commands.run import effective_config
+from pipeline.cli.common import METRIC_HEADER, adaptation_line, metric_columns, run_config
 from pipeline.cli.options import POSE_OPTIONS_HELP
 from pipeline.data.sequence_spec import open_sequence
 
@@ -83,7 +83,7 @@ def command(out: Out, sequence: options.SequenceOrNone = None, images: Images = 
 def run(args) -> int:
     if bool(args.sequence) == bool(args.images):
         raise ConfigError("give one input: --sequence SEQ, or --images DIR with --intrinsics")
-    cfg = effective_config(args)
+    cfg = run_config(args)
     if args.print_config:
         return options.print_config(cfg)
     if args.images and not args.intrinsics:
@@ -134,8 +134,6 @@ def print_summary(s) -> None:
           f"evaluation {s.seconds.get('evaluation', 0.0) / max(s.frames, 1) * 1000:.0f} ms/frame"
           + (f"; poses {s.seconds['poses']:.1f} s" if "poses" in s.seconds else ""))
     if s.adaptation:
-        from pipeline.cli.commands.run import adaptation_line
-
         print("  " + adaptation_line(s.adaptation))
     m = s.metrics
     if m is None:
@@ -145,13 +143,10 @@ def print_summary(s) -> None:
     print(f"  KITTI protocol ({p['min_depth']:g}..{p['max_depth']:g} m, {p['crop']} crop) over "
           f"{m['kitti']['frames']} frames; model depth range {m['model_depth_range_m'][0]:g}.."
           f"{m['model_depth_range_m'][1]:g} m")
-    print(f"  {'':16s} {'AbsRel':>7s} {'SqRel':>7s} {'RMSE':>7s} {'RMSElog':>7s} "
-          f"{'a1':>6s} {'a2':>6s} {'a3':>6s}")
+    print(f"  {'':16s} {METRIC_HEADER}")
     for label, key in (("raw", "kitti"), ("median-scaled", "kitti_median"),
                        ("AFNet protocol", "afnet")):
-        v = m[key]
-        print(f"  {label:16s} {v['abs_rel']:7.4f} {v['sq_rel']:7.4f} {v['rmse']:7.3f} "
-              f"{v['rmse_log']:7.4f} {v['a1']:6.3f} {v['a2']:6.3f} {v['a3']:6.3f}")
+        print(f"  {label:16s} {metric_columns(m[key])}")
     r = m["scale_ratio"]
     print(f"  median scale ratio {r['median']:.3f} (std of ratio / median {r['std_over_median']:.3f})")
     print(f"  metrics in {s.out_dir / 'metrics.json'} and metrics.csv")

@@ -9,7 +9,7 @@ from afmap_core.errors import ConfigError
 from configs.model import BRANCHES
 from configs.synth import parse_size
 from pipeline.cli import options
-from pipeline.cli.commands.run import effective_config
+from pipeline.cli.common import METRIC_HEADER, metric_columns, run_config
 from pipeline.cli.options import POSE_OPTIONS_HELP
 
 DESCRIPTION = """\
@@ -85,7 +85,7 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
 
 
 def run(args) -> int:
-    cfg = effective_config(args)
+    cfg = run_config(args)
     if args.print_config:
         return options.print_config(cfg)
     if cfg.first_frame or cfg.last_frame is not None:
@@ -138,15 +138,12 @@ def print_summary(s, report) -> None:
     print(f"{s.frames} frames of {s.drives} drives ({s.resumed} resumed); network "
           f"{s.seconds.get('network', 0.0):.1f} s, poses {s.seconds.get('poses', 0.0):.1f} s")
     o = s.metrics["overall"]
-    print(f"  {'overall':26s} {'frames':>6s} {'AbsRel':>7s} {'SqRel':>7s} {'RMSE':>7s} "
-          f"{'RMSElog':>7s} {'a1':>6s} {'a2':>6s} {'a3':>6s}")
+    print(f"  {'overall':26s} {'frames':>6s} {METRIC_HEADER}")
     for label, key in (("paper (AFNet) protocol", "afnet"), ("standard KITTI", "kitti"),
                        ("standard, median-scaled", "kitti_median")):
         v = o[key]
         if not v["frames"]:
             print(f"  {label:26s} {0:6d}  no valid ground truth")
             continue
-        print(f"  {label:26s} {v['frames']:6d} {v['abs_rel']:7.4f} {v['sq_rel']:7.4f} "
-              f"{v['rmse']:7.3f} {v['rmse_log']:7.4f} {v['a1']:6.3f} {v['a2']:6.3f} "
-              f"{v['a3']:6.3f}")
+        print(f"  {label:26s} {v['frames']:6d} {metric_columns(v)}")
     print(f"  per drive: {s.out_dir / 'metrics.json'}, metrics.csv; table: {report}")

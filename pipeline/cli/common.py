@@ -1,0 +1,198 @@
+"""What several `afmap` commands share, so that no command module imports another.
+
+- the run config of a command line (`afmap run`, `depth`, `eval`, and the pose options that
+  `demo` and `table` route the same way): `run_config`, `config_with_pose_options`,
+  `split_pose_settings`;
+- the summaries they print: a mapping run's (`print_run_summary`, `afmap run` and `afmap
+  demo`), the line of a sequence adaptation (`adaptation_line`, runs and `afmap depth`) and
+  the columns of a depth-metrics row (`METRIC_HEADER`, `metric_columns`, `afmap depth` and
+  `afmap eval`);
+- the SLAM-pose table of `afmap table` and `afmap batch`: their typed options
+  (`table_options`, given to a command function by `with_options_of`) and their run
+  (`run_table`).
+
+Like the commands, this module imports the stages that pull torch, rerun or ray inside the
+functions that use them (docs/layout.md, "Imports").
+"""
+from __future__ import annotations
+
+import inspect
+import sys
+import time
+import typing
+from pathlib import Path
+from typing import Annotated, Callable, TypeVar
+
+import typer
+
+from configs.loading import load
+from configs.poses import pose_config_items, pose_option_overrides
+from configs.run import RunConfig
+from pipeline.cli import options
+from pipeline.cli.options import parse_settings
+from pipeline.data.sequence_spec import open_sequence
+from pipeline.mapping.batch import open_sequences, ray_options
+from pipeline.reports.batch import write_batch_summary
+
+F = TypeVar("F", bound=Callable)
+
+
+# ---------------------------------------------------------------- the run config
+def split_pose_settings(over: dict) -> tuple[dict, list]:
+    """(the run-config settings, the `poses.*` ones as configs.poses items)."""
+    rest = {k: v for k, v in over.items() if not k.startswith("poses.")}
+    items = [(k.removeprefix("poses."), v, f"--set {k}={v!r}") for k, v in over.items()
+             if k.startswith("poses.")]
+    return rest, items
+
+
+def config_with_pose_options(path, over: dict, pose_items: list, poses_config: str | None,
+                             sources: list[str] | None = None):
+    """RunConfig of YAML `path` with `over`, and the pose options of `poses_config` and
+    `pose_items` routed to `sources` (default: the config's own pose source)."""
+
+    cfg = load(RunConfig, path, over)
+    items = (pose_config_items(poses_config, sources) if poses_config else []) + pose_items
+    if not items:
+        return cfg
+    routed = pose_option_overrides(sources or [cfg.poses], items)
+    return load(RunConfig, path, {**over, **routed})
+
+
+def run_config(args):
+    """The run config of `afmap run`, `afmap depth` and `afmap eval`'s arguments: --config,
+    --set, the pose options and the flags (--poses, --checkpoint, --fusion, --camera,
+    --adapt)."""
+    over, pose_items = split_pose_settings(parse_settings(args.settings))
+    for key, value in (("poses", args.poses), ("depth.checkpoint", args.checkpoint),
+                       ("depth.fusion", args.fusion), ("depth.camera", args.camera)):
+        if value is not None:
+            over[key] = value
+    if getattr(args, "adapt", False):
+        over["adapt.enabled"] = True
+    return config_with_pose_options(args.config, over, pose_items, args.poses_config)
+
+
+# ---------------------------------------------------------------- summaries
+def print_run_summary(summary) -> None:
+    """A mapping run's summary (`pipeline.mapping.mapping_run.RunSummary`): frames, timings,
+    depth and trajectory metrics, the adaptation, the files it wrote."""
+    m = summary.metrics
+    print(f"frames {summary.frames} ({summary.resumed_frames} resumed)")
+    print("timings " + ", ".join(f"{k} {v:.1f} s" for k, v in summary.timings.items()))
+    if m.get("depth"):
+        for b, v in m["depth"].items():
+            if v["frames"]:
+                print(f"AbsRel {b:6s} {v['abs_rel']:.4f}  (RMSE {v['rmse']:.3f} m, "
+                      f"a1 {v['a1']:.3f}, {v['frames']} frames)")
+    if m.get("trajectory"):
+        print(f"ATE {m['trajectory']['ate']['rmse']:.3f} m")
+    if m.get("adaptation"):
+        print(adaptation_line(m["adaptation"]))
+    print(f"map      {summary.paths.get('map')} ({summary.map_points} points)")
+    print(f"mesh     {summary.paths.get('mesh')} ({summary.mesh_triangles} triangles)")
+    print(f"recording {summary.paths.get('recording')}")
+    print(f"metrics  {summary.paths.get('metrics')}")
+
+
+def adaptation_line(a: dict) -> str:
+    """One line of a run's sequence adaptation (metrics.json's `adaptation`)."""
+    if not a["steps"] and not a.get("resumed"):
+        return f"adapted  not at all: {a['stopped']} (adapt.min_parallax_m); the network as it was"
+    how = "read back from adapted.pt" if a.get("resumed") else f"{a['seconds']:.0f} s"
+    line = f"adapted  {a['steps']} steps ({how})"
+    if a.get("before") and a.get("after") and a["before"]["fuse"]["frames"]:
+        line += (f"; fused AbsRel on frames {a['compared_frames']}: "
+                 f"{a['before']['fuse']['abs_rel']:.4f} -> {a['after']['fuse']['abs_rel']:.4f}")
+    return line
+
+
+#: The heads of `metric_columns`, aligned with them.
+METRIC_HEADER = (f"{'AbsRel':>7s} {'SqRel':>7s} {'RMSE':>7s} {'RMSElog':>7s} "
+                 f"{'a1':>6s} {'a2':>6s} {'a3':>6s}")
+
+
+def metric_columns(v: dict) -> str:
+    """AbsRel, SqRel, RMSE, RMSElog and delta 1-3 of a depth-metrics dict, as the columns of
+    the tables `afmap depth` and `afmap eval` print under `METRIC_HEADER`."""
+    return (f"{v['abs_rel']:7.4f} {v['sq_rel']:7.4f} {v['rmse']:7.3f} {v['rmse_log']:7.4f} "
+            f"{v['a1']:6.3f} {v['a2']:6.3f} {v['a3']:6.3f}")
+
+
+# ---------------------------------------------------------------- afmap table and batch
+#: The pose sources of the table by default.
+TABLE_SOURCES = ["gt", "orb-stereo", "orb-mono", "kiss-icp"]
+TableOut = options.out("report folder")
+Record = Annotated[bool, typer.Option("--record", help="also write each run's rerun recording")]
+
+
+def table_options(sequences: options.SequenceList, out: TableOut,
+                  poses: options.PoseList = TABLE_SOURCES, config: options.Config = None,  # noqa: B006
+                  checkpoint: options.Checkpoint = None, camera: options.Camera = None,
+                  settings: options.Settings = [], poses_config: options.PosesConfig = None,  # noqa: B006
+                  record: Record = False, print_config: options.PrintConfig = False,
+                  quiet: options.Quiet = False, ray: options.Ray = False,
+                  address: options.Address = None, cpus_per_run: options.CpusPerRun = 1.0,
+                  gpus_per_run: options.GpusPerRun = 0.0, workers: options.Workers = None,
+                  retries: options.Retries = 1):
+    """The typed options of `afmap table`, and of `afmap batch` less --ray (always on there):
+    one signature, so the two commands take the same options and cannot drift apart. Never
+    called; `with_options_of` gives it to the commands' functions."""
+
+
+def with_options_of(template: Callable, drop: tuple[str, ...] = ()) -> Callable[[F], F]:
+    """A decorator giving a command function `template`'s typed parameters, less those named
+    in `drop`, as the signature typer reads (the function takes them as **params)."""
+    hints = typing.get_type_hints(template, include_extras=True)
+    signature = inspect.signature(template)
+
+    def give(fn: F) -> F:
+        fn.__signature__ = signature.replace(parameters=[
+            p.replace(annotation=hints[p.name]) for p in signature.parameters.values()
+            if p.name not in drop])
+        fn.__annotations__ = {k: v for k, v in hints.items() if k not in drop}
+        return fn
+
+    return give
+
+
+def table_config(args):
+    """The run config of every run of the table."""
+    over, pose_items = split_pose_settings(parse_settings(args.settings))
+    over["record.enabled"] = args.record
+    if args.checkpoint:
+        over["depth.checkpoint"] = args.checkpoint
+    if args.camera is not None:
+        over["depth.camera"] = args.camera
+    return config_with_pose_options(args.config, over, pose_items, args.poses_config,
+                                    sources=args.poses)
+
+
+def run_table(args) -> int:
+    """`afmap table` (and `afmap batch`, with args.ray): every run, then the table's report
+    printed; 1 when a run failed."""
+    base = table_config(args)
+    if args.print_config:
+        return options.print_config(base)
+    from pipeline.experiments.slam_table import run_slam_table
+    from pipeline.reports.slam_table import write_table_report
+
+    ray = ray_options(args)
+    if ray is None:
+        seqs = [(s, open_sequence(s, progress=not args.quiet)) for s in args.sequences]
+    else:  # on Ray a sequence that cannot be opened fails its own runs only
+        seqs = open_sequences(args.sequences, progress=not args.quiet)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    table = run_slam_table(seqs, args.poses, out, base, progress=not args.quiet, ray=ray)
+    if table.batch is not None:
+        write_batch_summary(out, table.batch, ray, time.perf_counter() - t0, sys.argv)
+    report = write_table_report(out, table, seqs, base, sys.argv)
+    print(report.read_text())
+    failed = [(label, source) for (label, source), cell in table.cells.items() if cell.error]
+    if failed:  # the table is written, but it is not whole: say so and exit 1 (as afmap batch)
+        print(f"{len(failed)} of {len(table.cells)} runs failed: "
+              + ", ".join(f"{label} / {source}" for label, source in failed)
+              + f" (their reasons are in {report})", file=sys.stderr)
+        return 1
+    return 0
