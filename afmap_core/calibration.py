@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from afmap_core.calib_text import matrix, parse_calib_text
 from afmap_core.errors import DataError
 from afmap_core.kitti_io import read_text
 
@@ -92,20 +93,6 @@ class Calibration:
                            dict(self.extra))
 
 
-def _parse_numbers(text: str, path: Path, lineno: int, key: str) -> np.ndarray:
-    try:
-        values = np.array([float(v) for v in text.split()], dtype=np.float64)
-    except ValueError:
-        raise DataError(f"calibration line '{key}' holds a value that is not a number: "
-                        f"{text.strip()[:80]!r}; expected 12 numbers", path, lineno) from None
-    if values.size != 12:
-        raise DataError(f"calibration line '{key}' has {values.size} numbers; expected 12 "
-                        "(a 3x4 matrix, row by row)", path, lineno)
-    if not np.all(np.isfinite(values)):
-        raise DataError(f"calibration line '{key}' holds NaN or infinite values", path, lineno)
-    return values.reshape(3, 4)
-
-
 def read_calib(path: str | Path) -> Calibration:
     """Parse a KITTI odometry `calib.txt` (lines `P0: ...` .. `P3: ...`, `Tr: ...`)."""
     path = Path(path)
@@ -116,15 +103,10 @@ def read_calib(path: str | Path) -> Calibration:
     T_cam0_velo = None
     extra: dict[str, np.ndarray] = {}
 
-    for lineno, line in enumerate(read_text(path, "calibration file").splitlines(), start=1):
-        if not line.strip():
-            continue
-        if ":" not in line:
-            raise DataError(f"calibration line does not parse: {line.strip()[:80]!r}; "
-                            "expected 'KEY: 12 numbers'", path, lineno)
-        key, rest = line.split(":", 1)
-        key = key.strip()
-        M = _parse_numbers(rest, path, lineno, key)
+    # Every line is a 3x4 matrix, checked as it is read.
+    entries = parse_calib_text(read_text(path, "calibration file"), path, shape=(3, 4)).entries
+    for key in entries:
+        M = matrix(entries, key, (3, 4), path)
         if len(key) == 2 and key[0] == "P" and key[1].isdigit() and int(key[1]) in CAMERAS:
             P[int(key[1])] = M
         elif key == "Tr":

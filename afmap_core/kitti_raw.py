@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from afmap_core import kitti_io
+from afmap_core.calib_text import matrix, parse_calib_text
 from afmap_core.calibration import CAMERAS, Calibration
 from afmap_core.errors import DataError
 from afmap_core.kitti import COLOUR_CAMERAS, FrameAccess
@@ -92,40 +93,14 @@ def read_raw_calib_file(path: str | Path) -> dict[str, tuple[np.ndarray, int]]:
         raise DataError("calibration file is missing; expected it in the drive's date folder "
                         "(KITTI raw ships calib_cam_to_cam.txt, calib_velo_to_cam.txt and "
                         "calib_imu_to_velo.txt beside the <date>_drive_NNNN_sync folders)", path)
-    out: dict[str, tuple[np.ndarray, int]] = {}
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        if ":" not in line:
-            raise DataError(f"calibration line does not parse: {line.strip()[:80]!r}; "
-                            "expected 'KEY: numbers'", path, lineno)
-        key, rest = line.split(":", 1)
-        try:
-            values = np.array([float(v) for v in rest.split()], dtype=np.float64)
-        except ValueError:
-            continue  # calib_time and other text fields
-        out[key.strip()] = (values, lineno)
-    return out
-
-
-def _matrix(entries: dict, key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
-    if key not in entries:
-        raise DataError(f"calibration file has no '{key}:' line; expected "
-                        f"{shape[0] * shape[1]} numbers (a {shape[0]}x{shape[1]} matrix, "
-                        "row by row)", path)
-    values, lineno = entries[key]
-    if values.size != shape[0] * shape[1] or not np.all(np.isfinite(values)):
-        raise DataError(f"calibration line '{key}' has {values.size} numbers"
-                        f"{'' if np.all(np.isfinite(values)) else ' (some NaN or infinite)'}; "
-                        f"expected {shape[0] * shape[1]} finite numbers", path, lineno)
-    return values.reshape(shape)
+    return parse_calib_text(path.read_text(), path, skip_text=True).entries
 
 
 def _rigid(entries: dict, path: Path) -> np.ndarray:
     """(4, 4) from the `R:` (9) and `T:` (3) lines of calib_velo_to_cam / calib_imu_to_velo."""
     T = np.eye(4)
-    T[:3, :3] = _matrix(entries, "R", (3, 3), path)
-    T[:3, 3] = _matrix(entries, "T", (3, 1), path)[:, 0]
+    T[:3, :3] = matrix(entries, "R", (3, 3), path)
+    T[:3, 3] = matrix(entries, "T", (3, 1), path)[:, 0]
     return T
 
 
@@ -133,8 +108,8 @@ def read_cam_to_cam(path: str | Path) -> tuple[dict[int, np.ndarray], np.ndarray
     """({cam: P_rect_0cam (3, 4)}, R_rect_00 (3, 3)) from calib_cam_to_cam.txt."""
     path = Path(path)
     entries = read_raw_calib_file(path)
-    R_rect = _matrix(entries, "R_rect_00", (3, 3), path)
-    P = {c: _matrix(entries, f"P_rect_0{c}", (3, 4), path) for c in CAMERAS
+    R_rect = matrix(entries, "R_rect_00", (3, 3), path)
+    P = {c: matrix(entries, f"P_rect_0{c}", (3, 4), path) for c in CAMERAS
          if f"P_rect_0{c}" in entries}
     if not P:
         raise DataError("calibration file has no 'P_rect_0X:' line; expected P_rect_00..03 "

@@ -37,6 +37,7 @@ import numpy as np
 
 from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
+from afmap_core.calib_text import check_matrix, parse_calib_text
 from afmap_core.errors import ConfigError, DataError
 from afmap_core.kitti import frame_name
 from afmap_core.kitti_raw import KittiRawDrive
@@ -75,29 +76,9 @@ def read_intrinsics(path: str | Path, camera: int | None = None) -> np.ndarray:
     if not path.is_file():
         raise DataError("intrinsics file is missing; expected a 3x3 K or a KITTI 'P2: ...' line",
                         path)
-    keyed: dict[str, tuple[np.ndarray, int]] = {}
-    rows: list[tuple[np.ndarray, int]] = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
-            continue
-        key = None
-        if ":" in text:
-            key, text = (s.strip() for s in text.split(":", 1))
-            if not _MATRIX_KEY.fullmatch(key):
-                continue  # KITTI calib files carry other keys (calib_time, S_02, R_02, ...)
-        try:
-            values = np.array([float(v) for v in text.replace(",", " ").split()], np.float64)
-        except ValueError:
-            raise DataError(f"intrinsics line holds a value that is not a number: "
-                            f"{line.strip()[:80]!r}; expected numbers", path, lineno) from None
-        if not np.all(np.isfinite(values)):
-            raise DataError(f"intrinsics line holds NaN or infinite values: "
-                            f"{line.strip()[:80]!r}; expected finite numbers", path, lineno)
-        if key is None:
-            rows.append((values, lineno))
-        else:
-            keyed[key] = (values, lineno)
+    # KITTI calib files carry other keys (calib_time, S_02, R_02, ...): only matrices are read.
+    keyed, rows = parse_calib_text(path.read_text(), path, what="intrinsics", keys=_MATRIX_KEY,
+                                   bare_rows=True, comments=True, commas=True, finite=True)
     if keyed:
         K, lineno = _pick_keyed(keyed, camera, path)
     elif len(rows) == 1 and rows[0][0].size == 9:
@@ -124,12 +105,9 @@ def _pick_keyed(keyed: dict, camera: int | None, path: Path) -> tuple[np.ndarray
             raise DataError(f"intrinsics file has several matrices ({', '.join(keyed)}); pick "
                             f"one with --camera N (P{{N}} / P_rect_0{{N}})", path)
     values, lineno = keyed[key]
-    if values.size == 12:
-        return values.reshape(3, 4)[:, :3].copy(), lineno
-    if values.size == 9:
-        return values.reshape(3, 3), lineno
-    raise DataError(f"intrinsics line '{key}' has {values.size} numbers; expected 12 (a KITTI "
-                    "3x4 P) or 9 (a 3x3 K)", path, lineno)
+    M = check_matrix(values, key, {(3, 4): "a KITTI 3x4 P", (3, 3): "a 3x3 K"}, path, lineno,
+                     what="intrinsics")
+    return M[:, :3].copy(), lineno
 
 
 def list_images(folder: str | Path) -> list[Path]:
