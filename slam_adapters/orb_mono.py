@@ -21,26 +21,25 @@ the rig's calibration (`to_cam0`).
 4. Loss: constant-velocity prediction (LOST), then a fresh two-view
    initialisation whose baseline is given the length the motion model predicts,
    so the map continues at about the same scale; its first pose is RECOVERED.
+5. Scale evidence, in map units, for the scale policies (`mono_scale`, which turns the
+   map's unit into metres; see `configs.poses.MonoOrbConfig`): with 'depth', each
+   keyframe (the initialisation's second frame included) gets AFNet's single-view scale
+   from `depth_scale.DepthScaler` (options `configs.poses.DepthScaleConfig`): the robust
+   median ratio of the network's depth to the map's depth of dense points (optical flow to
+   the previous frame, triangulated with the tracked motion: `dense_flow`) or of the
+   landmarks the keyframe observes (`depth_scales`); with 'ground-height', the camera's
+   height above the road at each keyframe (`ground_plane.road_height`: the road patch ahead
+   aligned between the previous keyframe and this one by the plane homography; between the
+   previous frame and this one when the keyframes lie more than `ground_max_baseline`
+   camera heights apart: `heights`). Both are tagged with their map (the initialisation
+   count): a new map after a loss has a unit of its own.
 
-Scale policies turn the map's unit into metres (see `configs.poses.MonoOrbConfig`).
-'depth' runs AFNet's single-view branch on each keyframe's image (the initialisation's
-second frame included) and takes the robust median ratio of its depth to the map's
-depth of dense points (optical flow to the previous frame, triangulated with the tracked
-motion: `dense_flow`) or of the landmarks the keyframe observes (`depth_scale.DepthScaler`,
-options `configs.poses.DepthScaleConfig`); each frame's motion is scaled by the median of the
-keyframe scales of its map nearest to it, before and after (`scale_smoothing`; or the
-running median of the last ones), a new map after a loss having a unit of its own.
-'ground-height' measures the camera's height above the road at each keyframe
-(`ground_plane.road_height`: the road patch ahead aligned between the previous
-keyframe and this one by the plane homography; between the previous frame and this
-one when the keyframes lie more than `ground_max_baseline` camera heights apart) and
-scales the frame-to-frame motion by `camera_height_m / height`, smoothed over the
-keyframes of its map as the depth scale is (`ground_smoothing`: the nearest keyframes
-before and after, or the last ones); frames before the first estimate wait for it.
+`MonoOrbSource` runs the odometry and hands its frames and evidence to the configured
+policy (`mono_scale`); the scale is fixed in the camera's own frame, then the (metric)
+lever arm to cam0 is applied.
 """
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -56,11 +55,11 @@ from slam_adapters.depth_scale import DepthScaler
 from slam_adapters.features import Features, OrbExtractor, unoccupied
 from slam_adapters.ground_plane import road_height
 from slam_adapters.local_map import LocalMap
-from slam_adapters.metrics import align_poses
+from slam_adapters.mono_scale import (MappedFrame, scale_by_depth, scale_by_ground_height,
+                                      scale_by_sim3_to_gt)
 from slam_adapters.orb_tracking import (Keyframe, KeyframeTracker, MotionState, follow, project,
                                         track_frame)
 from slam_adapters.rotations import interpolate_pose, invert, make_pose
-from slam_adapters.scale_smoothing import centred_scale, running_scale
 from slam_adapters.trajectory import PoseStatus
 
 
@@ -496,24 +495,18 @@ class MonoOrbSource(PoseSource):
         for i, T, s in scaled:
             yield PoseEstimate(i, float(seq.times[i]), to_cam0(seq, self.camera(seq), T), s)
 
-    def _sim3_to_gt(self, seq: KittiSequence):
-        poses = np.empty((len(seq), 4, 4))
-        status = np.empty(len(seq), np.int8)
+    def _mapped(self, seq: KittiSequence) -> Iterator[MappedFrame]:
+        """`_internal`'s frames, each with the map it came out of (the initialisation count)."""
         for i, T, s in self._internal(seq):
-            poses[i], status[i] = T, s
-        usable = status != PoseStatus.LOST
-        if usable.sum() < 3:
-            usable[:] = True
-        gt = seq.gt_poses
+            yield i, T, s, self._last.n_inits
+
+    def _sim3_to_gt(self, seq: KittiSequence):
+        """The run aligned to ground truth (`mono_scale.scale_by_sim3_to_gt`)."""
         cam = self.camera(seq)
-        if cam:
-            # Ground truth of this camera relative to its first frame (the map's frame).
-            T_c0_c = np.linalg.inv(seq.calib.T_cam_cam0(cam))
-            gt = np.linalg.inv(T_c0_c) @ gt @ T_c0_c
-        aligned, S = align_poses(poses, gt, "sim3", usable)
-        self._scale_info = {"scale": float(np.cbrt(np.linalg.det(S[:3, :3])))}
-        for i in range(len(seq)):
-            yield i, aligned[i], PoseStatus(int(status[i]))
+        frames, scale = scale_by_sim3_to_gt(self._internal(seq), len(seq), seq.gt_poses,
+                                            seq.calib.T_cam_cam0(cam) if cam else None)
+        self._scale_info = {"scale": scale}
+        yield from frames
 
     def _depth_model(self):
         """AFNet of `depth_scale.checkpoint` in eval mode on the CPU (the depth stage's
@@ -529,89 +522,17 @@ class MonoOrbSource(PoseSource):
         return self._model
 
     def _ground_height(self, seq: KittiSequence):
-        """Chain the map's motions scaled so that the camera stands `camera_height_m` above
-        the road: per frame, the median of `ground_window` keyframe scales (camera height over
-        the measured height) of its map, the nearest to it (`ground_smoothing: centred`) or the
-        last ones (`running`); see `slam_adapters.scale_smoothing` and `_chain_scaled`."""
-        cfg = self.cfg
-        centred = cfg.ground_smoothing == "centred"
-
-        def scale(frame, map_id, newest_frame, newest_map):
-            est = [(m, k, cfg.camera_height_m / h, 1) for m, k, h in self._last.heights]
-            if centred:
-                return centred_scale(frame, map_id, est, cfg.ground_window, newest_frame,
-                                     newest_map)
-            s = running_scale(est, cfg.ground_window)
-            return s, s is not None or newest_frame is None
-
-        yield from self._chain_scaled(seq, scale)
-        self._scale_info = {"scale": self._scale_now, "height_estimates": len(self._last.heights)}
+        """The map's motions in metres by the camera's height above the road at the
+        keyframes (`mono_scale.scale_by_ground_height`)."""
+        self._scale_info = yield from scale_by_ground_height(self._mapped(seq), self.cfg,
+                                                             lambda: self._last.heights)
 
     def _depth(self, seq: KittiSequence):
-        """Chain the map's motions scaled by the single-view depth of the landmarks: per
-        frame, the median of `depth_scale.window` keyframe scales of its map, those nearest
-        to it (`smoothing: centred`) or the last ones (`running`; the previous map's while a
-        new one has none yet); see `slam_adapters.scale_smoothing` and `_chain_scaled`."""
-        window = self.cfg.depth_scale.window
-        centred = self.cfg.depth_scale.smoothing == "centred"
-
-        def scale(frame, map_id, newest_frame, newest_map):
-            est = self._last.depth_scales
-            if centred:
-                return centred_scale(frame, map_id, est, window, newest_frame, newest_map)
-            s = running_scale(est, window)
-            return s, s is not None or newest_frame is None
-
-        yield from self._chain_scaled(seq, scale)
-        vo = self._last
-        ks = np.array([s for _, _, s, _ in vo.depth_scales])
-        self._scale_info = {
-            "scale": self._scale_now, "scale_estimates": len(ks),
-            "keyframe_scale_spread": (float(np.percentile(ks, 75) / np.percentile(ks, 25) - 1)
-                                      if len(ks) else None),
-            "depth_points_median": (int(np.median([n for *_, n in vo.depth_scales]))
-                                    if len(ks) else 0),
-            "depth_seconds": round(vo.depth_scaler.seconds, 2)}
-
-    def _chain_scaled(self, seq: KittiSequence, scale_of):
-        """Chain the map's frame-to-frame motions with their translation scaled to metres.
-
-        scale_of(frame, map id, newest frame, newest map) -> (metres per map unit or None,
-        final): the scale of a frame of that map while the odometry has reached the newest
-        frame and map (both None at the end of the run). Frames come out in order, each once
-        its scale is final; a run that never gets one keeps the map's unit and says so in
-        `info()['scale']` (None).
-        """
-        waiting: deque[tuple[int, np.ndarray, PoseStatus, int]] = deque()
-        chain = {"out": None, "int": None, "scale": None}
-
-        def emit(s):
-            i, T, st, _ = waiting.popleft()
-            if s is not None:
-                chain["scale"] = s
-            s = 1.0 if s is None else s
-            if chain["out"] is None:
-                out = T.copy()
-                out[:3, 3] *= s
-            else:
-                rel = invert(chain["int"]) @ T
-                rel[:3, 3] *= s
-                out = chain["out"] @ rel
-            chain["out"], chain["int"] = out, T
-            return i, out.copy(), st
-
-        newest = -1
-        for i, T, st in self._internal(seq):
-            waiting.append((i, T, st, self._last.n_inits))
-            newest = max(newest, i)
-            while waiting:
-                s, final = scale_of(waiting[0][0], waiting[0][3], newest, self._last.n_inits)
-                if not final:
-                    break
-                yield emit(s)
-        while waiting:
-            yield emit(scale_of(waiting[0][0], waiting[0][3], None, None)[0])
-        self._scale_now = chain["scale"]
+        """The map's motions in metres by the single-view depth's keyframe scales
+        (`mono_scale.scale_by_depth`)."""
+        info = yield from scale_by_depth(self._mapped(seq), self.cfg.depth_scale,
+                                         lambda: self._last.depth_scales)
+        self._scale_info = {**info, "depth_seconds": round(self._last.depth_scaler.seconds, 2)}
 
     def info(self) -> dict:
         if self._last is None:
