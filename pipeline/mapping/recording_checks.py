@@ -214,28 +214,27 @@ def read_point_counts(path: str | Path, entity: str = MAP) -> dict[int, int]:
     return counts
 
 
+def _column_by_frame(path: str | Path, entity: str, column: str) -> dict[int, object]:
+    """frame -> the non-null value of `column` logged under `entity` (the last one per frame)."""
+    out: dict[int, object] = {}
+    for batch in _frame_batches(path, entity):
+        if column not in batch.schema.names:
+            continue
+        for f, v in zip(batch.column("frame").to_pylist(), batch.column(column).to_pylist()):
+            if v is not None:
+                out[int(f)] = v
+    return out
+
+
 def read_scalars(path: str | Path, entity: str) -> dict[int, float]:
     """The Scalars logged under `entity` at each frame of the recording at `path`."""
-    values: dict[int, float] = {}
-    for batch in _frame_batches(path, entity):
-        if "Scalars:scalars" not in batch.schema.names:
-            continue
-        for f, v in zip(batch.column("frame").to_pylist(), batch.column("Scalars:scalars").to_pylist()):
-            if v is not None:
-                values[int(f)] = float(v[0])
-    return values
+    return {f: float(v[0]) for f, v in _column_by_frame(path, entity, "Scalars:scalars").items()}
 
 
 def read_text_logs(path: str | Path, entity: str) -> dict[int, str]:
     """The TextLog text logged under `entity` at each frame of the recording at `path`."""
-    texts: dict[int, str] = {}
-    for batch in _frame_batches(path, entity):
-        if "TextLog:text" not in batch.schema.names:
-            continue
-        for f, v in zip(batch.column("frame").to_pylist(), batch.column("TextLog:text").to_pylist()):
-            if v is not None:
-                texts[int(f)] = v[0] if isinstance(v, list) else v
-    return texts
+    return {f: v[0] if isinstance(v, list) else v
+            for f, v in _column_by_frame(path, entity, "TextLog:text").items()}
 
 
 def _frame_batches(path: str | Path, entity: str):
