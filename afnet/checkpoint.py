@@ -28,7 +28,7 @@ import torch
 from afmap_core.errors import CheckpointError
 from configs.loading import validate
 from configs.model import LEGACY_SOURCE_KEY, ModelConfig
-from configs.run import REPO, DepthStageConfig
+from configs.run import REPO, DepthStageConfig, resolve_checkpoint  # noqa: F401 (re-exported)
 from configs.sources import SourceSelection
 
 from .model import AFNet
@@ -292,15 +292,6 @@ def load_checkpoint(path: str | Path) -> tuple[AFNet, dict]:
 
 
 # ------------------------------------------------------------------ by a run's config
-def resolve_checkpoint(checkpoint: str | Path) -> Path:
-    """The checkpoint file; a relative path missing here is tried in the checkout."""
-    path = Path(checkpoint)
-    if not path.is_absolute() and not path.is_file():
-        if (REPO / path).is_file():  # a path relative to the checkout, as in the presets
-            return REPO / path
-    return path
-
-
 LEARNED_FUSIONS = ("af", "guided")
 
 

@@ -37,6 +37,15 @@ def shipped_checkpoint(prefix: str | Path = sys.prefix) -> Path:
 SHIPPED_CHECKPOINT = shipped_checkpoint()
 
 
+def resolve_checkpoint(checkpoint: str | Path) -> Path:
+    """The checkpoint file; a relative path missing here is tried in the checkout."""
+    path = Path(checkpoint)
+    if not path.is_absolute() and not path.is_file():
+        if (REPO / path).is_file():  # a path relative to the checkout, as in the presets
+            return REPO / path
+    return path
+
+
 class DepthStageConfig(BaseModel):
     """Which network makes the depth and how it is fed."""
 

@@ -12,7 +12,8 @@ from typing import Callable
 from pydantic import BaseModel, ValidationError
 
 from afmap_core.errors import ConfigError
-from configs.poses import FileSourceConfig, KissIcpSourceConfig, MonoOrbConfig, StereoOrbConfig
+from configs.poses import (FileSourceConfig, KissIcpSourceConfig, MonoOrbConfig, PoseSourceOptions,
+                           StereoOrbConfig)
 from slam_adapters.base import PoseSource
 from slam_adapters.ground_truth import GroundTruthSource
 from slam_adapters.lidar_odometry import KissIcpSource
@@ -86,3 +87,10 @@ def get_pose_source(spec: str, config: BaseModel | None = None, **options) -> Po
         except ValidationError as exc:
             raise ConfigError(f"options of pose source {name!r}: {_errors(exc)}") from None
     return factory(config)
+
+
+def configured_pose_source(spec: str, pose_options: PoseSourceOptions | None = None) -> PoseSource:
+    """The pose source `spec` with its options from a run config's `pose_options` (the
+    defaults when None): how a run, an export and an evaluation build theirs."""
+    options = {} if pose_options is None else pose_options.options_for(spec)
+    return get_pose_source(spec, **options)

@@ -317,7 +317,8 @@ def test_two_processes_generating_one_synthetic_sequence(tmp_path):
 
 # ---------------------------------------------------------------- 8. partial files, Ctrl-C, manifest
 def test_resume_removes_partial_files_and_the_manifest_lists_every_process(seq, ckpt, tmp_path):
-    from pipeline.mapping.mapping_run import MappingRun, code_sha256
+    from pipeline.mapping.mapping_run import MappingRun
+    from pipeline.mapping.run_identity import code_sha256
 
     cfg = cfg_of(ckpt)
     out = tmp_path / "run"

@@ -16,7 +16,7 @@ from afmap_core.errors import AfmapError
 from configs.run import RunConfig
 from pipeline.mapping.batch import plan_runs, run_batch
 from pipeline.mapping.mapping_run import MappingRun
-from pipeline.mapping.run_outputs import safe_name, sequence_names
+from pipeline.mapping.run_outputs import METRICS, safe_name, sequence_names
 
 
 @dataclass
@@ -75,7 +75,7 @@ def run_slam_table(sequences: list[tuple[str, object]], sources: list[str], out:
             cfg = base.model_copy(update={"poses": source})
             try:
                 MappingRun(cfg, seq, run_dir, progress=progress).run()
-                cell.metrics = json.loads((run_dir / "metrics.json").read_text())
+                cell.metrics = json.loads((run_dir / METRICS).read_text())
             except AfmapError as exc:
                 cell.error = str(exc)
             except (RuntimeError, ValueError) as exc:  # a source that broke down
@@ -96,6 +96,6 @@ def _run_on_ray(table: SlamTable, sequences, out: Path, base: RunConfig, progres
     for spec, outcome in zip(specs, table.batch):
         cell = Cell(Path(out) / "runs" / Path(spec.run_dir).name, error=outcome.error)
         if not cell.error:
-            cell.metrics = json.loads((cell.run_dir / "metrics.json").read_text())
+            cell.metrics = json.loads((cell.run_dir / METRICS).read_text())
         table.cells[(spec.label, spec.source)] = cell
     return table

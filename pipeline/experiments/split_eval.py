@@ -44,7 +44,7 @@ from configs.model import BRANCHES
 from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS, to_image_size
 from pipeline.evaluation.ground_truth import ground_truth_depth
 from pipeline.mapping.depth_export import FrameScorer, _network_identity, _network_info
-from pipeline.mapping.run_outputs import RunFolder, run_key
+from pipeline.mapping.run_outputs import MANIFEST, METRICS, RunFolder, run_key
 from slam_adapters.registry import get_pose_source
 
 GROUND_TRUTHS = ("annotated", "lidar")
@@ -279,13 +279,13 @@ class SplitEvaluation:
                "overall": {"frames_in_split": len(overall.rows), **overall.summary()},
                "per_frame": overall.rows}
         out = json.loads(json.dumps(out, default=float))
-        write_json(self.out / "metrics.json", out)
+        write_json(self.out / METRICS, out)
         write_text(self.out / "metrics.csv", table_csv(out))
         write_text(self.out / "frames.csv", overall.csv_text())
         return out
 
     def _write_manifest(self, frames: int, resumed: int, complete: bool) -> None:
-        write_json(self.out / "manifest.json", {
+        write_json(self.out / MANIFEST, {
             "run_key": self.key, "identity": self._identity, "complete": complete,
             "command": sys.argv, "frames": frames, "resumed_frames": resumed,
             "drives": [d.label for d in self.drives],

@@ -21,8 +21,10 @@ the checkpoint and OUT must be on storage that every node sees under the same
 path (docs/ray.md).
 
 The depth model is loaded once per worker process: a worker keeps the models it
-loaded (by checkpoint file, format, fusion and device) and hands the same
-eval-mode model to every later run it executes.
+loaded (by checkpoint file, format, fusion and device) and passes the same
+eval-mode model to every later run it executes (`MappingRun(..., model=...)`).
+Whether a run is finished is read from its folder and its identity
+(run_identity), without building the run.
 
 The stages (mapping_run, the depth estimator: torch, open3d, rerun) are imported inside the
 functions that use them: `afmap table --help` imports this module for its Ray options,
@@ -42,8 +44,9 @@ from pathlib import Path
 
 from afmap_core.atomic import write_json
 from afmap_core.errors import AfmapError, ConfigError
-from configs.run import RunConfig
+from configs.run import RunConfig, resolve_checkpoint
 from pipeline.data.sequence_spec import open_sequence
+from pipeline.mapping.run_identity import run_identity
 from pipeline.mapping.run_outputs import RunFolder, run_key, safe_name, sequence_names
 
 #: The stages of a run's time, in the order the summary shows them.
@@ -158,17 +161,14 @@ def open_sequences(specs: list[str], progress: bool = True) -> list[tuple[str, o
 
 def is_complete(spec: RunSpec) -> bool:
     """The run's folder holds a complete run of exactly this spec (same run key)."""
-    from pipeline.mapping.mapping_run import MappingRun
-
     manifest = RunFolder(spec.run_dir).manifest_path
     if spec.sequence is None or not manifest.is_file():
         return False
     try:
         have = json.loads(manifest.read_text())
-        run = MappingRun(RunConfig.model_validate(spec.config),
-                         open_sequence(spec.sequence, progress=False), spec.run_dir,
-                         progress=False)
-        return bool(have.get("complete")) and have.get("run_key") == run_key(run.identity())
+        ident = run_identity(RunConfig.model_validate(spec.config),
+                             open_sequence(spec.sequence, progress=False))
+        return bool(have.get("complete")) and have.get("run_key") == run_key(ident)
     except (AfmapError, ValueError, OSError):
         return False  # the worker's run says what is wrong
 
@@ -179,8 +179,6 @@ _MODELS: dict = {}
 
 
 def _model_key(cfg, device) -> tuple:
-    from afnet.checkpoint import resolve_checkpoint
-
     path = resolve_checkpoint(cfg.checkpoint)
     st = path.stat() if path.is_file() else None
     return (str(path.resolve()), st and st.st_mtime_ns, st and st.st_size,
@@ -200,24 +198,6 @@ def worker_model(cfg, device, note: dict, load):
     return _MODELS[key]
 
 
-@contextlib.contextmanager
-def _models_kept_in_worker(note: dict):
-    """While a run executes, its depth model comes from this worker's `_MODELS`.
-
-    MappingRun loads its model through afnet.checkpoint.load_depth_model; the
-    worker puts a keeping loader there for the run's duration, so the second and
-    later runs of a worker reuse the loaded model. note gets model_load_s, model_cached.
-    """
-    import afnet.checkpoint
-
-    original = afnet.checkpoint.load_depth_model
-    afnet.checkpoint.load_depth_model = lambda cfg, device: worker_model(cfg, device, note, original)
-    try:
-        yield
-    finally:
-        afnet.checkpoint.load_depth_model = original
-
-
 def _state_path(spec: RunSpec) -> Path:
     return Path(spec.run_dir).parent.parent / "batch" / f"{spec.name}.json"
 
@@ -235,7 +215,8 @@ def execute_run(spec: RunSpec, cwd: str, argv: list[str], submitted: float,
     # A fresh worker process pays these once (torch, open3d); later tasks find them loaded.
     import torch  # noqa: F401
 
-    import afmap_core.device  # noqa: F401  (resolve_device)
+    from afmap_core.device import resolve_device
+    from afnet.checkpoint import load_depth_model
     import afnet.sequence  # noqa: F401  (the depth estimator)
     import pipeline.mapping.tsdf  # noqa: F401  (open3d)
     from pipeline.mapping.mapping_run import MappingRun
@@ -255,10 +236,13 @@ def execute_run(spec: RunSpec, cwd: str, argv: list[str], submitted: float,
     t0 = time.perf_counter()
     try:
         cfg = RunConfig.model_validate(spec.config)
-        with _models_kept_in_worker(note):
-            seq = open_sequence(spec.sequence, progress=False)
-            run = MappingRun(cfg, seq, spec.run_dir, progress=False)
-            summary = run.run()
+        seq = open_sequence(spec.sequence, progress=False)
+        model = None
+        if cfg.depth.source == "network":  # the worker's kept model: loaded once a process
+            model = worker_model(cfg.depth, resolve_device(cfg.depth.device), note,
+                                 load_depth_model)
+        run = MappingRun(cfg, seq, spec.run_dir, model=model, progress=False)
+        summary = run.run()
         result.update(frames=summary.frames, resumed_frames=summary.resumed_frames,
                       stage_s=dict(summary.timings))
     except AfmapError as exc:

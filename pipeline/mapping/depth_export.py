@@ -49,8 +49,8 @@ from pipeline.evaluation.depth_metrics import (
     scale_ratio_summary, to_image_size)
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 from pipeline.mapping.adaptation_stage import adapt_to_run
-from pipeline.mapping.run_outputs import RunFolder, run_key
-from slam_adapters.registry import get_pose_source
+from pipeline.mapping.run_outputs import MANIFEST, METRICS, POSES, RunFolder, run_key
+from slam_adapters.registry import configured_pose_source
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SINGLE_VIEW_NOTE = ("single-view depth: the images have no poses, so each image is its own "
@@ -286,12 +286,12 @@ class DepthExport:
                "protocol_afnet": AFNET_PROTOCOL.describe(),
                **self.describe(), **scorer.summary(), "per_frame": scorer.rows}
         out = json.loads(json.dumps(out, default=float))
-        write_json(self.out / "metrics.json", out)
+        write_json(self.out / METRICS, out)
         write_text(self.out / "metrics.csv", scorer.csv_text())
         return out
 
     def _write_manifest(self, frames: int, metrics: dict | None, complete: bool) -> None:
-        write_json(self.out / "manifest.json", {
+        write_json(self.out / MANIFEST, {
             "run_key": self.key, "identity": self._identity, "complete": complete,
             "command": sys.argv, "mode": self.mode, "note": self.note, "frames": frames,
             "depth_png": "depth/<name>.png: uint16 metres x 256 at the input image's size, "
@@ -341,8 +341,7 @@ class SequenceDepthExport(DepthExport):
         if len(self.frame_ids) < self.model.config.num_views:
             raise DataError(f"{len(self.frame_ids)} frames are too few for windows of "
                             f"{self.model.config.num_views} frames", self.seq.path)
-        self.source = get_pose_source(self.cfg.poses,
-                                      **self.cfg.pose_options.options_for(self.cfg.poses))
+        self.source = configured_pose_source(self.cfg.poses, self.cfg.pose_options)
         self.source.check(self.seq)
 
     def identity(self) -> dict:
@@ -370,7 +369,7 @@ class SequenceDepthExport(DepthExport):
 
         t0 = time.perf_counter()
         traj = self.source.estimate(self.seq, progress=self.progress)
-        traj.write_kitti(self.out / "poses.txt")
+        traj.write_kitti(self.out / POSES)
         self.pose_info = traj.info
         self.seconds["poses"] = time.perf_counter() - t0
         if self.cfg.adapt.enabled:  # the network fine-tuned on these images and poses first

@@ -4,10 +4,19 @@ run() reads as the stages of ../shared/DESIGN.md:
 
     _claim_output()      the folder is this run's (resume) or new; never another run's
     _run_poses()         the pose source's trajectory -> poses.txt (+ status)
-    _run_frames()        per frame, the stages of frame_stages over a FrameResult:
+    _adapt()             (adapt.enabled) the network fine-tuned on this sequence
+    with recording:      run.rrd, opened and finished by one `with` (an error or a stop
+                         leaves run.incomplete.rrd, never run.rrd)
+      _run_frames()      per frame, the stages of frame_stages over a FrameResult:
                          estimate (AFNet depth, or the saved depth of a resumed run),
                          evaluate against ground truth, fuse into the TSDF, record
-    _export()            map.ply, mesh.ply, metrics.json, manifest.json
+      _export()          map.ply, mesh.ply, metrics.json
+    _write_manifest()    manifest.json: the identity and every process's timings
+
+Its collaborators are passed in or built from the config: `model` (the depth network,
+loaded from cfg.depth when not given: `afmap batch` passes the one its worker keeps) and
+`poses` (the pose source, built from cfg.poses and cfg.pose_options when not given). The
+run's identity is run_identity.run_identity(cfg, sequence), which builds nothing.
 
 Streaming: one frame's images and depth are in memory at a time (plus the few
 cached features of its neighbours); the TSDF map and the recording grow on disk
@@ -21,10 +30,10 @@ depth files as an uninterrupted one.
 """
 from __future__ import annotations
 
-import hashlib
+import contextlib
 import json
 import os
-import subprocess
+import resource
 import sys
 import time
 import warnings
@@ -33,79 +42,73 @@ from pathlib import Path
 
 import numpy as np
 
-import afnet.checkpoint
 from afmap_core.atomic import write_json
 from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError, DataError, PoseError
 from afmap_core.kitti import KittiSequence
-from afmap_core.provenance import file_sha256, package_versions
-from configs.model import BRANCHES
-from configs.run import RunConfig
-from afnet.checkpoint import resolve_checkpoint
+from afmap_core.provenance import package_versions
+from afnet.checkpoint import load_depth_model
 from afnet.precision import inference_precision
 from afnet.sequence import SequenceDepthEstimator
+from configs.model import BRANCHES
+from configs.run import RunConfig
 from pipeline.evaluation.depth_metrics import PROTOCOLS, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_kind
-from pipeline.mapping.adaptation_stage import adapt_to_run
+from pipeline.mapping.adaptation_stage import AdaptationReport, adapt_to_run
 from pipeline.mapping.frame_stages import (DepthCamera, EstimateStage, EvaluateStage, FrameResult,
                                            FuseStage, RecordStage, StoredDataWarning, status_name)
+from pipeline.mapping.run_identity import git_commit, run_identity
 from pipeline.mapping.run_outputs import RunFolder, run_key
 from pipeline.mapping.tsdf import TsdfMap
+from slam_adapters.base import PoseSource
 from slam_adapters.metrics import evaluate
-from slam_adapters.registry import get_pose_source
-from slam_adapters.trajectory import PoseStatus, read_kitti, read_status, status_path
+from slam_adapters.registry import configured_pose_source
+from slam_adapters.trajectory import PoseStatus, Trajectory, read_kitti, read_status, status_path
 from slam_adapters.trajectory_file import TrajectoryFileSource
 
-REPO = Path(__file__).resolve().parents[2]
-#: The code whose change can change a run's outputs: part of the run's identity.
-STAGE_CODE = ("afnet", "slam_adapters", "configs", "afmap_core/geometry.py",
-              "pipeline/mapping/tsdf.py",
-              "pipeline/evaluation/depth_metrics.py", "afmap_core/kitti.py",
-              "afmap_core/kitti_io.py", "afmap_core/calibration.py",
-              "pipeline/mapping/dynamic_regions.py", "pipeline/mapping/recording.py",
-              "pipeline/mapping/mapping_run.py", "pipeline/mapping/frame_stages.py",
-              "pipeline/mapping/run_outputs.py")
+
+class StageTimes:
+    """The run's one timer: seconds per stage name (`with times.stage(name):`, summed over
+    the blocks of that name that ended without an exception; a stage that fails is not
+    timed) and the process's peak RSS (MB) when each run-level stage ended."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.peak_rss_mb: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def stage(self, name: str, note_rss: bool = False):
+        """note_rss: also note the peak RSS after the block (the run's stages, not the
+        per-frame ones); it finds the stage that grows."""
+        t0 = time.perf_counter()
+        yield
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+        if note_rss:
+            self.note_rss(name)
+
+    def note_rss(self, name: str) -> None:
+        self.peak_rss_mb[name] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-class _Clock:
-    """`with _Clock(timings, name):` adds the block's seconds to timings[name] when it ends
-    without an exception (a stage that fails is not timed)."""
-
-    def __init__(self, timings: dict[str, float], name: str):
-        self.timings, self.name = timings, name
-
-    def __enter__(self):
-        self.t0 = time.perf_counter()
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.timings[self.name] = self.timings.get(self.name, 0.0) + time.perf_counter() - self.t0
-        return False
+@dataclass
+class FramesDone:
+    """What the frame loop leaves: whether every frame was done (False: stopped on
+    purpose, stop_after), how many were read back from the folder, each frame's row of
+    metrics.json, and the TSDF map they were fused into."""
+    complete: bool
+    resumed_frames: int
+    per_frame: list[dict]
+    tsdf: TsdfMap
 
 
-def code_sha256() -> str:
-    """sha256 over the source files of the stages (STAGE_CODE), in a fixed order."""
-    h = hashlib.sha256()
-    for entry in STAGE_CODE:
-        p = REPO / entry
-        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-            if f.is_file():
-                h.update(str(f.relative_to(REPO)).encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()
-
-
-def git_commit() -> str | None:
-    """The checkout's commit (with '-dirty' when files differ from it), or None."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
-                              text=True, timeout=10)
-        if head.returncode:
-            return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=REPO, capture_output=True, text=True, timeout=10)
-        return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
+@dataclass
+class MapOutputs:
+    """A finished run's exports: metrics.json's content, the map's points and the mesh's
+    triangles, and the files by kind (RunFolder.output_paths)."""
+    metrics: dict
+    map_points: int
+    mesh_triangles: int
+    paths: dict[str, str]
 
 
 @dataclass
@@ -138,26 +141,37 @@ def pose_correction_summary(choices: list[dict]) -> dict:
 class MappingRun:
     """One mapping run of `sequence` into `out_dir` with `cfg`."""
 
-    def __init__(self, cfg: RunConfig, sequence: KittiSequence, out_dir: str | Path,
-                 progress: bool = True, stop_after: int | None = None, wait: bool = False):
-        """stop_after: end after that many newly computed frames (an interruption on
-        purpose, for tests); starting the run again resumes. wait: when another process
-        holds `out_dir`, wait for it instead of stopping with a LockedError."""
+    def __init__(self, cfg: RunConfig, sequence: KittiSequence, out_dir: str | Path, *,
+                 model=None, poses: PoseSource | None = None, progress: bool = True,
+                 stop_after: int | None = None, wait: bool = False):
+        """model: the depth network (eval mode, on cfg.depth.device) for depth source
+        'network'; None loads cfg.depth's checkpoint. poses: the pose source; None builds
+        cfg.poses with cfg.pose_options. stop_after: end after that many newly computed
+        frames (an interruption on purpose, for tests); starting the run again resumes.
+        wait: when another process holds `out_dir`, wait for it instead of stopping with
+        a LockedError."""
         self.cfg = cfg
         self.seq = sequence
         self.folder = RunFolder(out_dir)
+        self.model = model
+        self.pose_source = poses
         self.progress = progress
         self.stop_after = stop_after
         self.wait = wait
-        self.timings: dict[str, float] = {}
+        self.times = StageTimes()
         #: This process's entry in the manifest's `processes` list.
         self.process = {"pid": os.getpid(), "started": time.time(), "command": sys.argv,
                         "status": "running", "frames_computed": 0, "frames_resumed": 0,
-                        "frames_recomputed": 0, "timings_s": self.timings}
-        #: The process's peak RSS (MB) when each stage ended (finds the stage that grows).
-        self.peak_rss_mb: dict[str, float] = {}
+                        "frames_recomputed": 0, "timings_s": self.times.seconds}
         self.cam = cfg.depth.camera
         self.frames = cfg.frame_ids(len(sequence), sequence.path)
+        self.device = None
+        self.gt_kind: str | None = None
+        self.ident: dict = {}
+        self.key: str | None = None
+        self.earlier_processes: list[dict] = []
+        self.adaptation: AdaptationReport | None = None
+        self._git = git_commit()
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunSummary:
@@ -166,24 +180,38 @@ class MappingRun:
         try:
             resumed = self._claim_output()
             try:
-                traj = self._timed("poses", self._run_poses)
+                with self.times.stage("poses", note_rss=True):
+                    traj = self._run_poses()
                 self._check_poses(traj)
                 if self.cfg.adapt.enabled and self.cfg.depth.source == "network":
-                    self._timed("adaptation", lambda: self._adapt(traj))
-                stats = self._run_frames(traj)
-                self._note_peak_rss("frames")
-                if stats["complete"]:
-                    self._timed("export", lambda: self._export(traj, stats))
-                self.process["status"] = "complete" if stats["complete"] else "stopped"
-                self._write_manifest(complete=stats["complete"], resumed=resumed)
+                    with self.times.stage("adaptation", note_rss=True):
+                        self._adapt(traj)
+                frames, outputs = self._frames_and_export(traj)
+                self.process["status"] = "complete" if frames.complete else "stopped"
+                self._write_manifest(complete=frames.complete, resumed=resumed)
             except BaseException as exc:
                 self._note_failure(exc, resumed)
                 raise
         finally:
             self.folder.unlock()
-        return RunSummary(self.folder.path, len(self.frames), stats["resumed_frames"],
-                          self.timings, stats.get("metrics", {}), stats.get("map_points", 0),
-                          stats.get("mesh_triangles", 0), stats.get("paths", {}))
+        out = outputs or MapOutputs({}, 0, 0, {})
+        return RunSummary(self.folder.path, len(self.frames), frames.resumed_frames,
+                          self.times.seconds, out.metrics, out.map_points, out.mesh_triangles,
+                          out.paths)
+
+    def _frames_and_export(self, traj: Trajectory) -> tuple[FramesDone, MapOutputs | None]:
+        """The frames, then (all of them done) the exports, inside the recording's one
+        `with`: an error leaves run.incomplete.rrd, and so does a stop on purpose."""
+        stages = self._frame_stages(traj)
+        with self._recording() as rec:
+            frames = self._run_frames(traj, stages, rec)
+            self.times.note_rss("frames")
+            if not frames.complete:
+                if rec is not None:
+                    rec.abandon()  # the partial recording stays viewable beside run.rrd
+                return frames, None
+            with self.times.stage("export", note_rss=True):
+                return frames, self._export(traj, frames, rec)
 
     def _note_failure(self, exc: BaseException, resumed: bool) -> None:
         """The manifest says how this process ended (interrupted, or failed and why); on a
@@ -205,7 +233,7 @@ class MappingRun:
                                   "it may still say 'running'", StoredDataWarning)
                     return
 
-    def _check_poses(self, traj) -> None:
+    def _check_poses(self, traj: Trajectory) -> None:
         """PoseError when the pose source lost every frame of the run: there is nothing to
         fuse, and a map of no points is no result."""
         lost = traj.status[self.frames] == PoseStatus.LOST
@@ -215,24 +243,12 @@ class MappingRun:
                             "map: check the sequence's images or scans, or choose another "
                             "pose source")
 
-    def _adapt(self, traj) -> None:
+    def _adapt(self, traj: Trajectory) -> None:
         """Fine-tune the network on this sequence before its depth (adaptation_stage); the
         weights go to the run folder, so a rerun reads them back."""
         self.adaptation = adapt_to_run(self.model, self.seq, self.cam, self.frames, traj.poses,
                                        self.cfg, self.folder.path, self.gt_kind,
                                        self.ident.get("checkpoint_sha256") or "", self.progress)
-
-    def _timed(self, name, fn):
-        t0 = time.perf_counter()
-        out = fn()
-        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
-        self._note_peak_rss(name)
-        return out
-
-    def _note_peak_rss(self, stage: str) -> None:
-        import resource
-
-        self.peak_rss_mb[stage] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     def _check_inputs(self) -> None:
         """Fail before any work on what the sequence or checkpoint cannot give."""
@@ -246,8 +262,8 @@ class MappingRun:
             self.process["torch_threads"] = torch.get_num_threads()
             self.device = resolve_device(self.cfg.depth.device)
             inference_precision(self.device, self.cfg.depth.precision)  # fp16 on a CPU: fails now
-            # Through the module: afmap batch's worker swaps in its model-keeping loader.
-            self.model = afnet.checkpoint.load_depth_model(self.cfg.depth, self.device)
+            if self.model is None:
+                self.model = load_depth_model(self.cfg.depth, self.device)
             if len(self.frames) < self.model.config.num_views:
                 raise DataError(f"{len(self.frames)} frames are too few for windows of "
                                 f"{self.model.config.num_views} frames", self.seq.path)
@@ -261,27 +277,20 @@ class MappingRun:
 
     def _check_pose_source(self) -> None:
         """The pose source exists and the sequence has what it needs (its own check)."""
-
-        self.pose_source = get_pose_source(self.cfg.poses, **self.cfg.pose_options.options_for(self.cfg.poses))
+        if self.pose_source is None:
+            self.pose_source = configured_pose_source(self.cfg.poses, self.cfg.pose_options)
         self.pose_source.check(self.seq)
         if isinstance(self.pose_source, TrajectoryFileSource):
             self.pose_source.load(self.seq)  # a file that does not fit fails now, not later
 
     def identity(self) -> dict:
-        """What makes two runs the same run (and so resumable into one folder)."""
-        ckpt = None
-        if self.cfg.depth.source == "network":
-            ckpt = file_sha256(resolve_checkpoint(self.cfg.depth.checkpoint))
-        return {"sequence": str(self.seq.path.resolve()), "frames": len(self.seq),
-                "config": self.cfg.model_dump(mode="json"), "checkpoint_sha256": ckpt,
-                "code_sha256": code_sha256()}
+        """What makes two runs the same run (run_identity.run_identity)."""
+        return run_identity(self.cfg, self.seq)
 
     def _claim_output(self) -> bool:
-        ident = self.identity()
-        self.key = run_key(ident)
-        self.ident = ident
-        resumed = self.folder.claim(self.key, ident)
-        self.earlier_processes = []
+        self.ident = self.identity()
+        self.key = run_key(self.ident)
+        resumed = self.folder.claim(self.key, self.ident)
         if resumed:
             for p in self.folder.read_manifest().get("processes", []):
                 if p.get("status") == "running":  # we hold the lock: that process is gone
@@ -295,8 +304,8 @@ class MappingRun:
         return resumed
 
     # ------------------------------------------------------------------ poses
-    def _run_poses(self):
-        path = self.folder.path / "poses.txt"
+    def _run_poses(self) -> Trajectory:
+        path = self.folder.poses_path
         if path.exists() and status_path(path).exists():
             try:
                 traj = read_kitti(path, self.seq.times, source=self.cfg.poses)
@@ -304,19 +313,20 @@ class MappingRun:
                 return traj
             except AfmapError as exc:
                 warnings.warn(f"{exc}; the stored poses are estimated again", StoredDataWarning)
-        source = getattr(self, "pose_source", None) or get_pose_source(self.cfg.poses, **self.cfg.pose_options.options_for(self.cfg.poses))
-        traj = source.estimate(self.seq, progress=self.progress)
+        traj = self.pose_source.estimate(self.seq, progress=self.progress)
         traj.write_kitti(path)
         return traj
 
     # ------------------------------------------------------------------ frames
-    def _clock(self, name: str) -> _Clock:
-        """`with self._clock(name):` adds the block's time to timings[name]."""
-        return _Clock(self.timings, name)
-
-    def _frame_stages(self, traj, size: tuple[int, int]):
-        """-> (camera, estimate, evaluate, fuse, record or None), the stages of every frame."""
+    def _frame_stages(self, traj: Trajectory) -> tuple[DepthCamera, EstimateStage, EvaluateStage,
+                                                       FuseStage]:
+        """-> (camera, estimate, evaluate, fuse), the stages of every frame (the recording's
+        stage is made when the recording is open)."""
         cfg = self.cfg
+        if cfg.depth.source == "network":
+            size = (self.model.config.width, self.model.config.height)
+        else:
+            size = self.seq.image_size(self.cam)
         camera = DepthCamera(self.seq, self.cam, traj, size)
         depth_stage = None
         if cfg.depth.source == "network":
@@ -328,121 +338,96 @@ class MappingRun:
         evaluate = EvaluateStage(camera, self.gt_kind, PROTOCOLS[cfg.evaluation.protocol],
                                  cfg.evaluation.instance_masks)
         fuse = FuseStage(TsdfMap(cfg.tsdf), cfg.tsdf)
-        rec = self._open_recording()
-        record = None
-        if rec is not None:
-            record = RecordStage(rec, self.seq, traj, self.frames, cfg.record,
-                                 cfg.poses.split(":")[0], fuse.tsdf)
-        return camera, estimate, evaluate, fuse, record
+        return camera, estimate, evaluate, fuse
 
     def _note_recomputed(self) -> None:
         self.process["frames_recomputed"] += 1
 
-    def _run_frames(self, traj) -> dict:
+    def _run_frames(self, traj: Trajectory, stages, rec) -> FramesDone:
         """Every frame through estimate, evaluate, fuse and record (frame_stages), each
         timed under its name: depth (the network, or the true depth, on frames not stored
-        yet), evaluation, fusion, recording."""
+        yet), evaluation, fusion, recording. rec: the open RunRecording, or None."""
         from tqdm import tqdm
 
-        if self.cfg.depth.source == "network":
-            size = (self.model.config.width, self.model.config.height)
-        else:
-            size = self.seq.image_size(self.cam)
-        camera, estimate, evaluate, fuse, record = self._frame_stages(traj, size)
-        rec = record.rec if record is not None else None
-        adaptation = getattr(self, "adaptation", None)
-        if rec is not None and adaptation is not None:
-            rec.log_adaptation(adaptation.result.losses, adaptation.depth)
+        camera, estimate, evaluate, fuse = stages
+        record = None
+        if rec is not None:
+            record = RecordStage(rec, self.seq, traj, self.frames, self.cfg.record,
+                                 self.cfg.poses.split(":")[0], fuse.tsdf)
+            if self.adaptation is not None:
+                rec.log_adaptation(self.adaptation.result.losses, self.adaptation.depth)
         per_frame: list[dict] = []
         resumed = computed = 0
         stopped = False
+        clock = self.times.stage
         bar = tqdm(self.frames, desc="depth + fusion", unit="frame", disable=not self.progress,
                    dynamic_ncols=True)
-        try:
-            for i, t in enumerate(bar):
-                view = camera.view(t)
-                depth = estimate.stored(t)
-                if depth is not None:
-                    resumed += 1
-                else:
-                    if self.stop_after is not None and computed >= self.stop_after:
-                        stopped = True
-                        break
-                    with self._clock("depth"):
-                        depth = estimate.depth(t)
-                    depth = estimate.store(t, depth)
-                    computed += 1
-                self.process.update(frames_computed=computed, frames_resumed=resumed)
-                with self._clock("evaluation"):
-                    score = evaluate(t, view, depth)
-                    frame = FrameResult(t, i, traj.poses[t], PoseStatus(int(traj.status[t])),
-                                        view, depth, score)
-                    per_frame.append(frame.row)
-                with self._clock("fusion"):
-                    fuse(frame)
-                if record is not None:
-                    with self._clock("recording"):
-                        record(frame)
-                if self.progress and score.metrics["fuse"] is not None:
-                    bar.set_postfix(abs_rel=f"{score.metrics['fuse']['abs_rel']:.3f}")
-            bar.close()
-        except BaseException:
-            if rec is not None:  # Ctrl-C or a failure: keep what was logged beside run.rrd
-                rec.__exit__(RuntimeError, None, None)
-            raise
-        stats = {"complete": not stopped, "resumed_frames": resumed, "per_frame": per_frame,
-                 "tsdf": fuse.tsdf, "rec": rec}
-        if stopped and rec is not None:
-            # Keep the partial recording viewable beside, never as, run.rrd.
-            rec.__exit__(RuntimeError, None, None)
-        return stats
+        for i, t in enumerate(bar):
+            view = camera.view(t)
+            depth = estimate.stored(t)
+            if depth is not None:
+                resumed += 1
+            else:
+                if self.stop_after is not None and computed >= self.stop_after:
+                    stopped = True
+                    break
+                with clock("depth"):
+                    depth = estimate.depth(t)
+                depth = estimate.store(t, depth)
+                computed += 1
+            self.process.update(frames_computed=computed, frames_resumed=resumed)
+            with clock("evaluation"):
+                score = evaluate(t, view, depth)
+                frame = FrameResult(t, i, traj.poses[t], PoseStatus(int(traj.status[t])),
+                                    view, depth, score)
+                per_frame.append(frame.row)
+            with clock("fusion"):
+                fuse(frame)
+            if record is not None:
+                with clock("recording"):
+                    record(frame)
+            if self.progress and score.metrics["fuse"] is not None:
+                bar.set_postfix(abs_rel=f"{score.metrics['fuse']['abs_rel']:.3f}")
+        bar.close()
+        return FramesDone(not stopped, resumed, per_frame, fuse.tsdf)
 
     # ------------------------------------------------------------------ recording
-    def _open_recording(self):
+    def _recording(self):
+        """The run's recording to open with `with` (RunRecording), or a null context giving
+        None when the run does not record."""
         if not self.cfg.record.enabled:
-            return None
+            return contextlib.nullcontext(None)
         from pipeline.mapping.recording import RunRecording  # rerun: only runs that record load it
 
-        rec = RunRecording(self.folder.path / "run.rrd", recording_id=self.key,
-                           **self.cfg.record.recording_options())
-        return rec
+        return RunRecording(self.folder.recording_path, recording_id=self.key,
+                            **self.cfg.record.recording_options())
 
     # ------------------------------------------------------------------ outputs
-    def _export(self, traj, stats) -> None:
-        tsdf, rec = stats.pop("tsdf"), stats.pop("rec")
-        try:
-            self._write_outputs(traj, stats, tsdf, rec)
-        except BaseException:
-            if rec is not None:  # finished as run.incomplete.rrd, or dropped if it cannot be
-                rec.__exit__(RuntimeError, None, None)
-            raise
-
-    def _write_outputs(self, traj, stats, tsdf, rec) -> None:
-        metrics = self._metrics(traj, stats["per_frame"])
-        n_pts = tsdf.save_point_cloud(self.folder.path / "map.ply", write_empty=False)
+    def _export(self, traj: Trajectory, frames: FramesDone, rec) -> MapOutputs:
+        """map.ply, metrics.json, the recording's summary (and the recording finished as
+        run.rrd), then mesh.ply."""
+        metrics = self._metrics(traj, frames.per_frame)
+        tsdf, folder = frames.tsdf, self.folder
+        n_pts = tsdf.save_point_cloud(folder.map_path, write_empty=False)
         if n_pts == 0:
             c = self.cfg.tsdf
             raise DataError(f"the map is empty: no surface of the {len(self.frames)} frames' "
                             "depth was fused and kept (depth inside tsdf.min_depth..max_depth, "
                             f"{c.min_depth:g}..{c.max_depth:g} m, at a pose that was not lost, "
                             f"seen with weight tsdf.weight_threshold {c.weight_threshold:g} or "
-                            "more); map.ply and mesh.ply were not written", self.folder.path)
-        write_json(self.folder.path / "metrics.json", metrics)
+                            "more); map.ply and mesh.ply were not written", folder.path)
+        write_json(folder.metrics_path, metrics)
         if rec is not None:
             # Closed before the mesh is extracted: the recording's buffers are
             # freed before marching cubes takes its map-sized working memory.
             rec.log_summary(self._summary_text(metrics, n_pts))
             rec.close()
-            del rec
-        n_tri = tsdf.save_mesh(self.folder.path / "mesh.ply")
+        n_tri = tsdf.save_mesh(folder.mesh_path)
         # An earlier process's unfinished recording is superseded by the finished run.rrd.
-        (self.folder.path / "run.incomplete.rrd").unlink(missing_ok=True)
-        stats.update(metrics=metrics, map_points=n_pts, mesh_triangles=n_tri, paths={
-            "map": str(self.folder.path / "map.ply"), "mesh": str(self.folder.path / "mesh.ply"),
-            "recording": str(self.folder.path / "run.rrd"),
-            "metrics": str(self.folder.path / "metrics.json")})
+        folder.incomplete_recording_path.unlink(missing_ok=True)
+        return MapOutputs(metrics, n_pts, n_tri, folder.output_paths())
 
-    def _metrics(self, traj, per_frame: list[dict]) -> dict:
+    def _metrics(self, traj: Trajectory, per_frame: list[dict]) -> dict:
         out = {"protocol": self.cfg.evaluation.protocol, "ground_truth": self.gt_kind,
                "camera": self.cam, "frames": len(per_frame), "pose_source": self.cfg.poses,
                "pose_status": {status_name(s): int(np.sum(traj.status[self.frames] == s))
@@ -451,7 +436,7 @@ class MappingRun:
         if any(f"{b}_dynamic" in r for r in per_frame for b in BRANCHES):
             out["depth_dynamic"] = {b: mean_metrics([r.get(f"{b}_dynamic") for r in per_frame])
                                     for b in BRANCHES}
-        if getattr(self, "adaptation", None) is not None:
+        if self.adaptation is not None:
             out["adaptation"] = self.adaptation.as_dict()
         choices = [r["pose_correction"] for r in per_frame if "pose_correction" in r]
         if choices:
@@ -486,23 +471,22 @@ class MappingRun:
     def _write_manifest(self, complete: bool, resumed: bool) -> None:
         """manifest.json: the run's identity, and every process that worked on it (its
         frames computed, resumed and recomputed, its timings, how it ended)."""
-        ckpt = self.ident.get("checkpoint_sha256") if hasattr(self, "ident") else None
-        if not hasattr(self, "_git"):
-            self._git = git_commit()
+        times = self.times
         self.process.update(ended=time.time(), git_commit=self._git,
-                            peak_rss_mb_after_stage=self.peak_rss_mb)
-        processes = [*getattr(self, "earlier_processes", []), self.process]
+                            peak_rss_mb_after_stage=times.peak_rss_mb)
+        processes = [*self.earlier_processes, self.process]
         total: dict[str, float] = {}
         for p in processes:
             for k, v in p.get("timings_s", {}).items():
                 total[k] = total.get(k, 0.0) + v
         self.folder.write_manifest({
-            "run_key": getattr(self, "key", None), "identity": getattr(self, "ident", {}),
-            "complete": complete, "resumed": resumed, "checkpoint_sha256": ckpt,
-            "code_sha256": getattr(self, "ident", {}).get("code_sha256"),
+            "run_key": self.key, "identity": self.ident,
+            "complete": complete, "resumed": resumed,
+            "checkpoint_sha256": self.ident.get("checkpoint_sha256"),
+            "code_sha256": self.ident.get("code_sha256"),
             "git_commit": self._git,
-            "command": sys.argv, "versions": package_versions(), "timings_s": self.timings,
+            "command": sys.argv, "versions": package_versions(), "timings_s": times.seconds,
             "timings_s_all_processes": total,
-            "peak_rss_mb_after_stage": self.peak_rss_mb, "frames": len(self.frames),
+            "peak_rss_mb_after_stage": times.peak_rss_mb, "frames": len(self.frames),
             "processes": processes,
         })

@@ -428,14 +428,20 @@ class RunRecording:
         else:
             # Another error is on its way: a recording that cannot be finished is dropped
             # without a second error.
-            with contextlib.suppress(Exception):
-                self._finish(self.path.with_name(self.path.stem + ".incomplete.rrd"))
+            self.abandon()
 
     def close(self) -> Path:
         """Flush, finish the file (footer) and move it onto `path`. Idempotent."""
         if not self._closed:
             self._finish(self.path)
         return self.path
+
+    def abandon(self) -> None:
+        """Finish what was logged as `<stem>.incomplete.rrd` (a run that stopped before its
+        end), or drop it when it cannot be finished; `path` is left as it was. Idempotent;
+        what the `with` block does when it raises."""
+        with contextlib.suppress(Exception):
+            self._finish(self.path.with_name(self.path.stem + ".incomplete.rrd"))
 
     def _finish(self, target: Path) -> None:
         if self._closed:

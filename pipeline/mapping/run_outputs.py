@@ -38,6 +38,10 @@ from afmap_core.locks import FolderLock
 from configs.model import BRANCHES
 
 LOCK_NAME = ".afmap.lock"
+#: The run folder's files (RunFolder's *_path properties name them for the code).
+MANIFEST, POSES, METRICS = "manifest.json", "poses.txt", "metrics.json"
+MAP, MESH = "map.ply", "mesh.ply"
+RECORDING, INCOMPLETE_RECORDING = "run.rrd", "run.incomplete.rrd"
 
 
 def safe_name(text: str) -> str:
@@ -72,9 +76,40 @@ class RunFolder:
         self.path = Path(path)
         self._lock = FolderLock(self.path / LOCK_NAME, "the output folder")
 
+    # ------------------------------------------------------------ the files, named once
     @property
     def manifest_path(self) -> Path:
-        return self.path / "manifest.json"
+        return self.path / MANIFEST
+
+    @property
+    def poses_path(self) -> Path:
+        return self.path / POSES
+
+    @property
+    def map_path(self) -> Path:
+        return self.path / MAP
+
+    @property
+    def mesh_path(self) -> Path:
+        return self.path / MESH
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / METRICS
+
+    @property
+    def recording_path(self) -> Path:
+        return self.path / RECORDING
+
+    @property
+    def incomplete_recording_path(self) -> Path:
+        """Where a run that stopped or failed leaves what it recorded (never run.rrd)."""
+        return self.path / INCOMPLETE_RECORDING
+
+    def output_paths(self) -> dict[str, str]:
+        """A finished run's outputs by kind (RunSummary.paths)."""
+        return {"map": str(self.map_path), "mesh": str(self.mesh_path),
+                "recording": str(self.recording_path), "metrics": str(self.metrics_path)}
 
     def check_usable(self) -> None:
         """DataError, before anything is written, when the path cannot be a run folder."""
@@ -107,7 +142,7 @@ class RunFolder:
 
     def stored_anything(self) -> bool:
         """Whether a run stored results here (poses or frames), not only its manifest."""
-        return (self.path / "poses.txt").exists() or any(
+        return self.poses_path.exists() or any(
             (self.path / d).is_dir() and any((self.path / d).iterdir())
             for d in ("confidence", "depth"))
 
@@ -148,7 +183,7 @@ class RunFolder:
     def remove_partial_recordings(self) -> list[Path]:
         """Delete the unfinished recordings (run.incomplete.rrd, `.run.rrd.*.partial.rrd`)
         to make room on a full disk; a rerun of the run records anew. Returns them."""
-        removed = [p for p in [self.path / "run.incomplete.rrd",
+        removed = [p for p in [self.incomplete_recording_path,
                                *self.path.glob(".run.rrd.*.partial.rrd")] if p.is_file()]
         for p in removed:
             p.unlink()

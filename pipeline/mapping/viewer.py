@@ -35,6 +35,7 @@ import rerun.blueprint as rrb
 
 from afmap_core.errors import AfmapError, DataError
 from pipeline.mapping.recording import read_final_geometry, rerun_executable
+from pipeline.mapping.run_outputs import RunFolder
 from slam_adapters.metrics import umeyama
 
 COMPARE_APP_ID = "afmap-compare"
@@ -67,8 +68,8 @@ def find_recordings(paths: list[str | Path]) -> list[RunRecordingFile]:
                 raise DataError("not a rerun recording: expected a .rrd file or a run folder", p)
             found.append(p)
         elif p.is_dir():
-            if (p / "run.rrd").is_file():
-                found.append(p / "run.rrd")
+            if RunFolder(p).recording_path.is_file():
+                found.append(RunFolder(p).recording_path)
             else:
                 inside = sorted(p.glob("runs/*/run.rrd")) + sorted(p.glob("run/run.rrd"))
                 if not inside:
@@ -92,7 +93,7 @@ def _why_no_rrd(run_dir: Path) -> str:
     """Why a run folder has no run.rrd, from its manifest: the run failed or did not finish
     (its last process's status), or it did not record; "" for a folder without a manifest."""
     try:
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+        manifest = json.loads(RunFolder(run_dir).manifest_path.read_text())
     except (OSError, ValueError):
         return ""
     if not isinstance(manifest, dict):
@@ -100,7 +101,7 @@ def _why_no_rrd(run_dir: Path) -> str:
     last = (manifest.get("processes") or [{}])[-1]
     status = str(last.get("status", ""))
     partial = (" (run.incomplete.rrd holds what it logged)"
-               if (run_dir / "run.incomplete.rrd").is_file() else "")
+               if RunFolder(run_dir).incomplete_recording_path.is_file() else "")
     if not manifest.get("complete") and status.startswith("failed"):
         error = f": {last['error']}" if last.get("error") else ""
         return (f": the run failed (manifest.json: {status}{error}); fix that and run it "
@@ -118,7 +119,7 @@ def _why_no_rrd(run_dir: Path) -> str:
 def _is_metric(run_dir: Path) -> bool:
     """False for a monocular run (its metrics.json says so); True otherwise."""
     try:
-        m = json.loads((run_dir / "metrics.json").read_text())
+        m = json.loads(RunFolder(run_dir).metrics_path.read_text())
     except (OSError, ValueError):
         return True
     return bool((m.get("trajectory") or {}).get("metric", True))

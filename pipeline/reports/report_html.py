@@ -37,6 +37,7 @@ from afmap_core.atomic import write_text
 from pipeline.mapping import recording as R
 from pipeline.mapping.recording import (DEPTH_COLORMAP, DEPTH_COLORMAP_RANGE, ERROR_COLORMAP,
                                         ERROR_COLORMAP_RANGE, read_final_geometry)
+from pipeline.mapping.run_outputs import MANIFEST, MAP, MESH, METRICS, POSES, RECORDING
 from pipeline.reports.adaptation_section import (HEADING as ADAPTATION_HEADING,
                                                  adaptation_block, adaptation_figures,
                                                  adaptation_markdown)
@@ -87,7 +88,7 @@ def _embed_images(body: str, folder: Path) -> str:
 def find_runs(folder: Path) -> list[Path]:
     """The mapping runs of a report folder: itself, runs/*/ or run/ (those with a manifest)."""
     candidates = [folder] + sorted(folder.glob("runs/*")) + [folder / "run"]
-    return [c for c in candidates if (c / "manifest.json").is_file()][:MAX_RUNS]
+    return [c for c in candidates if (c / MANIFEST).is_file()][:MAX_RUNS]
 
 
 def _frames_from_recording(rrd: Path, count: int) -> list[dict]:
@@ -115,12 +116,12 @@ def _frames_from_depth_pngs(run_dir: Path, count: int) -> list[dict]:
 
 def _geometry(run_dir: Path):
     """(estimated centres by name, ground-truth centres, map points) of a run."""
-    rrd = run_dir / "run.rrd"
+    rrd = run_dir / RECORDING
     if rrd.is_file():
         g = read_final_geometry(rrd)
         return g.trajectories, g.ground_truth, g.map_points
-    if (run_dir / "poses.txt").is_file():
-        return {"estimated": read_kitti(run_dir / "poses.txt").poses[:, :3, 3]}, None, None
+    if (run_dir / POSES).is_file():
+        return {"estimated": read_kitti(run_dir / POSES).poses[:, :3, 3]}, None, None
     return {}, None, None
 
 
@@ -195,7 +196,7 @@ def run_section(run_dir: Path, report_folder: Path, with_adaptation_text: bool =
     top = _top_view(run_dir, label)
     if top:
         figures.append(f'<img alt="trajectory top view of {html.escape(label)}" src="{top}">')
-    rrd = run_dir / "run.rrd"
+    rrd = run_dir / RECORDING
     frames = _frames_from_recording(rrd, FRAMES_PER_RUN) if rrd.is_file() else []
     if not frames:
         frames = _frames_from_depth_pngs(run_dir, FRAMES_PER_RUN)
@@ -206,7 +207,7 @@ def run_section(run_dir: Path, report_folder: Path, with_adaptation_text: bool =
     if block is not None:
         parts.append(_adaptation_html(block, rrd, with_adaptation_text))
     links = [f'<a href="{rel}/metrics.json">metrics.json</a>'] \
-        if (run_dir / "metrics.json").is_file() else []
+        if (run_dir / METRICS).is_file() else []
     if rrd.is_file():
         links.insert(0, f'<a href="{rel}/run.rrd">recording run.rrd</a> '
                         f'({rrd.stat().st_size / 2**20:.1f} MiB; open it with '
@@ -236,7 +237,7 @@ def _adaptation_html(block: dict, rrd: Path, with_text: bool) -> str:
 def _read_metrics(run_dir: Path) -> dict:
     """The run's metrics.json, or {} where it has none (or none that reads)."""
     try:
-        m = json.loads((run_dir / "metrics.json").read_text())
+        m = json.loads((run_dir / METRICS).read_text())
     except (OSError, ValueError):
         return {}
     return m if isinstance(m, dict) else {}
@@ -270,8 +271,8 @@ def write_report_html(report_md: str | Path, runs: list[Path] | None = None) -> 
     own_adaptation = any(ln.strip() == ADAPTATION_HEADING for ln in text.splitlines())
     sections = [run_section(r, folder, not (own_adaptation and r.resolve() == folder.resolve()))
                 for r in runs]
-    if len(runs) > 1 and any((r / "run.rrd").is_file() for r in runs):
-        dirs = " ".join(str(r) for r in runs if (r / "run.rrd").is_file())
+    if len(runs) > 1 and any((r / RECORDING).is_file() for r in runs):
+        dirs = " ".join(str(r) for r in runs if (r / RECORDING).is_file())
         sections.insert(0, "<p>Compare the runs side by side in one viewer: "
                            f"<code>afmap view {html.escape(dirs)} --web</code></p>")
     page = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
@@ -285,9 +286,9 @@ def write_report_html(report_md: str | Path, runs: list[Path] | None = None) -> 
 def write_run_report(run_dir: str | Path) -> Path:
     """report.md (from metrics.json and manifest.json) and report.html of a mapping run."""
     run_dir = Path(run_dir)
-    m = json.loads((run_dir / "metrics.json").read_text())
+    m = json.loads((run_dir / METRICS).read_text())
     try:
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+        manifest = json.loads((run_dir / MANIFEST).read_text())
     except (OSError, ValueError):
         manifest = {}
     seq = (manifest.get("identity") or {}).get("sequence", "?")
@@ -309,8 +310,8 @@ def write_run_report(run_dir: str | Path) -> Path:
     block = adaptation_block(m)
     if block is not None:
         lines += ["", adaptation_markdown(block)]
-    files = [f"[`{n}`]({n})" for n in ("map.ply", "mesh.ply", "run.rrd", "metrics.json",
-                                        "manifest.json") if (run_dir / n).is_file()]
+    files = [f"[`{n}`]({n})" for n in (MAP, MESH, RECORDING, METRICS, MANIFEST)
+             if (run_dir / n).is_file()]
     lines += ["", "Files: " + ", ".join(files) + "."]
     timings = manifest.get("timings_s") or {}
     if timings:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from afmap_core.atomic import write_text
 from configs.model import BRANCHES
-from pipeline.mapping.run_outputs import safe_name
+from pipeline.mapping.run_outputs import POSES, safe_name
 from pipeline.reports.report_files import (fmt, markdown_table, provenance, save_figure, write_csv,
                                            write_json)
 from pipeline.reports.report_html import write_report_html
@@ -57,7 +57,7 @@ def write_table_report(out: Path, table, seqs, base, command) -> Path:
             c = table.cells[(label, s)]
             if c.error or s == "gt":
                 continue
-            tr = read_kitti(c.run_dir / "poses.txt")
+            tr = read_kitti(c.run_dir / POSES)
             P = tr.poses
             if seq.gt_poses is not None:
                 P = align_poses(tr, seq.gt_poses, "se3" if tr.metric else "sim3")[0]
