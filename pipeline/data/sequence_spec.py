@@ -4,22 +4,18 @@
     raw/2011_09_26/2011_09_26_drive_0001_sync  a KITTI raw drive folder (calib in its parent)
     synth:SEED[:FRAMES[:WIDTHxHEIGHT]]        the generator's sequence of that seed,
                                               generated once into the cache folder
+                                              (pipeline.data.synth_cache)
 """
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 
 from afmap_core.errors import ConfigError
 from afmap_core.kitti import KittiSequence
 from afmap_core.kitti_raw import KittiRawDrive, is_raw_drive
-from afmap_core.locks import FolderLock
 from configs.synth import make_synth_config
-from pipeline.data.synth import generate_sequence
-from pipeline.data.synth.generate import RECORD_NAME
-
-DEFAULT_CACHE = Path("cache") / "synth"
+from pipeline.data.synth_cache import DEFAULT_CACHE, cached_sequence
 
 
 def open_sequence(spec: str, cache_dir: str | Path = DEFAULT_CACHE, progress: bool = True,
@@ -31,28 +27,7 @@ def open_sequence(spec: str, cache_dir: str | Path = DEFAULT_CACHE, progress: bo
             return KittiRawDrive(spec)
         return KittiSequence(spec)
 
-    cfg = parse_synth_spec(spec)
-    root = synth_cache_root(cfg, cache_dir)
-
-    if is_generated(root):  # generated: read it, no lock
-        return generate_sequence(cfg, root, "00", progress=progress)
-    # One generator per cache entry: a second process waits for the first to finish
-    # (then finds the sequence done) instead of writing the same files beside it.
-    lock = FolderLock(root.with_name(root.name + ".lock"), "the synthetic cache entry")
-    lock.acquire(wait=wait, on_wait=lambda msg: print(msg, file=sys.stderr))
-    try:
-        return generate_sequence(cfg, root, "00", progress=progress)
-    finally:
-        lock.release()
-
-
-def synth_cache_root(cfg, cache_dir: str | Path = DEFAULT_CACHE) -> Path:
-    """The cache folder (a KITTI root) of a synthetic spec's SynthConfig."""
-    return Path(cache_dir) / f"seed{cfg.seed}_{cfg.width}x{cfg.height}_f{cfg.frames}_all"
-
-
-def is_generated(root: Path) -> bool:
-    return (Path(root) / "sequences" / "00" / RECORD_NAME).is_file()
+    return cached_sequence(parse_synth_spec(spec), cache_dir, progress=progress, wait=wait)
 
 
 _SPEC_HELP = "expected synth:SEED[:FRAMES[:WIDTHxHEIGHT]], e.g. synth:7:100:1241x376"

@@ -19,7 +19,6 @@ config and seeds give the same samples in the same order:
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from configs.sources import SourceSelection
 from configs.synth import SynthConfig, WorldConfig
 from configs.train import ColourReference, RealDriveData, TrainConfig
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.data.synth import generate_sequence
+from pipeline.data.synth_cache import cached_sequence
 from pipeline.training.appearance import colour_statistics
 from pipeline.training.engine import DistInfo
 from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence
@@ -58,21 +57,13 @@ class TrainingData:
 def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir: Path,
                        cameras=(2, 3), progress: bool = False,
                        world: WorldConfig | None = None) -> KittiSequence:
-    """The generator's sequence for `seed` at `size` = (W, H), generated once into the cache.
-
-    A world other than the default gets its own cache folder (suffix: a hash of it).
-    """
+    """The generator's sequence for `seed` at `size` = (W, H), generated once into the cache
+    (pipeline.data.synth_cache; a world other than the default gets its own folder)."""
 
     w, h = size
-    world = world or WorldConfig()
     cfg = SynthConfig(seed=seed, frames=frames, width=w, height=h, cameras=tuple(cameras),
-                      lidar=False, world=world)
-    suffix = ""
-    if world != WorldConfig():
-        digest = hashlib.sha256(world.model_dump_json().encode()).hexdigest()[:8]
-        suffix = f"_world{digest}"
-    root = Path(cache_dir) / f"seed{seed}_{w}x{h}_f{frames}{suffix}"
-    return generate_sequence(cfg, root, "00", progress=progress)
+                      lidar=False, world=world or WorldConfig())
+    return cached_sequence(cfg, cache_dir, progress=progress)
 
 
 def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequence:

@@ -7,8 +7,8 @@ import numpy as np
 import typer
 
 from pipeline.cli import options
-from pipeline.data.sequence_spec import (is_generated, open_sequence, parse_synth_spec,
-                                         synth_cache_root)
+from pipeline.data.sequence_spec import open_sequence, parse_synth_spec
+from pipeline.data.synth_cache import cache_root, is_generated
 
 HELP = ("Print frames, cameras, image sizes, LiDAR, ground truth and stereo baselines of a "
         "sequence folder <root>/sequences/NN, a KITTI raw drive <date>/<date>_drive_NNNN_sync "
@@ -35,7 +35,7 @@ def describe_spec(spec: str) -> int:
     from pipeline.data.synth.footprint import check_fits, estimate
 
     cfg = parse_synth_spec(spec)
-    root = synth_cache_root(cfg)
+    root = cache_root(cfg)
     memory, disk = estimate(cfg)
     print(f"sequence   {spec} (not generated yet: any command that reads it generates it "
           f"into {root})")
@@ -51,7 +51,7 @@ def describe_spec(spec: str) -> int:
 
 def run(args) -> int:
     if args.sequence.startswith("synth:") and not is_generated(
-            synth_cache_root(parse_synth_spec(args.sequence))):
+            cache_root(parse_synth_spec(args.sequence))):
         return describe_spec(args.sequence)
     seq = open_sequence(args.sequence)
     print(f"sequence   {seq.path}")
