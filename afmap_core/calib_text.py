@@ -2,7 +2,7 @@
 
 The odometry `calib.txt` (`afmap_core.calibration`), a raw drive's `calib_*.txt`
 (`afmap_core.kitti_raw`) and `afmap depth`'s intrinsics file
-(`pipeline.mapping.depth_export`) are all lines `KEY: numbers`. `parse_calib_text`
+(`afmap_core.image_folder`) are all lines `KEY: numbers`. `parse_calib_text`
 turns such text into `{key: (float64 values, line number)}`; `matrix` and
 `check_matrix` give one of them as a matrix of a shape, or a DataError naming the
 file, the line and what was expected. Where the readers differ, the parser has an

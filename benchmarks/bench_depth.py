@@ -94,7 +94,7 @@ def eval_cpu_seconds(seq, cam: int, size: tuple[int, int], frames: int, work: Pa
     """CPU seconds per frame (process time: single-threaded numpy, no waiting counted) of the
     full-resolution path after the network, and of the old network-size scoring."""
     from afmap_core import kitti_io
-    from pipeline.mapping.depth_export import FrameScorer
+    from pipeline.evaluation.frame_scoring import FrameScorer
 
     W, H = seq.image_size(cam)
     K, T = seq.calib.K(cam), seq.calib.T_cam_velo(cam)

@@ -212,6 +212,16 @@ class ModelConfig(BaseModel):
         Path(path).write_text(yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False))
 
 
+def check_inference_size(size: tuple[int, int], multiple: int) -> tuple[int, int]:
+    """`size` (width, height) in pixels, as asked for with --size, when the network takes it
+    (both multiples of `multiple`, the model's `size_multiple`); ConfigError otherwise."""
+    w, h = size
+    if w < multiple or h < multiple or w % multiple or h % multiple:
+        raise ConfigError(f"--size {w}x{h}: the network takes sizes that are multiples of "
+                          f"{multiple}, e.g. 320x96, 640x192, 1216x352")
+    return size
+
+
 def load_preset(name: str) -> ModelConfig:
     """Load a preset shipped beside this module: "official" or "small"."""
     path = PRESET_DIR / f"afnet_{name}.yaml"

@@ -10,8 +10,8 @@ import pytest
 from afmap_core.calib_text import check_matrix, matrix, parse_calib_text
 from afmap_core.calibration import read_calib
 from afmap_core.errors import DataError
+from afmap_core.image_folder import read_intrinsics
 from afmap_core.kitti_raw import read_cam_to_cam, read_raw_calib_file, read_rigid_calib
-from pipeline.mapping.depth_export import read_intrinsics
 
 P = "7.2e2 0 6.0e2 4.4e1 0 7.2e2 1.7e2 0.2 0 0 1 0.003"
 

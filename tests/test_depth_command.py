@@ -178,7 +178,7 @@ def test_bad_intrinsics_one_line_error_nothing_written(synth_seq, tiny_checkpoin
 
 
 def test_intrinsics_from_a_kitti_calib_file_pick_the_camera():
-    from pipeline.mapping.depth_export import read_intrinsics
+    from afmap_core.image_folder import read_intrinsics
 
     c2c = require_shared("data", "kitti_raw", "2011_09_26", "calib_cam_to_cam.txt")
     K = read_intrinsics(c2c, camera=2)

@@ -1,2 +1,3 @@
-"""How a depth map is scored: the protocols and metrics (`depth_metrics`) and the
-ground truth a frame is scored against (`ground_truth`)."""
+"""How a depth map is scored: the protocols and metrics (`depth_metrics`), the
+ground truth a frame is scored against (`ground_truth`) and the per-frame rows, means
+and CSV of a scored set of frames (`frame_scoring`)."""

@@ -10,7 +10,7 @@ where the drive has it; `file:DIR` reads `DIR/<drive>.txt`, as this command writ
 Ground truth: KITTI's annotated depth (`--gt annotated`, the paper's) or the raw LiDAR
 projected with the project's projection (`--gt lidar`, what `afmap depth` scores against).
 The depth is scored as a KITTI depth PNG stores it (the network's depth upsampled to the
-image's size, 1/256 m steps) by `pipeline.mapping.depth_export.FrameScorer`: the paper's
+image's size, 1/256 m steps) by `pipeline.evaluation.frame_scoring.FrameScorer`: the paper's
 protocol (AFNet: 1..60 m, its crop) beside the standard KITTI one (1e-3..80 m, Garg or
 Eigen crop; raw and per-image median-scaled).
 
@@ -42,8 +42,9 @@ from afmap_core.provenance import file_sha256, package_versions
 from afnet.sequence import SequenceDepthEstimator
 from configs.model import BRANCHES
 from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS, to_image_size
+from pipeline.evaluation.frame_scoring import FrameScorer
 from pipeline.evaluation.ground_truth import ground_truth_depth
-from pipeline.mapping.depth_export import FrameScorer, _network_identity, _network_info
+from pipeline.mapping.depth_export import _network_identity, _network_info
 from pipeline.mapping.run_outputs import MANIFEST, METRICS, RunFolder, run_key
 from slam_adapters.registry import get_pose_source
 

@@ -18,18 +18,15 @@ input image's full resolution (the network's depth upsampled bilinearly,
 (what made them). The metrics score the depth as written (read back from the
 PNG, 1/256 m steps) against the LiDAR projected at full resolution: the
 standard KITTI protocol (1e-3..80 m, Garg or Eigen crop) raw and with per-image
-median scaling, and the AFNet protocol. Every file is written atomically, and
-every input is checked before the first one is.
+median scaling, and the AFNet protocol (`pipeline.evaluation.frame_scoring`). An
+image folder and its intrinsics file are read by `afmap_core.image_folder`. Every file
+is written atomically, and every input is checked before the first one is.
 """
 from __future__ import annotations
 
-import csv
-import io
-import math
-import re
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
@@ -37,156 +34,25 @@ import numpy as np
 
 from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
-from afmap_core.calib_text import check_matrix, parse_calib_text
 from afmap_core.errors import ConfigError, DataError
+from afmap_core.image_folder import list_images, read_image_size, read_intrinsics
 from afmap_core.kitti import frame_name
 from afmap_core.kitti_raw import KittiRawDrive
 from afmap_core.provenance import file_sha256, package_versions
 from afnet.sequence import SequenceDepthEstimator, single_view_depth
 from configs.model import BRANCHES
-from pipeline.evaluation.depth_metrics import (
-    AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS, DepthProtocol, depth_metrics, mean_metrics,
-    scale_ratio_summary, to_image_size)
+from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, PROTOCOLS, to_image_size
+from pipeline.evaluation.frame_scoring import FrameScorer
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
 from pipeline.mapping.adaptation_stage import adapt_to_run
 from pipeline.mapping.run_outputs import MANIFEST, METRICS, POSES, RunFolder, run_key
 from slam_adapters.registry import configured_pose_source
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SINGLE_VIEW_NOTE = ("single-view depth: the images have no poses, so each image is its own "
                     "window and the network's single-view branch is written (no multi-view "
                     "matching, no fusion)")
 
 
-# ---------------------------------------------------------------------- inputs
-_MATRIX_KEY = re.compile(r"(P|K|P_rect|K_rect)(_?\d+)?")
-
-
-def read_intrinsics(path: str | Path, camera: int | None = None) -> np.ndarray:
-    """(3, 3) float64 K from an intrinsics file.
-
-    Accepted: a 3x3 matrix (three lines of three numbers, or one line of nine),
-    or KITTI lines `KEY: numbers` (`P2: 12 numbers`, `P_rect_02: ...`, `K_02: 9
-    numbers`, `K: 9 numbers`). With several projection lines, `camera` picks
-    P{camera} / P_rect_0{camera}; with one, it is used. Anything that is not a
-    finite number, or a K that is not [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with
-    fx, fy > 0, is a DataError naming the file and line.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError("intrinsics file is missing; expected a 3x3 K or a KITTI 'P2: ...' line",
-                        path)
-    # KITTI calib files carry other keys (calib_time, S_02, R_02, ...): only matrices are read.
-    keyed, rows = parse_calib_text(path.read_text(), path, what="intrinsics", keys=_MATRIX_KEY,
-                                   bare_rows=True, comments=True, commas=True, finite=True)
-    if keyed:
-        K, lineno = _pick_keyed(keyed, camera, path)
-    elif len(rows) == 1 and rows[0][0].size == 9:
-        K, lineno = rows[0][0].reshape(3, 3), rows[0][1]
-    elif len(rows) == 3 and all(r.size == 3 for r, _ in rows):
-        K, lineno = np.stack([r for r, _ in rows]), rows[0][1]
-    else:
-        raise DataError("intrinsics do not parse; expected a 3x3 K (three lines of three "
-                        "numbers, or nine numbers) or a KITTI line 'P2: 12 numbers'", path)
-    if not (K[0, 0] > 0 and K[1, 1] > 0 and abs(K[1, 0]) < 1e-9 and np.allclose(K[2], [0, 0, 1])):
-        raise DataError(f"intrinsics are not a camera matrix: {K.round(4).tolist()}; expected "
-                        "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", path, lineno)
-    return K
-
-
-def _pick_keyed(keyed: dict, camera: int | None, path: Path) -> tuple[np.ndarray, int]:
-    if len(keyed) == 1:
-        key = next(iter(keyed))
-    else:
-        want = [f"P{camera}", f"P_rect_0{camera}", f"K_0{camera}", f"K{camera}"] \
-            if camera is not None else []
-        key = next((k for k in want if k in keyed), None)
-        if key is None:
-            raise DataError(f"intrinsics file has several matrices ({', '.join(keyed)}); pick "
-                            f"one with --camera N (P{{N}} / P_rect_0{{N}})", path)
-    values, lineno = keyed[key]
-    M = check_matrix(values, key, {(3, 4): "a KITTI 3x4 P", (3, 3): "a 3x3 K"}, path, lineno,
-                     what="intrinsics")
-    return M[:, :3].copy(), lineno
-
-
-def list_images(folder: str | Path) -> list[Path]:
-    """The images (.png, .jpg) of `folder`, sorted by name; DataError when there are none."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise DataError("image folder is missing", folder)
-    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not paths:
-        raise DataError(f"image folder has no {', '.join(IMAGE_SUFFIXES)} files", folder)
-    return paths
-
-
-def check_size(size: tuple[int, int], multiple: int) -> tuple[int, int]:
-    w, h = size
-    if w < multiple or h < multiple or w % multiple or h % multiple:
-        raise ConfigError(f"--size {w}x{h}: the network takes sizes that are multiples of "
-                          f"{multiple}, e.g. 320x96, 640x192, 1216x352")
-    return size
-
-
-# ---------------------------------------------------------------------- scoring
-@dataclass
-class FrameScorer:
-    """Per-frame metrics of written depth against projected LiDAR, and their means.
-
-    protocol: the KITTI protocol (Garg or Eigen crop), scored raw and median-scaled;
-    the AFNet protocol is scored raw beside it.
-    """
-
-    protocol: DepthProtocol
-    rows: list[dict] = field(default_factory=list)
-
-    def score(self, frame: int, name: str, depth: np.ndarray, gt: np.ndarray) -> dict:
-        row = {"frame": frame, "name": name,
-               "kitti": depth_metrics(depth, gt, self.protocol),
-               "kitti_median": depth_metrics(depth, gt, self.protocol, median_scaling=True),
-               "afnet": depth_metrics(depth, gt, AFNET_PROTOCOL)}
-        self.rows.append(row)
-        return row
-
-    def summary(self) -> dict:
-        return {"kitti": mean_metrics([r["kitti"] for r in self.rows]),
-                "kitti_median": mean_metrics([r["kitti_median"] for r in self.rows]),
-                "scale_ratio": scale_ratio_summary([r["kitti_median"] for r in self.rows]),
-                "afnet": mean_metrics([r["afnet"] for r in self.rows])}
-
-    def csv_text(self) -> str:
-        cols = ["frame", "name", "valid_pixels"]
-        for group in ("kitti", "kitti_median", "afnet"):
-            cols += [f"{group}_{m}" for m in METRIC_NAMES]
-        cols.append("scale_ratio")
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(cols)
-        for r in self.rows:
-            k = r["kitti"] or {}
-            line = [r["frame"], r["name"], k.get("valid_pixels", 0)]
-            for group in ("kitti", "kitti_median", "afnet"):
-                m = r[group] or {}
-                line += [_num(m.get(n)) for n in METRIC_NAMES]
-            line.append(_num((r["kitti_median"] or {}).get("scale_ratio")))
-            w.writerow(line)
-        s = self.summary()
-        line = ["mean", f"{s['kitti']['frames']} frames", ""]
-        for group in ("kitti", "kitti_median", "afnet"):
-            line += [_num(s[group][n]) for n in METRIC_NAMES]
-        line.append(_num(s["scale_ratio"]["median"]))
-        w.writerow(line)
-        return buf.getvalue()
-
-
-def _num(v) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return ""
-    return repr(float(v))
-
-
-# ---------------------------------------------------------------------- export
 @dataclass
 class ExportSummary:
     out_dir: Path
@@ -416,7 +282,7 @@ class ImageFolderDepthExport(DepthExport):
             if kitti_io.image_is_truncated(p):
                 raise DataError("image is truncated (its end marker is missing: a copy cut "
                                 "short); expected a whole PNG or JPEG file", p)
-            wh = _image_size(p)
+            wh = read_image_size(p)
             if self.image_size is None:
                 self.image_size = wh
             elif wh != self.image_size:
@@ -445,17 +311,4 @@ class ImageFolderDepthExport(DepthExport):
             d = single_view_depth(self.model, image, self.K, self.size)[0]
             self._add("network", t0)
             yield i, p.stem, self.image_size, d, None
-
-
-def _image_size(path: Path) -> tuple[int, int]:
-    wh = kitti_io.png_size(path) if path.suffix.lower() == ".png" else None
-    if wh is None:
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(path) as im:
-                wh = im.size
-        except (OSError, UnidentifiedImageError):
-            raise DataError("image cannot be read; expected a PNG or JPEG file", path) from None
-    return tuple(int(v) for v in wh)
 

@@ -6,7 +6,7 @@ from typing import Annotated, Literal, Optional
 import typer
 
 from afmap_core.errors import ConfigError
-from configs.model import BRANCHES
+from configs.model import BRANCHES, check_inference_size
 from configs.synth import parse_size
 from pipeline.cli import options
 from pipeline.cli.common import METRIC_HEADER, adaptation_line, metric_columns, run_config
@@ -101,15 +101,14 @@ def run(args) -> int:
     import torch
 
     from afmap_core.device import resolve_device
-    from pipeline.mapping.depth_export import (ImageFolderDepthExport, SequenceDepthExport,
-                                               check_size)
+    from pipeline.mapping.depth_export import ImageFolderDepthExport, SequenceDepthExport
     from afnet.checkpoint import load_depth_model
 
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)
     model = load_depth_model(cfg.depth, resolve_device(cfg.depth.device))
     size = (model.config.width, model.config.height) if args.size is None \
-        else check_size(parse_size(args.size), model.config.size_multiple)
+        else check_inference_size(parse_size(args.size), model.config.size_multiple)
     progress = not args.quiet
     if args.images:
         export = ImageFolderDepthExport(args.images, args.intrinsics, model, args.out, size,

@@ -6,7 +6,7 @@ from typing import Annotated, Literal, Optional
 import typer
 
 from afmap_core.errors import ConfigError
-from configs.model import BRANCHES
+from configs.model import BRANCHES, check_inference_size
 from configs.synth import parse_size
 from pipeline.cli import options
 from pipeline.cli.common import METRIC_HEADER, metric_columns, run_config
@@ -108,7 +108,6 @@ def run(args) -> int:
     from afnet.model import use_channels_last
     from afnet.precision import inference_precision
     from pipeline.experiments.split_eval import SplitEvaluation
-    from pipeline.mapping.depth_export import check_size
     from pipeline.reports.split_eval import write_eval_report
 
     if cfg.depth.threads:
@@ -122,7 +121,7 @@ def run(args) -> int:
         print(f"network on {describe_device(device)}, {args.precision}"
               f"{', channels_last' if args.channels_last else ''}")
     size = (model.config.width, model.config.height) if args.size is None \
-        else check_size(parse_size(args.size), model.config.size_multiple)
+        else check_inference_size(parse_size(args.size), model.config.size_multiple)
     protocol = "kitti" if args.crop == "garg" else "kitti-eigen"
     evaluation = SplitEvaluation(cfg, args.split, args.data_root, model, args.out, size,
                                  gt=args.gt, branch=args.branch, protocol=protocol,
