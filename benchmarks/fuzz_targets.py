@@ -155,11 +155,11 @@ def check_synth_spec(spec: str) -> None:
 
 def check_set_overrides(pairs: list[str]) -> None:
     from pipeline.cli import parse
-    from pipeline.cli.commands.run import effective_config
+    from pipeline.cli.common import run_config
     _, job = parse(["run", "--sequence", "s", "--out", "o"])
     args = job.args
     args.settings = pairs  # as the command line hands them over (it has no say in their text)
-    effective_config(args)
+    run_config(args)
 
 
 def check_configs(data: bytes) -> None:

@@ -120,7 +120,20 @@ def load(cls: type[M], path: str | Path | None = None,
     its key ("setting 'a.b'").
     """
     what = config_name(cls)
-    data = read_yaml_mapping(path, what) if path is not None else {}
+    return validate(cls, load_data(cls, path, overrides), config_source(cls, path, source), what)
+
+
+def load_data(cls: type[BaseModel], path: str | Path | None = None,
+              overrides: Mapping[str, object] | None = None) -> dict:
+    """What `load` validates: YAML `path`'s mapping with the dotted `overrides` applied (for
+    a caller that adds keys that depend on it, then calls `validate`)."""
+    data = read_yaml_mapping(path, config_name(cls)) if path is not None else {}
     for key, value in (overrides or {}).items():
         set_dotted(data, key, value, f"setting {key!r}")
-    return validate(cls, data, str(path) if path is not None else (source or what), what)
+    return data
+
+
+def config_source(cls: type[BaseModel], path: str | Path | None = None,
+                  source: str | None = None) -> str:
+    """What a validation error of a config names: its file, else `source`, else its kind."""
+    return str(path) if path is not None else (source or config_name(cls))

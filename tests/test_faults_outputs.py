@@ -67,7 +67,7 @@ def cli(args: list, cwd: Path, timeout: float = 150) -> subprocess.CompletedProc
 
 def assert_nothing_broken_published(out: Path) -> None:
     """Every output under its final name is whole; no temporary file is left."""
-    from pipeline.mapping.recording import check_recording
+    from pipeline.mapping.recording_reader import check_recording
     from pipeline.mapping.tsdf import ply_complete
 
     for ply in out.glob("*.ply"):
@@ -259,7 +259,7 @@ def test_empty_map_files_are_valid_ply(tmp_path):
 
 # ---------------------------------------------------------------- 10. smaller
 def test_poses_config_takes_inline_yaml(tmp_path):
-    from pipeline.cli.commands.run import config_with_pose_options
+    from pipeline.cli.common import config_with_pose_options
 
     cfg = config_with_pose_options(None, {"poses": "kiss-icp"}, [], "deskew: true")
     assert cfg.pose_options.options_for("kiss-icp")["deskew"] is True

@@ -25,7 +25,7 @@ from typing import Annotated, Callable, TypeVar
 
 import typer
 
-from configs.loading import load
+from configs.loading import config_name, config_source, load_data, set_dotted, validate
 from configs.poses import pose_config_items, pose_option_overrides
 from configs.run import RunConfig
 from pipeline.cli import options
@@ -51,12 +51,18 @@ def config_with_pose_options(path, over: dict, pose_items: list, poses_config: s
     """RunConfig of YAML `path` with `over`, and the pose options of `poses_config` and
     `pose_items` routed to `sources` (default: the config's own pose source)."""
 
-    cfg = load(RunConfig, path, over)
     items = (pose_config_items(poses_config, sources) if poses_config else []) + pose_items
-    if not items:
-        return cfg
-    routed = pose_option_overrides(sources or [cfg.poses], items)
-    return load(RunConfig, path, {**over, **routed})
+    # One pass: the file and the overrides are read once; the pose options go to the
+    # sources given, else to the pose source that the line or the file names (the default
+    # otherwise), and the whole config validates once.
+    data = load_data(RunConfig, path, over)
+    if items:
+        if sources is None:
+            poses = data.get("poses", RunConfig.model_fields["poses"].default)
+            sources = [poses if isinstance(poses, str) else RunConfig.model_fields["poses"].default]
+        for key, value in pose_option_overrides(sources, items).items():
+            set_dotted(data, key, value, f"setting {key!r}")
+    return validate(RunConfig, data, config_source(RunConfig, path), config_name(RunConfig))
 
 
 def run_config(args):

@@ -6,12 +6,8 @@ from typing import Annotated
 import typer
 
 from pipeline.cli import options
-# config_with_pose_options, split_pose_settings, parse_settings and effective_config (the
-# run config, pipeline.cli.common's run_config) are imported from here by the tests and
-# benchmarks/fuzz_targets.py.
-from pipeline.cli.common import (config_with_pose_options, print_run_summary,  # noqa: F401
-                                 run_config, split_pose_settings)
-from pipeline.cli.options import POSE_OPTIONS_HELP, parse_settings  # noqa: F401
+from pipeline.cli.common import print_run_summary, run_config
+from pipeline.cli.options import POSE_OPTIONS_HELP
 from pipeline.data.sequence_spec import open_sequence
 
 HELP = ("Estimate poses with a pose source, run AFNet on every frame, fuse the depth into a "
@@ -38,9 +34,6 @@ def command(sequence: options.Sequence, out: Out, config: options.Config = None,
             print_config: options.PrintConfig = False, quiet: options.Quiet = False,
             wait: Wait = False, adapt: options.Adapt = False):
     return options.later(run, locals())
-
-
-effective_config = run_config
 
 
 def run(args) -> int:
