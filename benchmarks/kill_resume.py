@@ -109,7 +109,7 @@ def compare(ref: Path, out: Path) -> list[str]:
     """What differs between two run folders (empty: the same run)."""
     import open3d as o3d
 
-    from pipeline.mapping.recording import entities_per_frame
+    from pipeline.mapping.recording_layout import entities_per_frame
     from pipeline.mapping.recording_checks import check_recording
 
     problems = []

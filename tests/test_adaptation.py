@@ -101,7 +101,7 @@ def test_a_rerun_reads_the_adapted_weights_back(seq, tmp_path, capsys, tiny_chec
     assert "read back from adapted.pt" in out
     assert (run / "adapted.pt").read_bytes() == weights
     # The recording holds the loss and the frames unadapted and adapted.
-    from pipeline.mapping.recording import read_frame_images
+    from pipeline.mapping.recording_reader import read_frame_images
 
     images = read_frame_images(run / "run.rrd", ["adaptation/before", "adaptation/after"])
     assert sorted(images["adaptation/after"]) == again["compared_frames"]

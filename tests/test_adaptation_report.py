@@ -1,6 +1,6 @@
 """What `--adapt` did, shown to a reviewer (issue 38): the Adaptation section of a run's
 report.md and report.html (pipeline/reports/adaptation_section.py), and the recording's
-views of adaptation/* (pipeline/mapping/recording.py). The run folders are written by hand
+views of adaptation/* (pipeline/mapping/recording_layout.py). The run folders are written by hand
 from metrics.json's `adaptation` block as AdaptationReport.as_dict writes it, so no network
 is trained here."""
 from __future__ import annotations
@@ -15,6 +15,7 @@ import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from pipeline.mapping import recording as R
+from pipeline.mapping import recording_layout as RL
 from pipeline.reports.adaptation_section import compared_depth, declined, loss_summary
 from pipeline.reports.report_html import write_report_html, write_run_report
 
@@ -189,19 +190,19 @@ def _views(node) -> list:
 
 
 def test_the_blueprint_of_a_run_that_adapted_views_adaptation():
-    views = {v.name: v for v in _views(R.make_blueprint(adaptation=True))}
-    loss = views[R.VIEW_ADAPT_LOSS]
-    assert isinstance(loss, rrb.TimeSeriesView) and str(loss.origin) == f"/{R.ADAPT_LOSS}"
-    for name, entity in ((R.VIEW_ADAPT_BEFORE, R.ADAPT_BEFORE), (R.VIEW_ADAPT_AFTER, R.ADAPT_AFTER)):
+    views = {v.name: v for v in _views(RL.make_blueprint(adaptation=True))}
+    loss = views[RL.VIEW_ADAPT_LOSS]
+    assert isinstance(loss, rrb.TimeSeriesView) and str(loss.origin) == f"/{RL.ADAPT_LOSS}"
+    for name, entity in ((RL.VIEW_ADAPT_BEFORE, RL.ADAPT_BEFORE), (RL.VIEW_ADAPT_AFTER, RL.ADAPT_AFTER)):
         assert isinstance(views[name], rrb.Spatial2DView) and str(views[name].origin) == f"/{entity}"
     # Unadapted and adapted side by side: one row, in that order.
-    row = R.adaptation_views()
+    row = RL.adaptation_views()
     assert isinstance(row, rrb.Horizontal)
-    assert [v.name for v in _views(row)] == list(R.ADAPTATION_VIEW_NAMES)
+    assert [v.name for v in _views(row)] == list(RL.ADAPTATION_VIEW_NAMES)
     # Every other view is still there; without adaptation, none of these.
-    assert set(R.VIEW_NAMES) <= set(views)
-    plain = {v.name for v in _views(R.make_blueprint())}
-    assert plain == set(R.VIEW_NAMES) and not plain & set(R.ADAPTATION_VIEW_NAMES)
+    assert set(RL.VIEW_NAMES) <= set(views)
+    plain = {v.name for v in _views(RL.make_blueprint())}
+    assert plain == set(RL.VIEW_NAMES) and not plain & set(RL.ADAPTATION_VIEW_NAMES)
 
 
 def _blueprint_origins(rrd: Path) -> list[dict[str, str]]:
@@ -232,10 +233,10 @@ def _last_blueprint_origins(rrd: Path) -> dict[str, str]:
 
 def test_the_recording_of_a_run_that_adapted_opens_with_its_views(tmp_path):
     origins = _last_blueprint_origins(_recording(tmp_path / "adapted.rrd"))
-    assert origins[R.VIEW_ADAPT_LOSS].strip("/") == R.ADAPT_LOSS
-    assert origins[R.VIEW_ADAPT_BEFORE].strip("/") == R.ADAPT_BEFORE
-    assert origins[R.VIEW_ADAPT_AFTER].strip("/") == R.ADAPT_AFTER
-    assert set(R.VIEW_NAMES) <= set(origins)
+    assert origins[RL.VIEW_ADAPT_LOSS].strip("/") == RL.ADAPT_LOSS
+    assert origins[RL.VIEW_ADAPT_BEFORE].strip("/") == RL.ADAPT_BEFORE
+    assert origins[RL.VIEW_ADAPT_AFTER].strip("/") == RL.ADAPT_AFTER
+    assert set(RL.VIEW_NAMES) <= set(origins)
 
 
 @pytest.mark.parametrize("case", ["no adaptation", "nothing to show", "own blueprint"])
@@ -251,4 +252,4 @@ def test_no_adaptation_views_otherwise(tmp_path, case):
                             blueprint=rrb.Blueprint(rrb.TextDocumentView(name="mine"))) as rec:
             rec.log_adaptation(LOSSES, {3: (_depth(10.0), _depth(15.0))})
     origins = _last_blueprint_origins(path)
-    assert origins and not set(origins) & set(R.ADAPTATION_VIEW_NAMES)
+    assert origins and not set(origins) & set(RL.ADAPTATION_VIEW_NAMES)

@@ -160,15 +160,15 @@ def _tiny_recording(path: Path, source: str, shift: float) -> None:
     import numpy as np
     import rerun as rr
 
-    from pipeline.mapping import recording as R
+    from pipeline.mapping import recording_layout as RL
 
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(application_id="afmap-test")
     rec.save(path)
     centres = np.stack([np.arange(5.0), np.zeros(5), np.arange(5.0)], axis=1).astype(np.float32)
-    rec.log(f"{R.TRAJECTORY_ROOT}/{source}", rr.LineStrips3D([centres + shift]), static=True)
-    rec.log(R.GROUND_TRUTH_TRAJECTORY, rr.LineStrips3D([centres]), static=True)
-    rec.log(R.MAP, rr.Points3D(np.random.default_rng(0).random((50, 3), np.float32)), static=True)
+    rec.log(f"{RL.TRAJECTORY_ROOT}/{source}", rr.LineStrips3D([centres + shift]), static=True)
+    rec.log(RL.GROUND_TRUTH_TRAJECTORY, rr.LineStrips3D([centres]), static=True)
+    rec.log(RL.MAP, rr.Points3D(np.random.default_rng(0).random((50, 3), np.float32)), static=True)
     rec.flush()
     rec.disconnect()
 

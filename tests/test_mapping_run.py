@@ -75,7 +75,7 @@ def _run_with_every_pose_status(synth_seq, out: Path, **over):
 def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
     """The recording's pose-status plot and log read as poses.status.txt, frame by frame,
     for every PoseStatus."""
-    from pipeline.mapping.recording import POSE_STATUS, POSE_STATUS_CODE
+    from pipeline.mapping.recording_layout import POSE_STATUS, POSE_STATUS_CODE
     from slam_adapters.trajectory import PoseStatus, read_status, status_path
     from pipeline.mapping.recording_checks import read_scalars, read_text_logs
 
@@ -92,7 +92,7 @@ def test_recording_pose_status_equals_the_status_file(synth_seq, tmp_path):
 @pytest.mark.slow
 def test_run_outputs_recording_and_resume(synth_seq, tiny_checkpoint, tmp_path):
     from pipeline.mapping.mapping_run import MappingRun
-    from pipeline.mapping.recording import entities_per_frame
+    from pipeline.mapping.recording_layout import entities_per_frame
     from pipeline.mapping.recording_checks import check_recording, verify_with_cli
 
     cfg = _cfg(tiny_checkpoint)

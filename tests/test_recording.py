@@ -1,4 +1,5 @@
-"""The run recording (pipeline/mapping/recording.py): written, read back, verified, checked."""
+"""The run recording (pipeline/mapping/recording.py writes it, recording_layout.py lays it out,
+recording_reader.py reads it back): written, read back, verified, checked."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,6 +8,8 @@ import numpy as np
 import pytest
 
 from pipeline.mapping import recording as R
+from pipeline.mapping import recording_layout as RL
+from pipeline.mapping import recording_reader as RR
 from pipeline.mapping import recording_checks as RC
 
 H, W = 32, 64
@@ -68,7 +71,7 @@ def _write(path: Path, skip: dict | None = None, n: int = N, **kwargs) -> list[d
     return frames
 
 
-REQUIRED = R.entities_per_frame("orb_stereo", depth_error=True, lidar=True, abs_rel=True)
+REQUIRED = RL.entities_per_frame("orb_stereo", depth_error=True, lidar=True, abs_rel=True)
 
 
 @pytest.fixture(scope="module")
@@ -83,12 +86,12 @@ def test_every_entity_at_every_frame(run):
     got = RC.read_recording(path)
     for entity in REQUIRED:
         assert got.get(entity) == set(range(N)), entity
-    assert got[R.MAP] == {0, 2, 4}
+    assert got[RL.MAP] == {0, 2, 4}
     assert RC.check_recording(path, range(N), REQUIRED) == []
     # The default list is a subset of what is logged at every frame.
-    assert set(R.ENTITIES_PER_FRAME) - {R.trajectory_entity("estimated")} <= set(REQUIRED)
+    assert set(RL.ENTITIES_PER_FRAME) - {RL.trajectory_entity("estimated")} <= set(REQUIRED)
     idx = RC.read_recording_index(path)
-    assert {R.SUMMARY, R.GROUND_TRUTH_TRAJECTORY, R.WORLD} <= idx.static
+    assert {RL.SUMMARY, RL.GROUND_TRUTH_TRAJECTORY, RL.WORLD} <= idx.static
 
 
 def test_camera_poses_read_back_equal(run):
@@ -111,15 +114,15 @@ def test_values_and_time_timeline_read_back(run):
         b = chunk.to_record_batch()
         fr = b.column("frame").to_pylist()
         names = b.schema.names
-        if ent == R.ABS_REL:
+        if ent == RL.ABS_REL:
             for f, v, t in zip(fr, b.column("Scalars:scalars").to_pylist(), b.column("time").to_pylist()):
                 abs_rel[f] = v[0][0] if isinstance(v[0], list) else v[0]
                 times[f] = t
-        if ent == R.CAMERA and "Pinhole:image_from_camera" in names:
+        if ent == RL.CAMERA and "Pinhole:image_from_camera" in names:
             for f, k, res in zip(fr, b.column("Pinhole:image_from_camera").to_pylist(),
                                  b.column("Pinhole:resolution").to_pylist()):
                 pinhole[f] = (np.asarray(k[0]).reshape(3, 3).T, list(res[0]))
-    depth = R.read_frame_images(path, [R.DEPTH_FUSE])[R.DEPTH_FUSE]
+    depth = RR.read_frame_images(path, [RL.DEPTH_FUSE])[RL.DEPTH_FUSE]
     assert sorted(abs_rel) == list(range(N))
     for i in range(N):
         assert abs_rel[i] == pytest.approx(frames[i]["abs_rel"])
@@ -142,27 +145,27 @@ def test_depth_encodings_read_back_with_one_colour_map_and_range(tmp_path, encod
     path = tmp_path / "run.rrd"
     frames = _write(path, n=2, depth_encoding=encoding, jpeg_quality=None)
     assert RC.check_recording(path, range(2), REQUIRED) == []
-    got = R.read_frame_images(path, [R.DEPTH_FUSE, R.DEPTH_SINGLE, R.DEPTH_ERROR, R.IMAGE])
+    got = RR.read_frame_images(path, [RL.DEPTH_FUSE, RL.DEPTH_SINGLE, RL.DEPTH_ERROR, RL.IMAGE])
     tol = 0.0 if encoding == "float32" else 0.5 / R.DEPTH_UNITS_PER_METRE + 1e-6
     for i in range(2):
-        for entity, key in ((R.DEPTH_FUSE, "d_fuse"), (R.DEPTH_SINGLE, "d_single"),
-                            (R.DEPTH_ERROR, "depth_error")):
+        for entity, key in ((RL.DEPTH_FUSE, "d_fuse"), (RL.DEPTH_SINGLE, "d_single"),
+                            (RL.DEPTH_ERROR, "depth_error")):
             np.testing.assert_allclose(got[entity][i], frames[i][key], rtol=0, atol=tol)
-        np.testing.assert_array_equal(got[R.IMAGE][i], frames[i]["image"])   # lossless
+        np.testing.assert_array_equal(got[RL.IMAGE][i], frames[i]["image"])   # lossless
     arch = "EncodedDepthImage" if encoding == "png" else "DepthImage"
     unit = 1.0 if encoding == "float32" else R.DEPTH_UNITS_PER_METRE
     seen = {}
     for chunk in RrdReader(path).stream():
         entity = chunk.entity_path.strip("/")
-        if entity in (R.DEPTH_FUSE, R.DEPTH_ERROR) and not chunk.is_static:
+        if entity in (RL.DEPTH_FUSE, RL.DEPTH_ERROR) and not chunk.is_static:
             b = chunk.to_record_batch()
             seen[entity] = (b.column(f"{arch}:meter").to_pylist()[0][0],
                             b.column(f"{arch}:depth_range").to_pylist()[0][0],
                             b.column(f"{arch}:colormap").to_pylist()[0][0])
-    turbo, inferno = seen[R.DEPTH_FUSE][2], seen[R.DEPTH_ERROR][2]
+    turbo, inferno = seen[RL.DEPTH_FUSE][2], seen[RL.DEPTH_ERROR][2]
     assert turbo != inferno
-    assert seen[R.DEPTH_FUSE][:2] == (unit, [R.DEPTH_COLORMAP_RANGE[0] * unit, R.DEPTH_COLORMAP_RANGE[1] * unit])
-    assert seen[R.DEPTH_ERROR][:2] == (unit, [R.ERROR_COLORMAP_RANGE[0] * unit, R.ERROR_COLORMAP_RANGE[1] * unit])
+    assert seen[RL.DEPTH_FUSE][:2] == (unit, [RL.DEPTH_COLORMAP_RANGE[0] * unit, RL.DEPTH_COLORMAP_RANGE[1] * unit])
+    assert seen[RL.DEPTH_ERROR][:2] == (unit, [RL.ERROR_COLORMAP_RANGE[0] * unit, RL.ERROR_COLORMAP_RANGE[1] * unit])
 
 
 def test_compact_defaults_are_smaller(tmp_path):
@@ -199,15 +202,15 @@ def test_incomplete_recording_is_reported(tmp_path):
     problems = RC.check_recording(path, range(N), REQUIRED)
     text = "\n".join(problems)
     assert len(problems) == 3, text
-    assert any(R.DEPTH_ERROR in p and p.endswith(": 2") for p in problems), text
-    assert any(R.LIDAR in p and p.endswith(": 2") for p in problems), text
-    assert any(R.trajectory_entity("orb_stereo") in p and p.endswith(": 3") for p in problems), text
+    assert any(RL.DEPTH_ERROR in p and p.endswith(": 2") for p in problems), text
+    assert any(RL.LIDAR in p and p.endswith(": 2") for p in problems), text
+    assert any(RL.trajectory_entity("orb_stereo") in p and p.endswith(": 3") for p in problems), text
     # Frames the run never logged are reported too.
-    problems = RC.check_recording(path, range(N + 1), R.entities_per_frame("orb_stereo"))
+    problems = RC.check_recording(path, range(N + 1), RL.entities_per_frame("orb_stereo"))
     assert problems and all(p.endswith(f" {N}") for p in problems), problems
     # Finer: a component missing at a frame where the entity has rows.
-    problems = RC.check_recording(path, range(N), [R.CAMERA],
-                                 components={R.CAMERA: ("Transform3D:scale",)})
+    problems = RC.check_recording(path, range(N), [RL.CAMERA],
+                                 components={RL.CAMERA: ("Transform3D:scale",)})
     assert len(problems) == 1 and "Transform3D:scale" in problems[0]
 
 
@@ -220,7 +223,7 @@ def test_static_trajectory_counts_for_every_frame(tmp_path):
         rec.log_trajectories(np.stack([_pose(j) for j in range(3)]))
         rec.log_map(7, rng.normal(size=(10, 3)))          # no time known for frame 7
     assert RC.check_recording(path, range(3)) == []
-    assert RC.read_recording(path)[R.MAP] == {7}
+    assert RC.read_recording(path)[RL.MAP] == {7}
 
 
 def test_written_atomically(tmp_path):
@@ -253,7 +256,7 @@ def test_failed_run_does_not_replace_target(tmp_path):
     incomplete = tmp_path / "run.incomplete.rrd"
     assert sorted(tmp_path.iterdir()) == sorted([path, incomplete])
     assert RC.verify_with_cli(incomplete)[0]
-    assert RC.read_recording(incomplete)[R.CAMERA] == {0}
+    assert RC.read_recording(incomplete)[RL.CAMERA] == {0}
 
 
 def test_bad_input_and_bad_files(tmp_path):
@@ -286,5 +289,5 @@ def test_greyscale_image_and_jpeg(tmp_path):
             rec.log_frame(i, 0.1 * i, **f)
             rec.log_trajectories(np.stack([_pose(j) for j in range(i + 1)]), index=i)
     assert RC.check_recording(path, range(2)) == []
-    assert R.ABS_REL not in RC.read_recording(path)
+    assert RL.ABS_REL not in RC.read_recording(path)
     assert RC.verify_with_cli(path)[0]

@@ -126,33 +126,33 @@ def gt_and_mono_runs() -> tuple[Path, Path]:
 def test_blueprint_views_and_pose_status_in_the_recording(review_run):
     from rerun.chunk import RrdReader
 
-    from pipeline.mapping import recording as R
+    from pipeline.mapping import recording_layout as RL
     from slam_adapters.trajectory import read_status
     from pipeline.mapping import recording_checks as RC
 
     rrd = review_run / "run.rrd"
-    assert RC.check_recording(rrd, range(6), R.entities_per_frame("gt", depth_error=True,
+    assert RC.check_recording(rrd, range(6), RL.entities_per_frame("gt", depth_error=True,
                                                                   abs_rel=True)) == []
     names = RC.read_blueprint_view_names(rrd)
-    assert set(R.VIEW_NAMES) <= names, set(R.VIEW_NAMES) - names
+    assert set(RL.VIEW_NAMES) <= names, set(RL.VIEW_NAMES) - names
     # The status plot reads as poses.status.txt: PoseStatus values, frame by frame.
     want = read_status(review_run / "poses.status.txt", 6)
     got = {}
     for chunk in RrdReader(rrd).stream():
-        if chunk.entity_path.strip("/") == R.POSE_STATUS_CODE and not chunk.is_static:
+        if chunk.entity_path.strip("/") == RL.POSE_STATUS_CODE and not chunk.is_static:
             b = chunk.to_record_batch()
             for f, v in zip(b.column("frame").to_pylist(), b.column("Scalars:scalars").to_pylist()):
                 got[f] = v[0]
     assert [got[f] for f in range(6)] == [float(s) for s in want]
-    assert R.status_code("recovered") == 1 and R.status_code("lost") == 3
-    assert R.status_code(2) == 2 and R.status_code("TRACKED") == 0
+    assert RL.status_code("recovered") == 1 and RL.status_code("lost") == 3
+    assert RL.status_code(2) == 2 and RL.status_code("TRACKED") == 0
     with pytest.raises(ValueError, match="pose status 'nonsense' is none of 0 TRACKED"):
-        R.status_code("nonsense")
+        RL.status_code("nonsense")
 
 
 def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):
     from pipeline.cli.commands.view import find_recordings, recordings_to_open
-    from pipeline.mapping.recording import read_final_geometry
+    from pipeline.mapping.recording_reader import read_final_geometry
     from pipeline.mapping import recording_checks as RC
 
     runs = find_recordings([review_run, second_run])
@@ -256,7 +256,7 @@ def test_afmap_view_compares_gt_and_orb_mono_runs(gt_and_mono_runs, tmp_path, mo
 
     from pipeline.cli import main
     from pipeline.cli.commands import view
-    from pipeline.mapping.recording import read_final_geometry
+    from pipeline.mapping.recording_reader import read_final_geometry
     from slam_adapters.metrics import umeyama
     from pipeline.mapping import recording_checks as RC
     from slam_adapters.trajectory import PoseStatus, read_status

@@ -3,7 +3,7 @@ benchmarks/kill_resume.py use to see that a recording (pipeline/mapping/recordin
 every entity at every frame, opens with its blueprint, and verifies with rerun's own CLI.
 
 `check_recording` here lists what a recording lacks (entities, components, the blueprint);
-`pipeline.mapping.recording.check_recording` only asks whether rerun can read the file.
+`pipeline.mapping.recording_reader.check_recording` only asks whether rerun can read the file.
 (Moved from tests/ so that benchmarks import nothing from tests.)"""
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 from rerun.chunk import RrdReader
 
-from pipeline.mapping.recording import (CAMERA, COMPONENTS_PER_FRAME, ENTITIES_PER_FRAME, MAP, _norm,
-                                        rerun_executable)
+from pipeline.mapping.recording_layout import CAMERA, COMPONENTS_PER_FRAME, ENTITIES_PER_FRAME, MAP
+from pipeline.mapping.recording_reader import _norm, rerun_executable
 
 
 @dataclasses.dataclass

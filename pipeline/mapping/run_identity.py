@@ -25,6 +25,7 @@ STAGE_MODULES = ("afnet", "slam_adapters", "configs", "afmap_core.geometry",
                  "pipeline.mapping.tsdf", "pipeline.evaluation.depth_metrics",
                  "afmap_core.kitti", "afmap_core.kitti_io", "afmap_core.calibration",
                  "pipeline.mapping.dynamic_regions", "pipeline.mapping.recording",
+                 "pipeline.mapping.recording_layout",
                  "pipeline.mapping.mapping_run", "pipeline.mapping.frame_stages",
                  "pipeline.mapping.run_outputs", "pipeline.mapping.run_identity")
 

@@ -4,7 +4,7 @@
 `.rrd` files, or report folders holding runs (`runs/*/run.rrd` of `afmap table --record`,
 `run/run.rrd` of `afmap demo`), and says why a run folder has none (its manifest: the run
 failed, did not finish, or did not record). Every run opens as its own recording, laid out
-by the review blueprint it carries (pipeline/mapping/recording.py). With two runs or more,
+by the review blueprint it carries (pipeline/mapping/recording_layout.py). With two runs or more,
 `write_comparison` writes one more recording, "afmap-compare" in the viewer's recordings
 list, that puts them side by side: every run's final map and trajectory with the ground
 truth in one 3D view, and one 3D view per run (monocular trajectories and their maps
@@ -34,7 +34,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from afmap_core.errors import AfmapError, DataError
-from pipeline.mapping.recording import read_final_geometry, rerun_executable
+from pipeline.mapping.recording_reader import read_final_geometry, rerun_executable
 from pipeline.mapping.run_outputs import RunFolder
 from slam_adapters.metrics import umeyama
 

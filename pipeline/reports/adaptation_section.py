@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.mapping import recording as R
+from pipeline.mapping import recording_layout as RL
+from pipeline.mapping.recording_reader import read_frame_images
 from pipeline.reports.report_files import markdown_table, png_data_uri
 
 #: The Markdown heading of the section (report_html leaves out the text of a run's
@@ -137,8 +138,8 @@ def _loss_figure(losses: list[float]) -> str:
 def compared_depth(rrd: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """frame -> (unadapted, adapted) fused depth, (H, W) float32 metres, as the run's
     recording holds them (`adaptation/before`, `adaptation/after`)."""
-    images = R.read_frame_images(rrd, [R.ADAPT_BEFORE, R.ADAPT_AFTER])
-    before, after = images[R.ADAPT_BEFORE], images[R.ADAPT_AFTER]
+    images = read_frame_images(rrd, [RL.ADAPT_BEFORE, RL.ADAPT_AFTER])
+    before, after = images[RL.ADAPT_BEFORE], images[RL.ADAPT_AFTER]
     return {f: (before[f], after[f]) for f in sorted(before) if f in after}
 
 
@@ -148,13 +149,13 @@ def _depth_figure(depth: dict[int, tuple[np.ndarray, np.ndarray]]) -> str:
     h, w = next(iter(depth.values()))[0].shape
     fig, axes = plt.subplots(len(depth), 2, squeeze=False,
                              figsize=(7.2, 3.6 * h / w * len(depth) + 0.6 * len(depth)))
-    lo, hi = R.DEPTH_COLORMAP_RANGE
+    lo, hi = RL.DEPTH_COLORMAP_RANGE
     for r, (frame, pair) in enumerate(depth.items()):
         for c, (d, what) in enumerate(zip(pair, ("unadapted", "adapted"))):
             ax = axes[r][c]
             ax.set_xticks([])
             ax.set_yticks([])
-            m = ax.imshow(np.ma.masked_equal(d, 0), cmap=R.DEPTH_COLORMAP.lower(), vmin=lo, vmax=hi)
+            m = ax.imshow(np.ma.masked_equal(d, 0), cmap=RL.DEPTH_COLORMAP.lower(), vmin=lo, vmax=hi)
             fig.colorbar(m, ax=ax, fraction=0.03, pad=0.01)
             ax.set_title(f"frame {frame}: fused depth {what} (m)", fontsize=8)
     uri = png_data_uri(fig)

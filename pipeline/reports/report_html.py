@@ -7,8 +7,8 @@ the report: the run folder itself, `runs/*/` (afmap table) or `run/` (afmap
 demo). A run's section has the trajectory top view (estimated, ground truth,
 the final map's points, from above: x right, z forward), a few frames as
 image | fused depth | depth error (the viewer's colour maps and ranges:
-pipeline/mapping/recording.py DEPTH_COLORMAP_RANGE, ERROR_COLORMAP_RANGE), and links to its recording
-and metrics with the command that opens the recording (`afmap view`).
+pipeline/mapping/recording_layout.py DEPTH_COLORMAP_RANGE, ERROR_COLORMAP_RANGE), and links to
+its recording and metrics with the command that opens the recording (`afmap view`).
 
 A run without a recording (record.enabled=false) gets its top view from
 poses.txt and its frames from depth/fuse/ alone.
@@ -34,9 +34,10 @@ import numpy as np
 
 from afmap_core import kitti_io
 from afmap_core.atomic import write_text
-from pipeline.mapping import recording as R
-from pipeline.mapping.recording import (DEPTH_COLORMAP, DEPTH_COLORMAP_RANGE, ERROR_COLORMAP,
-                                        ERROR_COLORMAP_RANGE, read_final_geometry)
+from pipeline.mapping import recording_layout as RL
+from pipeline.mapping.recording_layout import (DEPTH_COLORMAP, DEPTH_COLORMAP_RANGE, ERROR_COLORMAP,
+                                               ERROR_COLORMAP_RANGE)
+from pipeline.mapping.recording_reader import read_final_geometry, read_frame_images
 from pipeline.mapping.run_outputs import MANIFEST, MAP, MESH, METRICS, POSES, RECORDING
 from pipeline.reports.adaptation_section import (HEADING as ADAPTATION_HEADING,
                                                  adaptation_block, adaptation_figures,
@@ -94,9 +95,9 @@ def find_runs(folder: Path) -> list[Path]:
 def _frames_from_recording(rrd: Path, count: int) -> list[dict]:
     """Up to `count` frames (evenly spread) with image, d_fuse and error from the recording
     (decoded whatever their encoding: raw, JPEG image, 16-bit PNG depth)."""
-    wanted = {R.IMAGE: "image", R.DEPTH_FUSE: "depth", R.DEPTH_ERROR: "error"}
+    wanted = {RL.IMAGE: "image", RL.DEPTH_FUSE: "depth", RL.DEPTH_ERROR: "error"}
     rows: dict[int, dict] = {}
-    for entity, by_frame in R.read_frame_images(rrd, wanted).items():
+    for entity, by_frame in read_frame_images(rrd, wanted).items():
         for f, img in by_frame.items():
             rows.setdefault(f, {})[wanted[entity]] = img
     usable = sorted(f for f, r in rows.items() if "image" in r and "depth" in r)

@@ -5,7 +5,7 @@
 Each RUN_DIR is a run folder (its run.rrd), a `.rrd` file, or a report folder
 holding runs (`runs/*/run.rrd` of `afmap table --record`, `run/run.rrd` of
 `afmap demo`). Every run opens as its own recording, laid out by the review
-blueprint it carries (pipeline/mapping/recording.py). With two runs or more, one more
+blueprint it carries (pipeline/mapping/recording_layout.py). With two runs or more, one more
 recording, "afmap-compare" in the viewer's recordings list, puts them side by
 side: every run's final map and trajectory with the ground truth in one 3D
 view, and one 3D view per run (monocular trajectories and their maps
@@ -94,7 +94,7 @@ def viewer_executable() -> str:
 
 
 def run(args) -> int:
-    from pipeline.mapping.recording import check_recording
+    from pipeline.mapping.recording_reader import check_recording
     from pipeline.mapping.viewer import (COMPARE_APP_ID, find_recordings, recordings_to_open,
                                          serve_web)
 
