@@ -53,7 +53,7 @@ def _noop_round_trips(n: int = 20) -> tuple[float, float]:
     """Seconds of a no-op task: the first (a worker process starts), then warm (median)."""
     import ray
 
-    from pipeline.mapping.batch import RayOptions, ray_session
+    from pipeline.mapping.ray_workers import RayOptions, ray_session
 
     def noop():
         return os.getpid()

@@ -43,7 +43,7 @@ def sequences(tmp_path_factory):
 @pytest.fixture(scope="module")
 def local_ray():
     """A local Ray of 2 CPUs, no dashboard; shut down (and its workers gone) at the end."""
-    from pipeline.mapping.batch import RayOptions, ray_session
+    from pipeline.mapping.ray_workers import RayOptions, ray_session
 
     with ray_session(RayOptions(workers=2)) as (r, _):
         yield r
@@ -113,7 +113,8 @@ def _kill_one_running_run(out: Path, stop: threading.Event) -> dict:
 def test_batch_equals_sequential_and_a_killed_worker_is_resumed(
         sequences, tiny_checkpoint, local_ray, tmp_path):
     from pipeline.experiments.slam_table import run_slam_table
-    from pipeline.mapping.batch import RayOptions, open_sequences
+    from pipeline.mapping.batch import open_sequences
+    from pipeline.mapping.ray_workers import RayOptions
     from pipeline.reports.slam_table import write_table_report
 
     base = _base(tiny_checkpoint)
@@ -203,7 +204,7 @@ def test_noise_bench_on_ray_equals_sequential(sequences, tiny_checkpoint, local_
     from afnet.checkpoint import load_checkpoint
     from configs.run import DepthStageConfig
     from pipeline.experiments.noise_bench import run_noise_bench, run_noise_bench_on_ray
-    from pipeline.mapping.batch import RayOptions
+    from pipeline.mapping.ray_workers import RayOptions
 
     seqs = [seq for _, seq in sequences[:2]]
     threads = torch.get_num_threads()

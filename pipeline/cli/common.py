@@ -31,7 +31,8 @@ from configs.run import RunConfig
 from pipeline.cli import options
 from pipeline.cli.options import parse_settings
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.mapping.batch import open_sequences, ray_options
+from pipeline.mapping.batch import open_sequences
+from pipeline.mapping.ray_workers import ray_options
 from pipeline.reports.batch import write_batch_summary
 
 F = TypeVar("F", bound=Callable)

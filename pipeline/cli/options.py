@@ -100,7 +100,7 @@ PosesConfig = Annotated[Optional[str], typer.Option(
          "'orb-mono: {camera: 2}' (see below)")]
 
 
-# Ray (afmap table --ray, batch, noise-bench --ray; pipeline.mapping.batch.ray_options reads them)
+# Ray (afmap table --ray, batch, noise-bench --ray; pipeline.mapping.ray_workers.ray_options reads them)
 Ray = Annotated[bool, typer.Option(
     "--ray", help="run on Ray (a local Ray in this process unless --address or RAY_ADDRESS "
                   "names a cluster); one Ray task per run")]

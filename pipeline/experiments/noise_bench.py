@@ -37,7 +37,7 @@ from configs.run import DepthStageConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.evaluation.depth_metrics import PROTOCOLS, depth_metrics, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_depth, ground_truth_kind
-from pipeline.mapping.batch import RayOptions, ray_session, worker_model
+from pipeline.mapping.ray_workers import RayOptions, ray_session, worker_model
 
 
 @dataclass
@@ -101,7 +101,7 @@ def sequence_rows(model, seq: KittiSequence, cam: int, settings: tuple[str, ...]
                   progress: bool = True, pose_off: bool = False) -> dict:
     """One sequence's per-frame metrics: rows[setting][branch] -> list of metric dicts
     (one per frame; None without ground truth); `pose_off`: AFNet-Pose's module switched
-    off. A Ray task runs one (pipeline/mapping/batch.py)."""
+    off. A Ray task runs one (pipeline/mapping/ray_workers.py)."""
     if pose_off:
         with model.pose_correction_off():
             return sequence_rows(model, seq, cam, settings, protocol, seed, every, progress)

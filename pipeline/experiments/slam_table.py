@@ -61,7 +61,7 @@ def run_slam_table(sequences: list[tuple[str, object]], sources: list[str], out:
                    base: RunConfig, progress: bool = True, ray=None) -> SlamTable:
     """sequences: (label, KittiSequence) pairs; base: the run config (poses replaced).
 
-    ray: pipeline.mapping.batch.RayOptions to run the runs as Ray tasks (a sequence may then be
+    ray: pipeline.mapping.ray_workers.RayOptions to run the runs as Ray tasks (a sequence may then be
     (label, the error that opening it raised): its runs fail, the others go on)."""
 
     table = SlamTable([label for label, _ in sequences], list(sources))

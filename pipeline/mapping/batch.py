@@ -20,9 +20,10 @@ paths, a few kB); the code must be installed on every node, and the sequences,
 the checkpoint and OUT must be on storage that every node sees under the same
 path (docs/ray.md).
 
-The depth model is loaded once per worker process: a worker keeps the models it
-loaded (by checkpoint file, format, fusion and device) and passes the same
-eval-mode model to every later run it executes (`MappingRun(..., model=...)`).
+The depth model is loaded once per worker process (ray_workers.worker_model: a
+worker keeps the models it loaded, by checkpoint file, format, fusion and device)
+and the same eval-mode model goes to every later run it executes
+(`MappingRun(..., model=...)`). How Ray is reached is ray_workers' too.
 Whether a run is finished is read from its folder and its identity
 (run_identity), without building the run.
 
@@ -32,7 +33,6 @@ and a worker times their import (the "imports" part of a run's time).
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import resource
@@ -43,34 +43,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from afmap_core.atomic import write_json
-from afmap_core.errors import AfmapError, ConfigError
-from configs.run import RunConfig, resolve_checkpoint
+from afmap_core.errors import AfmapError
+from configs.run import RunConfig
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.mapping.run_identity import run_identity
+from pipeline.mapping.ray_workers import RayOptions, ray_session, worker_model
 from pipeline.mapping.run_outputs import RunFolder, run_key, safe_name, sequence_names
 
 #: The stages of a run's time, in the order the summary shows them.
 TIME_PARTS = ("queue", "imports", "model_load", "poses", "depth", "evaluation", "fusion", "recording",
               "export", "other")
-
-
-@dataclass
-class RayOptions:
-    """How the batch uses Ray.
-
-    address: an existing cluster ("HOST:PORT", "auto", "ray://HOST:PORT"); None reads
-    RAY_ADDRESS, and without it a local Ray is started in this process.
-    workers: concurrent runs of a local Ray (it gets workers x cpus_per_run CPUs);
-    None = as many as this machine's CPUs allow. Ignored on a cluster.
-    retries: how often Ray reruns a task whose worker process died (the rerun resumes
-    the run's folder); 0 reports the run as failed at once.
-    """
-
-    address: str | None = None
-    cpus_per_run: float = 1.0
-    gpus_per_run: float = 0.0
-    workers: int | None = None
-    retries: int = 1
 
 
 class BatchOutcomes(list):
@@ -109,23 +91,6 @@ class RunOutcome:
     resumed_frames: int = 0
     times_s: dict = field(default_factory=dict)   # TIME_PARTS -> seconds, plus "total"
     worker: dict = field(default_factory=dict)    # pid, host, model_cached
-
-
-def ray_options(args) -> RayOptions | None:
-    """RayOptions from parsed arguments (`ray`, `address`, `cpus_per_run`, `gpus_per_run`,
-    `workers`, `retries`: the Ray options of pipeline.cli.options), or None for the
-    sequential path."""
-    if not (getattr(args, "ray", True) or args.address):
-        return None
-    if args.cpus_per_run <= 0 or args.gpus_per_run < 0 or args.retries < 0:
-        raise ConfigError("--cpus-per-run must be > 0, --gpus-per-run and --retries >= 0")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: expected at least 1")
-    address = args.address or os.environ.get("RAY_ADDRESS")
-    if address:
-        _check_reachable(address)  # before any sequence is opened or generated
-    return RayOptions(address=args.address, cpus_per_run=args.cpus_per_run,
-                      gpus_per_run=args.gpus_per_run, workers=args.workers, retries=args.retries)
 
 
 # ---------------------------------------------------------------------- plan
@@ -174,30 +139,6 @@ def is_complete(spec: RunSpec) -> bool:
 
 
 # ---------------------------------------------------------------------- worker side
-#: The models this worker process has loaded: key -> eval-mode AFNet.
-_MODELS: dict = {}
-
-
-def _model_key(cfg, device) -> tuple:
-    path = resolve_checkpoint(cfg.checkpoint)
-    st = path.stat() if path.is_file() else None
-    return (str(path.resolve()), st and st.st_mtime_ns, st and st.st_size,
-            cfg.checkpoint_format, cfg.fusion,
-            cfg.sources, str(device))
-
-
-def worker_model(cfg, device, note: dict, load):
-    """The model of DepthStageConfig `cfg` on `device`, loaded by `load` the first time
-    in this process and kept; note gets model_load_s and model_cached."""
-    key = _model_key(cfg, device)
-    t0 = time.perf_counter()
-    note["model_cached"] = key in _MODELS
-    if key not in _MODELS:
-        _MODELS[key] = load(cfg, device)
-    note["model_load_s"] = time.perf_counter() - t0
-    return _MODELS[key]
-
-
 def _state_path(spec: RunSpec) -> Path:
     return Path(spec.run_dir).parent.parent / "batch" / f"{spec.name}.json"
 
@@ -269,58 +210,6 @@ def execute_run(spec: RunSpec, cwd: str, argv: list[str], submitted: float,
 
 
 # ---------------------------------------------------------------------- driver side
-def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
-    """A one-line ConfigError unless something listens at HOST:PORT (ray.init would
-    otherwise retry for minutes)."""
-    if address in ("auto", "local"):
-        return
-    host, _, port = address.removeprefix("ray://").rpartition(":")
-    if not host or not port.isdigit():
-        raise ConfigError(f"--address {address!r}: expected HOST:PORT of a Ray head node "
-                          "(e.g. 10.0.0.5:6379), 'auto' or ray://HOST:PORT")
-    try:
-        socket.create_connection((host, int(port)), timeout=timeout_s).close()
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ConfigError(f"--address {address}: no Ray cluster answers there ({reason}); start "
-                          "one with 'ray start --head' or leave out --address for a local Ray"
-                          ) from None
-
-
-@contextlib.contextmanager
-def ray_session(options: RayOptions):
-    """Ray connected for the batch: the caller's, a cluster's, or a local one started here
-    (and shut down at the end)."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("Ray is not installed; install afmap with the 'batch' extra "
-                          "(pip install -e '.[batch]')") from None
-    t0 = time.perf_counter()
-    if ray.is_initialized():
-        yield ray, 0.0
-        return
-    address = options.address or os.environ.get("RAY_ADDRESS") or None
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    quiet = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
-    if address:
-        _check_reachable(address)
-        try:
-            ray.init(address=address, **quiet)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ConfigError(f"--address {address}: cannot join the Ray cluster: {first}") from None
-    else:
-        cpus = os.cpu_count() or 1
-        workers = options.workers or max(1, int(cpus // options.cpus_per_run))
-        ray.init(address="local", num_cpus=workers * options.cpus_per_run,
-                 _system_config={"enable_metrics_collection": False}, **quiet)
-    try:
-        yield ray, time.perf_counter() - t0
-    finally:
-        ray.shutdown()
-
-
 def _frames_written(spec: RunSpec) -> int:
     conf = Path(spec.run_dir) / "confidence"
     # NNNNNN.npz is a finished frame; a dot-file beside it is one being written

@@ -6,7 +6,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from afmap_core.atomic import write_json, write_text
-from pipeline.mapping.batch import TIME_PARTS, BatchOutcomes, RayOptions
+from pipeline.mapping.batch import TIME_PARTS, BatchOutcomes
+from pipeline.mapping.ray_workers import RayOptions
 from pipeline.reports.report_files import markdown_table
 
 

@@ -12,7 +12,7 @@ from configs.noise_bench import NoiseBenchConfig
 from pipeline.cli import options
 from pipeline.cli.options import parse_settings
 from pipeline.data.sequence_spec import open_sequence
-from pipeline.mapping.batch import ray_options
+from pipeline.mapping.ray_workers import ray_options
 
 HELP = ("Perturb the ground-truth relative poses of every frame's window (delta 0, 0.01, "
         "0.025, 0.05: half the samples 1+delta, half 1-delta; and ID: identity poses, sources "
