@@ -135,17 +135,15 @@ def test_table_and_batch_take_the_same_options_but_ray():
 
 
 def test_afmap_view_finds_recordings_with_the_library(tmp_path):
-    """afmap view's names (what the tests import from it) are pipeline.mapping.viewer's."""
+    """afmap view's command is a thin caller of pipeline.mapping.viewer, which finds the runs'
+    recordings (the command module holds no viewer logic and forwards no names)."""
     from pipeline.mapping import viewer
 
-    for name in view.LIBRARY_NAMES:
-        assert getattr(view, name) is getattr(viewer, name)
-    with pytest.raises(AttributeError):
-        view.no_such_name  # noqa: B018
+    assert not hasattr(view, "find_recordings") and not hasattr(view, "viewer_executable")
     for demo in ("a", "b"):
         (tmp_path / demo / "run").mkdir(parents=True)
         (tmp_path / demo / "run" / "run.rrd").write_bytes(b"")
-    runs = view.find_recordings([tmp_path / "a", tmp_path / "b", tmp_path / "a" / "run"])
+    runs = viewer.find_recordings([tmp_path / "a", tmp_path / "b", tmp_path / "a" / "run"])
     assert [r.label for r in runs] == ["a/run", "b/run"]        # the same run once
     failed = tmp_path / "failed"
     failed.mkdir()
@@ -189,8 +187,10 @@ def test_afmap_view_opens_the_runs_and_their_comparison(tmp_path, monkeypatch, c
         kept.write_bytes(Path(cmd[-1]).read_bytes())
         return 0
 
-    monkeypatch.setattr(view, "viewer_executable", lambda: "rerun")
-    monkeypatch.setattr(view.subprocess, "call", viewer)
+    from pipeline.mapping import viewer as library
+
+    monkeypatch.setattr(library, "viewer_executable", lambda: "rerun")
+    monkeypatch.setattr(library.subprocess, "call", viewer)
     assert main(["view", str(tmp_path / "r_gt"), str(tmp_path / "r_kiss")]) == 0
     out = capsys.readouterr().out
     assert out == (f"r_gt: {tmp_path / 'r_gt' / 'run.rrd'}\n"

@@ -151,7 +151,7 @@ def test_blueprint_views_and_pose_status_in_the_recording(review_run):
 
 
 def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):
-    from pipeline.cli.commands.view import find_recordings, recordings_to_open
+    from pipeline.mapping.viewer import find_recordings, recordings_to_open
     from pipeline.mapping.recording_reader import read_final_geometry
     from pipeline.mapping import recording_checks as RC
 
@@ -176,7 +176,7 @@ def test_side_by_side_comparison_of_two_runs(review_run, second_run, tmp_path):
 
 def test_web_viewer_draws_the_run(review_run):
     sync_playwright, exe = require_browser()
-    from pipeline.cli.commands.view import serve_web
+    from pipeline.mapping.viewer import serve_web
 
     shots = review_run / "screenshots"
     shots.mkdir(exist_ok=True)
@@ -227,7 +227,7 @@ def test_report_html_of_a_table_folder(review_run, second_run, tmp_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.cli.commands.view import find_recordings
+    from pipeline.mapping.viewer import find_recordings
     from pipeline.reports.report_html import write_report_html
 
     (tmp_path / "runs").mkdir()
@@ -255,7 +255,7 @@ def test_afmap_view_compares_gt_and_orb_mono_runs(gt_and_mono_runs, tmp_path, mo
     import json
 
     from pipeline.cli import main
-    from pipeline.cli.commands import view
+    from pipeline.mapping import viewer as view
     from pipeline.mapping.recording_reader import read_final_geometry
     from slam_adapters.metrics import umeyama
     from pipeline.mapping import recording_checks as RC

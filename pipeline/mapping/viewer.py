@@ -13,16 +13,19 @@ gives the runs' recordings and, for several runs, the comparison.
 
 `viewer_executable` is the rerun viewer binary (the native viewer); `serve_web` starts
 rerun's web viewer over HTTP (the recordings go to it through rerun's gRPC proxy) and hands
-back a `WebViewer` with the URL to open, stopped on leaving its `with`.
+back a `WebViewer` with the URL to open, stopped on leaving its `with`. `open_runs` is the
+whole of `afmap view`.
 """
 from __future__ import annotations
 
 import contextlib
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.parse
@@ -34,7 +37,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from afmap_core.errors import AfmapError, DataError
-from pipeline.mapping.recording_reader import read_final_geometry, rerun_executable
+from pipeline.mapping.recording_reader import check_recording, read_final_geometry, rerun_executable
 from pipeline.mapping.run_outputs import RunFolder
 from slam_adapters.metrics import umeyama
 
@@ -304,3 +307,34 @@ def recordings_to_open(runs: list[RunRecordingFile], compare: bool, tmp: Path) -
     if compare and len(runs) > 1:
         rrds.append(write_comparison(runs, tmp / "compare.rrd"))
     return rrds
+
+
+# ------------------------------------------------------------------ afmap view
+def open_runs(paths: list[str | Path], web: bool = False, port: int = 9090,
+              grpc_port: int = 9876, bind: str = "127.0.0.1", compare: bool = True) -> int:
+    """`afmap view`: every recording that `paths` name, checked, in one native viewer (or,
+    `web`, rerun's web viewer served over HTTP until Ctrl-C), with the side-by-side
+    comparison for several runs unless not `compare`. Prints each recording and the URL;
+    returns the viewer's exit status."""
+    runs = find_recordings(paths)
+    for r in runs:
+        check_recording(r.rrd)  # a damaged file is one line here, not a viewer's puzzle
+        print(f"{r.label}: {r.rrd}")
+    if len(runs) > 1 and compare:
+        print(f"side by side: the recording {COMPARE_APP_ID!r} in the viewer's recordings list")
+    tmp = Path(tempfile.mkdtemp(prefix="afmap_view_"))
+    try:
+        rrds = recordings_to_open(runs, compare, tmp)
+        if not web:
+            return subprocess.call([viewer_executable(), *[str(r) for r in rrds]])
+        # A SIGTERM (timeout, a supervisor) leaves through the `with`, which stops the viewer.
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+        with serve_web(rrds, port, grpc_port, bind, log_dir=tmp) as viewer:
+            print(f"web viewer: {viewer.url}", flush=True)
+            print("open it in a browser; Ctrl-C stops the viewer", flush=True)
+            try:
+                return viewer.process.wait()
+            except KeyboardInterrupt:
+                return 0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -20,23 +20,11 @@ this module is the command.
 """
 from __future__ import annotations
 
-import shutil
-import signal
-import subprocess
-import sys
-import tempfile
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from pipeline.cli import options
-
-#: pipeline.mapping.viewer's names, for callers that import them from here (the tests): loaded
-#: on first use, since that module loads rerun, which `afmap --help` must not.
-LIBRARY_NAMES = ("COMPARE_APP_ID", "RunRecordingFile", "WebViewer", "find_recordings",
-                 "free_port", "recordings_to_open", "serve_web", "web_url", "write_comparison")
-
 
 HELP = ("Open the rerun recording (run.rrd) of each RUN_DIR in one viewer, each as its own "
         "recording laid out for review: the 3D map with the estimated and ground-truth "
@@ -76,48 +64,8 @@ def command(runs: Runs, web: Web = False, port: Port = 9090, grpc_port: GrpcPort
     return options.later(run, locals())
 
 
-def __getattr__(name: str):
-    """LIBRARY_NAMES, from pipeline.mapping.viewer when first asked for."""
-    if name in LIBRARY_NAMES:
-        from pipeline.mapping import viewer
-
-        return getattr(viewer, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def viewer_executable() -> str:
-    """The rerun viewer binary (pipeline.mapping.viewer's), looked up through this module so
-    that a test can stand a stub in for the native viewer."""
-    from pipeline.mapping import viewer
-
-    return viewer.viewer_executable()
-
-
 def run(args) -> int:
-    from pipeline.mapping.recording_reader import check_recording
-    from pipeline.mapping.viewer import (COMPARE_APP_ID, find_recordings, recordings_to_open,
-                                         serve_web)
+    from pipeline.mapping.viewer import open_runs  # rerun: `afmap --help` must not load it
 
-    runs = find_recordings(args.runs)
-    for r in runs:
-        check_recording(r.rrd)  # a damaged file is one line here, not a viewer's puzzle
-        print(f"{r.label}: {r.rrd}")
-    if len(runs) > 1 and not args.no_compare:
-        print(f"side by side: the recording {COMPARE_APP_ID!r} in the viewer's recordings list")
-    tmp = Path(tempfile.mkdtemp(prefix="afmap_view_"))
-    try:
-        rrds = recordings_to_open(runs, not args.no_compare, tmp)
-        if not args.web:
-            return subprocess.call([viewer_executable(), *[str(r) for r in rrds]])
-        # A SIGTERM (timeout, a supervisor) leaves through the `with`, which stops the viewer.
-        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-        with serve_web(rrds, args.port, args.grpc_port, args.bind, log_dir=tmp) as viewer:
-            print(f"web viewer: {viewer.url}", flush=True)
-            print("open it in a browser; Ctrl-C stops the viewer", flush=True)
-            try:
-                return viewer.process.wait()
-            except KeyboardInterrupt:
-                return 0
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
+    return open_runs(args.runs, web=args.web, port=args.port, grpc_port=args.grpc_port,
+                     bind=args.bind, compare=not args.no_compare)
