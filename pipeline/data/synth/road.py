@@ -21,6 +21,9 @@ LANE_OFFSET = 1.75       # lane centre from the centreline (m); the ego drives o
 MAX_HEADING = np.deg2rad(75.0)  # keeps the road from turning back onto itself
 LATERAL_ACCEL = 2.0      # m/s^2 the ego allows in curves
 ACCEL, DECEL = 1.5, 3.0  # m/s^2
+# Cross-section of one side of the street, centre outwards (m): the road's edge, the kerb's
+# height and the pavement's outer edge (world's road surface; props keep clear of them).
+ROAD_HALF, KERB_HEIGHT, PAVEMENT_OUTER = 5.7, 0.14, 9.0
 
 
 @dataclass(frozen=True)
