@@ -45,6 +45,11 @@ class PoseStatus(IntEnum):
     INTERPOLATED = 2  # between two estimated poses (SLERP + linear), no measurement of its own
     LOST = 3          # tracking failed: a prediction (constant velocity or hold), not a measurement
 
+    @property
+    def label(self) -> str:
+        """The name runs write for it (metrics.json, the recording): "tracked", "lost", ..."""
+        return self.name.lower()
+
     @classmethod
     def of(cls, status) -> "PoseStatus":
         """The PoseStatus of a PoseStatus, its value (0..3) or its name in any case

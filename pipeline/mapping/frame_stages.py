@@ -43,11 +43,6 @@ class StoredDataWarning(UserWarning):
     """A file a previous process stored does not read back; it is computed again."""
 
 
-def status_name(status: PoseStatus | int) -> str:
-    """The name a run writes for a pose status ("tracked", "lost", ...)."""
-    return PoseStatus(int(status)).name.lower()
-
-
 # ---------------------------------------------------------------------- camera
 @dataclass(frozen=True)
 class CameraView:
@@ -136,7 +131,7 @@ class FrameResult:
     def row(self) -> dict:
         """The frame's entry in metrics.json's per_frame list (with AFNet-Pose, which pose
         each source took and both scores under "pose_correction")."""
-        row = {"frame": self.t, "status": status_name(self.status), **self.score.metrics}
+        row = {"frame": self.t, "status": self.status.label, **self.score.metrics}
         if self.depth.pose is not None:
             row["pose_correction"] = self.depth.pose.summary()
         return row
@@ -285,7 +280,7 @@ class RecordStage:
                       d_fuse=depth.d_fuse, d_single=depth.d_single, d_multi=depth.d_multi,
                       m_single=depth.M_single, m_multi=depth.M_multi, m_warp=depth.M_warp,
                       depth_error=err, lidar_points=lidar, abs_rel=abs_rel,
-                      status=status_name(frame.status),
+                      status=frame.status,
                       pose_choice=None if depth.pose is None else depth.pose.summary())
         upto = self.frames[: i + 1]
         # The whole ground truth each time: the recording logs it once, as it never changes.

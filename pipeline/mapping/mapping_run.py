@@ -56,7 +56,7 @@ from pipeline.evaluation.depth_metrics import PROTOCOLS, mean_metrics
 from pipeline.evaluation.ground_truth import ground_truth_kind
 from pipeline.mapping.adaptation_stage import AdaptationReport, adapt_to_run
 from pipeline.mapping.frame_stages import (DepthCamera, EstimateStage, EvaluateStage, FrameResult,
-                                           FuseStage, RecordStage, StoredDataWarning, status_name)
+                                           FuseStage, RecordStage, StoredDataWarning)
 from pipeline.mapping.run_identity import git_commit, run_identity
 from pipeline.mapping.run_outputs import RunFolder, run_key
 from pipeline.mapping.tsdf import TsdfMap
@@ -430,7 +430,7 @@ class MappingRun:
     def _metrics(self, traj: Trajectory, per_frame: list[dict]) -> dict:
         out = {"protocol": self.cfg.evaluation.protocol, "ground_truth": self.gt_kind,
                "camera": self.cam, "frames": len(per_frame), "pose_source": self.cfg.poses,
-               "pose_status": {status_name(s): int(np.sum(traj.status[self.frames] == s))
+               "pose_status": {s.label: int(np.sum(traj.status[self.frames] == s))
                                for s in PoseStatus}}
         out["depth"] = {b: mean_metrics([r[b] for r in per_frame]) for b in BRANCHES}
         if any(f"{b}_dynamic" in r for r in per_frame for b in BRANCHES):

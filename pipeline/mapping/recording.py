@@ -310,7 +310,7 @@ class RunRecording:
         if abs_rel is not None and math.isfinite(float(abs_rel)):
             rec.log(ABS_REL, rr.Scalars(float(abs_rel)))
         pose_status = PoseStatus.of(status)
-        rec.log(POSE_STATUS, rr.TextLog(pose_status.name.lower(), level=_STATUS_LEVEL[pose_status]))
+        rec.log(POSE_STATUS, rr.TextLog(pose_status.label, level=_STATUS_LEVEL[pose_status]))
         rec.log(POSE_STATUS_CODE, rr.Scalars(float(pose_status)))
         if pose_choice is not None:
             rec.log(POSE_CORRECTION_SHARE, rr.Scalars(float(np.mean(pose_choice["predicted"]))))

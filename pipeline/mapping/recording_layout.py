@@ -82,7 +82,7 @@ DEFAULT_TRAJECTORY_NAME = "estimated"
 
 #: The pose-status plot's legend: every `PoseStatus` value (what `metrics/pose_status` logs)
 #: and its name in lower case.
-POSE_STATUS_LEGEND = ", ".join(f"{int(s)} {s.name.lower()}" for s in PoseStatus)
+POSE_STATUS_LEGEND = ", ".join(f"{int(s)} {s.label}" for s in PoseStatus)
 
 #: Every depth view (the three depth maps, in 2D and as the 3D cloud) uses this colour
 #: map over this range (metres), so one colour is one depth in every view and every run:
