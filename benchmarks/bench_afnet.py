@@ -1,5 +1,11 @@
 """Per-frame time and GFLOPs of the AFNet network, with and without feature reuse.
 
+The question it answers: how fast is the network alone (random weights, any preset, fusion
+or input size), which of its paths is faster, and how far is it from its FLOP floor on this
+CPU. The whole per-frame depth stage of the shipped checkpoint (the sequence estimator at
+each inference size, the output and the evaluation after it, and the accuracy each size
+gives) is benchmarks/bench_depth.py's question.
+
 For each configuration it times one frame of a sequence three ways:
 
 - reuse:    encode the new frame only, then decode the window from cached
@@ -11,8 +17,8 @@ For each configuration it times one frame of a sequence three ways:
 
 FLOPs are counted with torch.utils.flop_counter.FlopCounterMode (convolutions
 and matmuls; element-wise work is not counted). Achieved GFLOP/s is compared
-against the fp32 matmul peak measured here (best of a few 2048^3 sgemms, which
-on shared cores varies with the neighbours' load) and against the 83 GFLOP/s
+against the fp32 matmul peak measured here (benchmarks/peak.py: best of a few 2048^3
+sgemms, which on shared cores varies with the neighbours' load) and against the 83 GFLOP/s
 figure quoted for this machine. Timings are the minimum over repeats (the least
 disturbed run) with the median beside it.
 
@@ -40,21 +46,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from afnet.model import AFNet  # noqa: E402
 from afnet.synthetic import synthetic_window  # noqa: E402
+from benchmarks.peak import matmul_peak_gflops  # noqa: E402
 from configs.model import load_preset  # noqa: E402
 
 QUOTED_PEAK_GFLOPS = 83.0
 QUOTED_RELEASE_SECONDS = 11.4
-
-
-def matmul_peak_gflops(n: int = 2048, trials: int = 5) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    best = 0.0
-    for _ in range(trials):
-        t = time.perf_counter()
-        a @ b
-        best = max(best, 2 * n**3 / (time.perf_counter() - t) / 1e9)
-    return best
 
 
 def _release_homo_warping(src, T_ref2src, depth_values, inv_K):

@@ -1,7 +1,14 @@
-"""Time per frame of `afmap depth` at the network sizes, and what full-resolution evaluation costs.
+"""The shipped depth stage at each inference size: what a frame costs, and what accuracy it gives.
 
-For each inference size it runs the command's engine (`pipeline.mapping.depth_export.
-SequenceDepthExport`, the code `afmap depth --sequence` runs) over the first
+The question it answers: per inference size, what the per-frame depth stage of the shipped
+checkpoint (the sequence estimator, features reused across windows, as `afmap depth` and a
+mapping run use it) costs, split into the network and the steps after it, and (--accuracy)
+how accurate its depth is, which is how the inference size was chosen. The network alone
+(random weights, any preset or input size, its GFLOPs, reuse against whole-window and the
+release's path, against the CPU's FLOP floor) is benchmarks/bench_afnet.py's question.
+
+Default mode: for each inference size it runs the command's engine (`pipeline.mapping.
+depth_export.SequenceDepthExport`, the code `afmap depth --sequence` runs) over the first
 frames of a sequence and splits each frame's time into:
 
 - network:        AFNet on the frame's window (each frame encoded once, as in a mapping run);
@@ -18,11 +25,27 @@ The sequence is the KITTI raw excerpt (1242x375, real LiDAR) when ../shared has 
 else a synthetic sequence at 1242x375. Poses come from one kiss-icp run (raw) or the
 ground truth (synthetic), computed once and given to every size as a trajectory file,
 so pose estimation is not in the per-frame figures. The fp32 matmul peak of the CPU
-is measured in the same run (benchmarks/bench_afnet.py's sgemm probe), before and after.
+is measured in the same run (benchmarks/peak.py), before and after.
+
+--eval-only: only the CPU time of the steps after the network (no AFNet runs).
+
+--accuracy (issue 17; until issue 39 benchmarks/bench_inference_size.py): the inference
+size as a measured choice. The checkpoint (trained at 320x96) is run at each size on
+- the held-back real KITTI raw frames 40-55 (kiss-icp poses; KITTI protocol at the
+  image's full resolution: pipeline.experiments.real_frames), and
+- held-out synthetic worlds 4000/4001 rendered at 640x192 (40 frames, ground-truth
+  poses; each size's depth upsampled to 640x192 and scored with the AFNet protocol
+  against the dense depth there), so both sizes see the same images and ground truth.
+Time per frame is the network's (SequenceDepthEstimator.estimate, features reused across
+windows), with 2 torch threads unless --threads says otherwise, and the CPU's fp32
+matmul peak measured in the same run (before the sizes). --frames does not apply (the
+frames above are fixed). Prints a Markdown table, each row also as it is done.
 
 Usage (from the repo root):
     .venv/bin/python benchmarks/bench_depth.py                      # 320x96 640x192, 12 frames
     .venv/bin/python benchmarks/bench_depth.py --sizes 320x96 640x192 1216x352 --frames 8
+    .venv/bin/python benchmarks/bench_depth.py --eval-only --frames 8
+    .venv/bin/python benchmarks/bench_depth.py --accuracy           # 320x96 640x192
 """
 from __future__ import annotations
 
@@ -38,24 +61,25 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "benchmarks"))
-
-from bench_afnet import matmul_peak_gflops  # noqa: E402
 
 from afmap_core.geometry import lidar_depth, scale_intrinsics  # noqa: E402
+from afnet.checkpoint import load_checkpoint, load_depth_model  # noqa: E402
+from afnet.sequence import SequenceDepthEstimator  # noqa: E402
+from benchmarks.peak import matmul_peak_gflops  # noqa: E402
 from configs.loading import load  # noqa: E402
+from configs.model import BRANCHES  # noqa: E402
 from configs.run import RunConfig  # noqa: E402
 from configs.synth import SynthConfig, parse_size  # noqa: E402
-from pipeline.evaluation.depth_metrics import KITTI_PROTOCOL  # noqa: E402
-from pipeline.evaluation.depth_metrics import depth_metrics
+from pipeline.data.sequence_spec import open_sequence  # noqa: E402
+from pipeline.evaluation.depth_metrics import (AFNET_PROTOCOL, KITTI_PROTOCOL,  # noqa: E402
+                                               depth_metrics, mean_metrics, to_image_size)
+from pipeline.experiments.real_frames import DEFAULT_DRIVE, score_real  # noqa: E402
 from pipeline.mapping.depth_export import SequenceDepthExport  # noqa: E402
-from afnet.checkpoint import load_depth_model
 
 RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0000_sync"
 
 
 def open_bench_sequence(work: Path):
-    from pipeline.data.sequence_spec import open_sequence
     from pipeline.data.synth import generate_sequence
 
     if RAW.is_dir():
@@ -103,8 +127,6 @@ def eval_cpu_seconds(seq, cam: int, size: tuple[int, int], frames: int, work: Pa
     out = {"upsample_write": 0.0, "evaluation": 0.0}
     for t in range(frames):
         c0 = time.process_time()
-        from pipeline.evaluation.depth_metrics import to_image_size
-
         full = to_image_size(pred, (W, H))
         kitti_io.write_depth_png(work / "eval.png", full)
         c1 = time.process_time()
@@ -180,17 +202,70 @@ def report(results: list[dict], peaks: list[float], command: str, what: str) -> 
     return "\n".join(lines)
 
 
+SHIPPED_CHECKPOINT = REPO / "checkpoints" / "afnet_cpu.pt"
+
+
+def synthetic_accuracy(model, size: tuple[int, int]) -> tuple[dict, float]:
+    """--accuracy on the held-out synthetic worlds 4000/4001 (40 frames at 640x192, ground-truth
+    poses) -> (AbsRel per branch over both worlds, network seconds per frame)."""
+    rows = {b: [] for b in BRANCHES}
+    frames, seconds = 0, 0.0
+    for seed in (4000, 4001):
+        seq = open_sequence(f"synth:{seed}:40:640x192", progress=False)
+        stage = SequenceDepthEstimator.for_camera(model, seq, 2, seq.gt_poses, size=size)
+        for t in range(len(seq)):
+            t0 = time.perf_counter()
+            d = stage.estimate(t)
+            seconds += time.perf_counter() - t0
+            frames += 1
+            gt = seq.dense_depth(t, 2)
+            for b in rows:
+                rows[b].append(depth_metrics(to_image_size(d.depth(b), (640, 192)), gt, AFNET_PROTOCOL))
+    return {b: mean_metrics(m)["abs_rel"] for b, m in rows.items()}, seconds / frames
+
+
+def accuracy(sizes: list[tuple[int, int]], checkpoint: Path) -> str:
+    """--accuracy: the table of accuracy (real held-back frames, synthetic worlds) and network
+    time per frame at each size; each row is also printed as it is done."""
+    peak = matmul_peak_gflops()
+    model, _ = load_checkpoint(checkpoint)
+    lines = [f"fp32 matmul peak measured in this run: {peak:.0f} GFLOP/s", "",
+             "| size | real fused AbsRel / a1 | real single | real multi | synthetic fused | synthetic single "
+             "| synthetic multi | s / frame (synthetic) | frames/s |", "|---|---|---|---|---|---|---|---|---|"]
+    for size in sizes:
+        real = score_real(model, DEFAULT_DRIVE, 40, 56, size=size) if DEFAULT_DRIVE.is_dir() else None
+        syn, spf = synthetic_accuracy(model, size)
+        cells = ([f"{real['fuse']['raw']['abs_rel']:.3f} / {real['fuse']['raw']['a1']:.3f}",
+                  f"{real['single']['raw']['abs_rel']:.3f}", f"{real['multi']['raw']['abs_rel']:.3f}"]
+                 if real else ["-", "-", "-"])
+        lines.append(f"| {size[0]}x{size[1]} | " + " | ".join(cells) + f" | {syn['fuse']:.4f} | {syn['single']:.4f} "
+                     f"| {syn['multi']:.4f} | {spf:.3f} | {1 / spf:.1f} |")
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", nargs="+", default=["320x96", "640x192"],
                         help="inference sizes WxH, multiples of 32 (default 320x96 640x192)")
-    parser.add_argument("--frames", type=int, default=12, help="frames timed per size (default 12)")
+    parser.add_argument("--frames", type=int, default=12,
+                        help="frames timed per size (default 12; not with --accuracy)")
     parser.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--eval-only", action="store_true",
-                        help="only the CPU time of the steps after the network (no AFNet runs)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch threads (0: torch's default, 2 with --accuracy)")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--eval-only", action="store_true",
+                      help="only the CPU time of the steps after the network (no AFNet runs)")
+    mode.add_argument("--accuracy", action="store_true",
+                      help="accuracy (held-back real frames, held-out synthetic worlds) and network "
+                           "time per frame at each size (was bench_inference_size.py)")
     args = parser.parse_args(argv)
+    if args.accuracy:
+        torch.set_num_threads(args.threads or 2)
+        print(accuracy([parse_size(text) for text in args.sizes],
+                       Path(args.checkpoint) if args.checkpoint else SHIPPED_CHECKPOINT))
+        return
     if args.eval_only:
         with tempfile.TemporaryDirectory() as tmp:
             seq, _, what = open_bench_sequence(Path(tmp))
