@@ -1,3 +1,5 @@
 """Training AFNet: its data (`training_data`: a TrainConfig's data section -> training
 windows and validation sequences), three-frame samples (`samples`), augmentation, the
-training engine, validation (`validation`) and the resumable run (`trainer.Trainer`)."""
+training engine, one training step (`training_step`), weights from another checkpoint
+(`weight_transfer`), the validations' history (`history`), validation (`validation`) and
+the resumable run (`trainer.Trainer`)."""

@@ -1,5 +1,7 @@
-"""The training engine: AdamW + one-cycle, pose-noise and photometric augmentation,
-the paper's loss, atomic resumable checkpoints, validation each epoch, DDP.
+"""The training engine's parts: the process group (DDP), atomic resumable checkpoints,
+the global batch indices, a batch on the device and normalised, and the pose-noise and
+world-scale augmentation (training_step puts them together into one step; `Trainer` holds
+the optimisers and the cadence).
 
 One process trains alone; under `torchrun --nproc_per_node P` each process takes
 its slice of every global batch and DistributedDataParallel averages gradients
@@ -7,9 +9,10 @@ its slice of every global batch and DistributedDataParallel averages gradients
 
 A training checkpoint (`last.pt`) holds plain tensors and plain Python values
 only (loadable with `torch.load(weights_only=True)`): the model and optimiser
-state, the scheduler state, the step, the RNG state, the effective config and
-the code version. Resuming continues from the saved step with the saved
-optimiser state.
+state, the scheduler state, the step, the effective config, the code version, the
+validation history and the training seconds so far (no RNG state: each step's batch and
+augmentation are seeded by the step). Resuming continues from the saved step with the
+saved optimiser state.
 """
 from __future__ import annotations
 
