@@ -12,7 +12,8 @@ volume itself: the soft-argmax over the D log-spaced planes of the reduced cost
 gives a log-depth per 1/4-resolution cell, L1 against log d*, plus 0.1 x the
 cross-entropy on the plane nearest d*. It teaches the matching to carry depth, so
 that the multi-view decoder is not left to take it from image cues
-(benchmarks/RESULTS_probe.md; scripts/matching_stage.py trains it alone).
+(benchmarks/RESULTS_probe.md; the matching stage, pipeline/training/matching_stage.py, trains it
+alone).
 
 Ground truth outside the model's depth range (``model_depth_range``, its
 ModelConfig.min_depth..max_depth) can be left out of every term: the soft-argmax over anchors

@@ -9,7 +9,7 @@ depth is read off it with no decoder:
 - ``learned``: argmin / argmax of the volume after the learned 3D reduction (the
   one-channel cost the decoder sees; its sign is learned, so both are printed), and
   its soft-argmax (softmax over the planes, expected log-depth: the read-out
-  scripts/matching_stage.py trains);
+  the matching stage trains, pipeline/training/matching_stage.py);
 - ``image``: the same plane sweep (same planes, poses and warping code) on the RGB
   images themselves instead of learned features, the variance box-filtered over 3x3
   pixels, at 1/4 of the input size (the network's cost-volume grid), 1/2 and full
@@ -43,8 +43,7 @@ import torch.nn.functional as F
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-BANDS = ((1, 5), (5, 10), (10, 20), (20, 40), (40, 80))
-SETTINGS = ("0", "0.05", "ID")
+from pipeline.evaluation.depth_bands import SETTINGS, band_metrics, bands_markdown, mean_bands  # noqa: E402
 
 
 def image_sweep_depth(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor, scale: int,
@@ -121,20 +120,6 @@ def volume_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor)
     }
 
 
-def band_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]]:
-    """AbsRel and delta < 1.25 per depth band of the ground truth (and 'all', 1..80 m)."""
-    out = {}
-    for lo, hi in ((1, 80),) + BANDS:
-        m = (gt >= lo) & (gt < hi) & (pred > 0)
-        if m.sum() == 0:
-            continue
-        p, g = pred[m], gt[m]
-        ratio = np.maximum(p / g, g / p)
-        out[f"{lo}-{hi}"] = {"abs_rel": float(np.mean(np.abs(p - g) / g)), "a1": float(np.mean(ratio < 1.25)),
-                             "pixels": int(m.sum())}
-    return out
-
-
 def sweep_depths(model, images: torch.Tensor, K: torch.Tensor, E: torch.Tensor) -> dict[str, torch.Tensor]:
     """The image-sweep rows of `volume_depths` alone (any input size; no network)."""
     out = {f"image sweep {name}": image_sweep_depth(model, images, K, E, scale)
@@ -197,30 +182,6 @@ def probe(checkpoint: str, specs: list[str], poses: str, camera: int, every: int
     return {s: {name: mean_bands(ms) for name, ms in by.items()} for s, by in rows.items()}
 
 
-def mean_bands(per_frame: list[dict]) -> dict[str, dict[str, float]]:
-    """Per band: AbsRel and a1 averaged over the frames that have pixels in it."""
-    out = {}
-    for band in ["1-80"] + [f"{lo}-{hi}" for lo, hi in BANDS]:
-        ms = [m[band] for m in per_frame if band in m]
-        if ms:
-            out[band] = {k: float(np.mean([m[k] for m in ms])) for k in ("abs_rel", "a1")}
-            out[band]["frames"] = len(ms)
-    return out
-
-
-def markdown(result: dict) -> str:
-    bands = ["1-80"] + [f"{lo}-{hi}" for lo, hi in BANDS]
-    lines = []
-    for s, by in result.items():
-        lines.append(f"\nSetting {s} (AbsRel / delta<1.25 per ground-truth depth band, m):\n")
-        lines.append("| depth from | " + " | ".join(bands) + " |")
-        lines.append("|---|" + "---|" * len(bands))
-        for name, b in by.items():
-            cells = [f"{b[k]['abs_rel']:.3f} / {b[k]['a1']:.2f}" if k in b else "-" for k in bands]
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(REPO / "checkpoints" / "afnet_cpu.pt"))
@@ -243,7 +204,7 @@ def main(argv=None) -> int:
     print(f"checkpoint {args.checkpoint}; sequences {args.sequences}; poses {args.poses}; "
           f"every {args.every}th frame; min baseline {args.min_baseline}; size {args.size}; "
           f"{time.time() - t0:.0f} s")
-    print(markdown(result))
+    print(bands_markdown(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

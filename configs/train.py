@@ -267,6 +267,43 @@ class AugmentConfig(BaseModel):
         "ignore the poses; the fused and confidence terms still see them"))
 
 
+class MatchingStageConfig(BaseModel):
+    """The matching stage (`stage: matching`, pipeline/training/matching_stage.py; issue 17,
+    the shipped recipe's stage 1, configs/train_matching.yaml): only what builds the cost
+    volume trains (the backbone, the matching features and the cost volume's 3D reduction),
+    scored on the volume itself, no decoder: L1 of the soft-argmax log-depth over the planes
+    against the ground truth's log-depth at each cell's centre pixel, plus ce_weight x the
+    cross-entropy on the plane nearest it, over the cells inside the model's depth range.
+    Batches are drawn with replacement by a generator seeded by the step (and `seed` when
+    it is not 0); at its end the volume's depth is scored on held-out synthetic worlds."""
+
+    model_config = ConfigDict(extra="forbid")
+    ce_weight: float = Field(0.1, ge=0, description="weight of the nearest-plane cross-entropy")
+    exposure: float = Field(0.2, ge=0, lt=1, description=(
+        "per sample, every view's brightness times U(1 - e, 1 + e) before normalisation "
+        "(the stage's only augmentation; optim's and augment's do not apply)"))
+    data_size: tuple[int, int] | None = Field(None, description=(
+        "[W, H] the training frames are generated and loaded at (default: the model's)"))
+    crop: tuple[int, int] | None = Field(None, description=(
+        "[W, H] one random window per sample (the same in its views, the principal point "
+        "moved) cut from the frames at each step, e.g. 320x96 steps at 640x192's parallax; "
+        "default: whole frames"))
+    eval_seeds: list[int] = Field(default_factory=lambda: [4000, 4001], description=(
+        "held-out synthetic worlds scored at the stage's validations (synth:SEED:FRAMES:WxH, "
+        "cached in data.synthetic.cache_dir): soft-argmax and argmax depth from the volume at "
+        "true poses, pose noise 0.05 and ID, per depth band (eval.json)"))
+    eval_frames: int = Field(40, ge=1, description="frames of each held-out world")
+    eval_every: int = Field(2, ge=1, description="every n-th frame of them is scored")
+    eval_size: tuple[int, int] | None = Field(None, description=(
+        "[W, H] of the held-out frames scored (default: the model's)"))
+
+
+#: What the matching stage does not read: set to other than its default with `stage:
+#: matching`, an error (the stage always keeps to the model's depth range).
+MATCHING_IGNORES = ("augment", "photometric_weight", "volume_loss_weight", "pose_loss_weight",
+                    "loss_in_model_depth_range")
+
+
 class TrainConfig(BaseModel):
     CONFIG_NAME: ClassVar[str] = "training config"
     model_config = ConfigDict(extra="forbid")
@@ -276,6 +313,14 @@ class TrainConfig(BaseModel):
     sources: SourceSelection = Field(default_factory=SourceSelection, description=(
         "which frames are the sources of a training window; the checkpoint stores it, "
         "and a run uses it unless told otherwise (depth.sources)"))
+    stage: Literal["depth", "matching"] = Field("depth", description=(
+        "what the run trains: 'depth', the network's depth (one joint stage, or the branches "
+        "then the fusion with optim.fusion_steps); 'matching', only what builds the cost "
+        "volume, with a loss on the volume itself (`matching`; the shipped recipe's stage 1, "
+        "configs/train_matching.yaml), in one process"))
+    matching: MatchingStageConfig = Field(default_factory=MatchingStageConfig, description=(
+        "the matching stage's loss, augmentation, data size and held-out scoring (stage "
+        "'matching' only)"))
     data: DataConfig = Field(default_factory=DataConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
@@ -349,6 +394,19 @@ class TrainConfig(BaseModel):
         if self.pose_loss_weight > 0 and not self.model_config_resolved().pose_correction:
             raise ValueError("pose_loss_weight trains AFNet-Pose's pose decoder: set model "
                              "pose_correction: true (model_overrides) or leave the weight 0")
+        if self.stage == "matching":
+            fields = type(self).model_fields
+            ignored = [k for k in MATCHING_IGNORES
+                       if getattr(self, k) != fields[k].get_default(call_default_factory=True)]
+            if ignored:
+                raise ValueError(f"stage 'matching' trains the cost volume with a loss of its own "
+                                 f"(matching.*): it does not read {ignored}; leave them out")
+            if self.optim.fusion_steps or self.optim.steps == 0:
+                raise ValueError("stage 'matching' is one stage of optim.steps > 0: fusion_steps "
+                                 "must be 0")
+        elif self.matching != MatchingStageConfig():
+            raise ValueError("`matching` configures stage 'matching': give stage: matching, or "
+                             "leave it out")
         if self.model_overrides:
             unknown = sorted(set(self.model_overrides) - set(ModelConfig.model_fields))
             if unknown:
@@ -358,6 +416,14 @@ class TrainConfig(BaseModel):
             except ConfigError as exc:
                 raise ValueError(f"model_overrides: {exc}") from None
         return self
+
+    def data_size(self) -> tuple[int, int]:
+        """(W, H) the training frames are generated and loaded at: the model's, or
+        matching.data_size for stage 'matching' when given."""
+        if self.stage == "matching" and self.matching.data_size is not None:
+            return tuple(self.matching.data_size)
+        m = self.model_config_resolved()
+        return (m.width, m.height)
 
     def model_config_resolved(self) -> ModelConfig:
         base = load_preset(self.model) if isinstance(self.model, str) else self.model

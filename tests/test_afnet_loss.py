@@ -99,17 +99,12 @@ def test_cost_volume_loss_by_hand():
 
 
 def test_matching_stage_scores_the_volume_with_the_same_terms():
-    """scripts/matching_stage.py's loss (ground truth already on the volume's grid, a depth
-    range) takes the two terms of L_v apart from the same function as the joint stages."""
-    import importlib.util
-    from pathlib import Path
-
+    """The matching stage's loss (pipeline.training.matching_stage: ground truth already on
+    the volume's grid, a depth range) takes the two terms of L_v apart from the same function
+    as the joint stages."""
     from afnet.loss import cost_volume_loss
+    from pipeline.training import matching_stage as stage
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "matching_stage.py"
-    spec = importlib.util.spec_from_file_location("matching_stage", path)
-    stage = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(stage)
     planes, gt, valid = _volume_case()
     wrong = torch.tensor([-50.0, -50.0, -50.0, 50.0, -50.0]).view(1, 5, 1, 1)
     l1, ce = stage.volume_loss(wrong, gt[:, :, 2::4, 2::4], torch.log(planes), 1.0, 80.0)

@@ -49,8 +49,17 @@ def write_metrics_csv(history: list[dict], path: Path) -> None:
             w.writerows(history)
 
 
+def _curve_names(history: list[dict]) -> list[str]:
+    """The validation names plotted: the branches (of the synthetic validation), else every
+    name the rows have (e.g. the matching stage's read-outs, or real_<branch> alone)."""
+    have = list(dict.fromkeys(k.removeprefix("abs_rel_") for r in history for k in r
+                              if k.startswith("abs_rel_")))
+    return [n for n in BRANCHES if n in have] or have
+
+
 def plot_curves(history: list[dict], path: Path) -> None:
-    """Training loss (running, log scale) and the validation AbsRel of each branch by step."""
+    """Training loss (running, log scale) and the validation AbsRel by step: of each branch,
+    or of whatever the validations scored when no branch was (_curve_names)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -59,12 +68,12 @@ def plot_curves(history: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
     axes[0].plot(steps, [r["loss"] for r in history])
     axes[0].set(xlabel="step", ylabel="training loss (running)", yscale="log")
-    for name in BRANCHES:
+    for name in _curve_names(history):
         key = f"abs_rel_{name}"
-        if any(key in r for r in history):
-            axes[1].plot(steps, [r.get(key, math.nan) for r in history], label=name)
+        axes[1].plot(steps, [r.get(key, math.nan) for r in history], label=name)
     axes[1].set(xlabel="step", ylabel="validation AbsRel")
-    axes[1].legend()
+    if axes[1].lines:
+        axes[1].legend()
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=80)

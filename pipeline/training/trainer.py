@@ -3,13 +3,15 @@
 run() reads as the steps: prepare data (training_data), build model and optimiser (with
 weights from another checkpoint: weight_transfer), resume, train with periodic validation
 and checkpoints, write the final checkpoint and a summary. Each training step is the
-batch and loss of training_step.DepthStep, then the optimiser step; the history of
-validations is history's. Outputs in `out_dir`:
+stage's batch and loss (training_step.DepthStep for the depth stages, matching_stage.
+MatchingStep for `stage: matching`), then the optimiser step; the history of validations is
+history's. Outputs in `out_dir`:
 
     last.pt            training checkpoint (atomic; resumable)
     model.pt           the model alone (afnet.checkpoint format) at the end
     metrics.csv        one row per validation: step, losses, AbsRel per branch
     curves.png         training and validation curves
+    eval.json          stage matching: the volume's depth per setting and depth band
     config.yaml        the effective config
     summary.json       steps, wall time, per-step time, final validation metrics
 """
@@ -33,10 +35,13 @@ from afnet.model import AFNet, use_channels_last
 from afnet.precision import inference_precision
 from configs.model import LEGACY_SOURCE_KEY
 from configs.train import TrainConfig
+from pipeline.evaluation.depth_bands import bands_markdown
 from pipeline.training import history
 from pipeline.training.budget import Budget, MinutesOneCycle
 from pipeline.training.engine import (init_distributed, load_training_checkpoint,
                                       save_training_checkpoint)
+from pipeline.training.matching_stage import (MatchingStep, headline, matching_parameters,
+                                              write_evaluation)
 from pipeline.training.samples import LoadedSequence, WindowDataset
 from pipeline.training.training_data import TrainingData, prepare_training_data
 from pipeline.training.training_step import DepthStep
@@ -63,6 +68,10 @@ class Trainer:
         #: fp16 needs its gradients scaled (bf16 and fp32 do not): a no-op unless enabled.
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=cfg.precision == "fp16")
         self.dist = init_distributed(self.device)
+        if cfg.stage == "matching" and self.dist.world > 1:
+            raise ConfigError("stage 'matching' runs in one process (its loss reads the model's "
+                              "parts, which DistributedDataParallel does not average): run it "
+                              "without torchrun")
         #: The code that trains: taken now, so that edits made while a long run
         #: goes on are not credited to it (a resumed run keeps its first version).
         self.code_version = code_version()
@@ -110,10 +119,12 @@ class Trainer:
             self.ddp = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
                 find_unused_parameters=False)
-        #: The batch and loss of one step.
-        self.training_step = DepthStep(self.cfg, self.model_cfg, self.device, self.colour_reference)
+        matching = self.cfg.stage == "matching"
+        #: The stage's batch and loss of one step.
+        self.training_step = (MatchingStep(self.cfg, self.model_cfg, self.device) if matching
+                              else DepthStep(self.cfg, self.model_cfg, self.device, self.colour_reference))
         #: What the first optimiser trains (and its gradients' clip covers).
-        self.trained = list(self.model.parameters())
+        self.trained = matching_parameters(self.model) if matching else list(self.model.parameters())
         o = self.cfg.optim
         self.optimizer = torch.optim.AdamW(self.trained, lr=o.max_lr, weight_decay=o.weight_decay)
         if o.schedule == "minutes":
@@ -228,7 +239,7 @@ class Trainer:
         return val_result
 
     def _enter_first_stage(self) -> torch.nn.Module:
-        """The joint stage (or the branches' stage): the model in
+        """The joint stage (or the branches' stage, or the matching stage): the model in
         training mode (its BatchNorm statistics frozen with optim.freeze_norm_statistics).
         Returns the module to call (DDP's wrapper under torchrun)."""
         self.model.train()
@@ -281,7 +292,15 @@ class Trainer:
 
     def _validate(self, val: list[LoadedSequence]) -> dict:
         """AbsRel per branch on the synthetic validation sequences and, as real_<branch>,
-        on the held-back real frames (validation.validate)."""
+        on the held-back real frames (validation.validate). Stage matching: the volume's
+        depth on its held-out worlds (matching_stage.evaluate_volume, written to eval.json;
+        its figures over 1..80 m returned, matching_stage.headline)."""
+        if self.cfg.stage == "matching":
+            result = self.training_step.validate(self.model)
+            write_evaluation(self.out_dir, result)
+            if self.progress:
+                print(bands_markdown(result), flush=True)
+            return headline(result)
         return validate(self.model, self.model_cfg, val, self.real_val, self.device)
 
     def _log_validation(self, step: int, running: float, terms: dict, val: dict) -> None:
@@ -329,6 +348,11 @@ class Trainer:
             for buf in self.model.buffers():
                 torch.distributed.broadcast(buf, src=0)
 
+    def _first_stage_name(self) -> str:
+        if self.cfg.stage == "matching":
+            return "matching"
+        return "branches" if self.cfg.optim.fusion_steps else "joint"
+
     def _finish(self, val: dict, wall: float, start: int) -> dict:
         steps_run = len(self.step_times)
         params = self._checksums(self.model.parameters())
@@ -339,7 +363,7 @@ class Trainer:
         stages = np.asarray(self.stage_of_step)
         summary = {
             "steps": o.total_steps,
-            "stage_steps": {"joint" if not o.fusion_steps else "branches": o.steps,
+            "stage_steps": {self._first_stage_name(): o.steps,
                             **({"fusion": o.fusion_steps} if o.fusion_steps else {})},
             "resumed_from_step": start,
             "init_from": self.init_info,

@@ -111,7 +111,8 @@ def windows(sequences: list[LoadedSequence], model_cfg: ModelConfig, sources: So
 def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
                           progress: bool = False) -> TrainingData:
     """The training windows and validation sequences of `cfg.data` at the size of
-    `cfg`'s model, in the order of this module's docstring.
+    `cfg`'s model (TrainConfig.data_size: the matching stage may take another), in the
+    order of this module's docstring.
 
     dist: the process group of a torchrun run (default one process): rank 0 generates
     the synthetic worlds that are missing from the cache, the other ranks then read them.
@@ -119,7 +120,7 @@ def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
     """
     dist = dist or DistInfo()
     model_cfg = cfg.model_config_resolved()
-    size = (model_cfg.width, model_cfg.height)
+    size = cfg.data_size()
     d = cfg.data
     train, val = [], []
     if d.synthetic is not None:
