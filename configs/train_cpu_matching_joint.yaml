@@ -1,10 +1,11 @@
 # Experiment (issue 17, not a shipped recipe): the joint stage after
-# scripts/matching_stage.py. It starts from that script's model (backbone, matching
-# features and cost-volume reduction trained on the cost volume alone, 1200 steps)
+# the matching stage (configs/train_matching.yaml). It starts from that stage's model
+# (backbone, matching features and cost-volume reduction trained on the cost volume alone,
+# 1200 steps)
 # with fresh decoders, and keeps the loss on the cost volume (volume_loss_weight)
 # beside the paper's loss. Synthetic worlds only: the question is whether the
 # multi-view branch then takes its depth from matching (benchmarks/RESULTS_probe.md).
-#   .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage
+#   .venv/bin/afmap train --config configs/train_matching.yaml
 #   .venv/bin/afmap train --config configs/train_cpu_matching_joint.yaml
 model: cpu
 # Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.

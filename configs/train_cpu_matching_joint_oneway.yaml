@@ -2,12 +2,13 @@
 # experiment of issue 17): train_cpu_matching_joint.yaml with the
 # one-way exchange (model exchange: into_multi: the single-view branch sees no
 # multi-view feature), everything else the same. The joint stage after
-# scripts/matching_stage.py. It starts from that script's model (backbone, matching
-# features and cost-volume reduction trained on the cost volume alone, 1200 steps)
+# the matching stage (configs/train_matching.yaml). It starts from that stage's model
+# (backbone, matching features and cost-volume reduction trained on the cost volume alone,
+# 1200 steps)
 # with fresh decoders, and keeps the loss on the cost volume (volume_loss_weight)
 # beside the paper's loss. Synthetic worlds only: the question is whether the
 # multi-view branch then takes its depth from matching (benchmarks/RESULTS_probe.md).
-#   .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage
+#   .venv/bin/afmap train --config configs/train_matching.yaml
 #   .venv/bin/afmap train --config configs/train_cpu_matching_joint_oneway.yaml
 model: cpu
 # Sources at least 0.7 m from the reference (configs/sources.py), as the shipped model's.

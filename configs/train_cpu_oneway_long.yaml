@@ -1,7 +1,7 @@
 # Issue 17, session 10: the third stage of the one-way recipe, given the rest of the
 # 120-minute budget. Stages 1 and 2 are the session-9 runs, reused as they are (their
 # wall times count: 21.3 + 26.3 min):
-#   1. .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage    # 21.3 min
+#   1. .venv/bin/afmap train --config configs/train_matching.yaml                          # 21.3 min
 #   2. .venv/bin/afmap train --config configs/train_cpu_matching_joint_oneway.yaml       # 26.3 min
 #   3. .venv/bin/afmap train --config configs/train_cpu_oneway_long.yaml                 # this one
 #   4. .venv/bin/afmap train --config configs/train_cpu_oneway_long_guided.yaml          # the guided fusion

@@ -1,7 +1,7 @@
 # Issue 17, the third stage of a candidate recipe with the one-way exchange (the model's
 # `exchange: into_multi`: the single-view branch sees no multi-view feature, so it stays
 # free of the poses, and the multi-view branch gets both):
-#   1. .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/matching_stage    # 21.3 min
+#   1. .venv/bin/afmap train --config configs/train_matching.yaml                          # 21.3 min
 #   2. .venv/bin/afmap train --config configs/train_cpu_matching_joint_oneway.yaml       # 26.3 min
 #   3. .venv/bin/afmap train --config configs/train_cpu_oneway_real.yaml                 # this one
 # Stage 3 goes on from stage 2's model over the synthetic worlds and the first 40 frames of

@@ -1,7 +1,7 @@
 # Recipe v7, stage 1 of the staged budget (issue 37): the synthetic-only stage. Up to 6 hours in
 # all, in stages of at most 150 minutes (one per session), each stage's model committed under
 # checkpoints/stages/ so the next one starts from a fresh clone (checkpoints/README.md):
-#   1a. .venv/bin/python scripts/matching_stage.py --steps 1200 --out runs/v7_matching
+#   1a. .venv/bin/afmap train --config configs/train_matching.yaml --out runs/v7_matching
 #   1b. .venv/bin/afmap train --config configs/train_v7_synthetic.yaml     # this one
 # Stage 1b is the shipped recipe's stage 2 (configs/train_cpu_matching_joint_oneway.yaml) with
 # the appearance randomisation of pipeline/training/appearance.py (colour statistics of the raw
