@@ -22,6 +22,20 @@ def pytest_configure(config) -> None:
         os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
 
 
+#: The modules that take longest (minutes of setup), in that order: run first, so that under
+#: pytest-xdist's `--dist loadfile` (make test) they start at once on their workers and the
+#: short modules fill the other worker around them, instead of the longest starting last
+#: (it held one worker for 6 of the suite's 11 minutes with the other one idle at the end).
+LONGEST_FIRST = ("test_shipped_slam_table.py", "test_review_browser.py", "test_batch_ray.py",
+                 "test_pose_sources.py", "test_stereo_landmarks.py", "test_shipped_checkpoint.py")
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """LONGEST_FIRST's modules first, the others in their collected order (a stable sort)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 def require_shared(*parts: str) -> Path:
     """Path under ../shared, or skip the test naming the missing path."""
     path = SHARED.joinpath(*parts)

@@ -12,7 +12,9 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from afmap_core.device import resolve_device
 from afmap_core.errors import AfmapError
+from afnet.checkpoint import load_depth_model
 from configs.run import RunConfig
 from pipeline.mapping.batch import plan_runs, run_batch
 from pipeline.mapping.mapping_run import MappingRun
@@ -68,13 +70,14 @@ def run_slam_table(sequences: list[tuple[str, object]], sources: list[str], out:
     if ray is not None:
         return _run_on_ray(table, sequences, out, base, progress, ray)
     names = sequence_names([label for label, _ in sequences])
+    model = _shared_model(base)
     for label, seq in sequences:
         for source in sources:
             run_dir = out / "runs" / f"{names[label]}_{safe_name(source)}"
             cell = Cell(run_dir)
             cfg = base.model_copy(update={"poses": source})
             try:
-                MappingRun(cfg, seq, run_dir, progress=progress).run()
+                MappingRun(cfg, seq, run_dir, model=model, progress=progress).run()
                 cell.metrics = json.loads((run_dir / METRICS).read_text())
             except AfmapError as exc:
                 cell.error = str(exc)
@@ -85,6 +88,18 @@ def run_slam_table(sequences: list[tuple[str, object]], sources: list[str], out:
                 state = "failed" if cell.error else f"AbsRel {cell.abs_rel('fuse')}"
                 print(f"{label} / {source}: {state}", flush=True)
     return table
+
+
+def _shared_model(base: RunConfig):
+    """The depth network every run of the table uses (the same config but the poses), loaded
+    once; None when the runs load none, or when it does not load: then each run fails on it
+    with its own message, as without the sharing."""
+    if base.depth.source != "network":
+        return None
+    try:
+        return load_depth_model(base.depth, resolve_device(base.depth.device))
+    except AfmapError:
+        return None
 
 
 def _run_on_ray(table: SlamTable, sequences, out: Path, base: RunConfig, progress: bool,
