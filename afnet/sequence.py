@@ -347,18 +347,20 @@ class SequenceDepthEstimator:
 
 
 def single_view_depth(model: AFNet, image: np.ndarray, K_image: np.ndarray,
-                      size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+                      size: tuple[int, int], precision: str = "fp32") -> tuple[np.ndarray, np.ndarray]:
     """((h, w) float32 single-view depth in metres, (h, w) its confidence M_single in
     [0, 1]) of one uint8 image (H, W) grey or (H, W, 3) RGB with intrinsics K_image
     (3, 3) at its size, resized to the network size `size` = (w, h).
 
     The window is the image alone, repeated as its own sources with its own pose (the
     ID setting), so nothing but this image reaches the network; its one encoding is
-    shared by the window's views (`FeatureCache`).
+    shared by the window's views (`FeatureCache`). precision: "fp32", or the network under
+    torch.autocast in "bf16" or "fp16" (afnet.precision).
     """
     img, K = resize_image(image, K_image, size)
     cfg = model.config
-    with torch.inference_mode():
+    device = next(model.parameters()).device
+    with torch.inference_mode(), inference_precision(device, precision):
         cache = FeatureCache(model)
         cache.add(0, normalize_image(img, cfg.image_mean, cfg.image_std), np.eye(4))
         images, E, features = cache.window([0] * cfg.num_views)

@@ -238,3 +238,46 @@ def test_pose_options_reach_run_and_table_configs(tmp_path, capsys):
     assert main(["table", "--sequences", "x", "--poses", "kiss-icp", "--out", str(tmp_path / "t"),
                  "--set", "poses.camera=2"]) == 1
     assert "'camera' is not an option of the pose source(s) kiss-icp" in capsys.readouterr().err
+
+
+def test_precision_reaches_both_exports_and_fp16_on_the_cpu_is_refused(synth_seq, tiny_checkpoint,
+                                                                       tmp_path, capsys):
+    """afmap depth --precision (the run config's depth.precision): bf16 autocast on the CPU
+    gives depth near fp32's but not the same bits, for a sequence and for an image folder,
+    and is part of the export's identity; fp16 on the CPU is one line before anything."""
+    from afmap_core.kitti_io import read_depth_png
+
+    common = ["--checkpoint", str(tiny_checkpoint), "--size", "128x64", "--quiet",
+              "--set", "depth.device=cpu"]
+    depth = {}
+    for p in ("fp32", "bf16"):
+        out = tmp_path / f"seq_{p}"
+        assert main(["depth", "--sequence", str(synth_seq.path), "--poses", "gt",
+                     "--precision", p, "--out", str(out), *common]) == 0
+        depth[p] = np.stack([read_depth_png(f) for f in sorted((out / "depth").glob("*.png"))])
+        ident = json.loads((out / "manifest.json").read_text())["identity"]
+        assert ident.get("precision") == (None if p == "fp32" else p)
+    a, b = depth["fp32"], depth["bf16"]
+    valid = (a > 0) & (b > 0)
+    rel = np.abs(b[valid] - a[valid]) / a[valid]
+    assert valid.mean() > 0.9 and 0 < np.median(rel) < 0.02, (valid.mean(), np.median(rel))
+
+    K_file = _image_folder(synth_seq, tmp_path / "photos", [0, 1])
+    folder = tmp_path / "photos"
+    single = {}
+    for p in ("fp32", "bf16"):
+        out = tmp_path / f"img_{p}"
+        assert main(["depth", "--images", str(folder), "--intrinsics", str(K_file),
+                     "--precision", p, "--out", str(out), *common]) == 0
+        single[p] = np.stack([read_depth_png(f) for f in sorted((out / "depth").glob("*.png"))])
+    assert not np.array_equal(single["fp32"], single["bf16"])
+    ok = single["fp32"] > 0
+    assert np.median(np.abs(single["bf16"][ok] - single["fp32"][ok]) / single["fp32"][ok]) < 0.02
+
+    out = tmp_path / "fp16"
+    capsys.readouterr()
+    assert main(["depth", "--sequence", str(synth_seq.path), "--poses", "gt", "--precision",
+                 "fp16", "--out", str(out), *common]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'fp16' needs a CUDA device" in err[0]
+    assert not out.exists()

@@ -69,7 +69,7 @@ def config_with_pose_options(path, over: dict, pose_items: list, poses_config: s
 def run_config(args):
     """The run config of `afmap run`, `afmap depth` and `afmap eval`'s arguments: --config,
     --set, the pose options and the flags (--poses, --checkpoint, --fusion, --camera,
-    --adapt)."""
+    --adapt, --precision)."""
     over, pose_items = split_pose_settings(parse_settings(args.settings))
     for key, value in (("poses", args.poses), ("depth.checkpoint", args.checkpoint),
                        ("depth.fusion", args.fusion), ("depth.camera", args.camera)):
@@ -77,6 +77,8 @@ def run_config(args):
             over[key] = value
     if getattr(args, "adapt", False):
         over["adapt.enabled"] = True
+    if getattr(args, "precision", None) is not None:
+        over["depth.precision"] = args.precision
     return config_with_pose_options(args.config, over, pose_items, args.poses_config)
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import sys
 from types import SimpleNamespace
-from typing import Annotated, Callable, Optional
+from typing import Annotated, Callable, Literal, Optional
 
 import typer
 import yaml
@@ -137,6 +137,11 @@ POSE_OPTIONS_HELP = (
 
 
 # ---------------------------------------------------------------- helpers
+Precision = Annotated[Optional[Literal["fp32", "bf16", "fp16"]], typer.Option(
+    "--precision", help="the network in fp32, or under autocast in bf16 (CPU or CUDA) or fp16 "
+                        "(CUDA); the run config's depth.precision")]
+
+
 def parse_settings(pairs: list[str]) -> dict:
     """--set KEY=VALUE pairs as {dotted key: YAML-parsed value}."""
     over = {}
@@ -181,5 +186,6 @@ def later(run: Callable[[SimpleNamespace], int], params: dict) -> CommandRun:
 
 
 __all__ = ["Config", "Settings", "PrintConfig", "Quiet", "Poses", "PoseList", "Sequence",
-           "SequenceOrNone", "SequenceList", "Adapt", "Checkpoint", "Camera", "FusionOption", "PosesConfig", "out",
+           "SequenceOrNone", "SequenceList", "Adapt", "Checkpoint", "Camera", "FusionOption", "PosesConfig",
+           "Precision", "out",
            "parse_settings", "print_config", "config_yaml", "later", "CommandRun"]

@@ -165,13 +165,14 @@ class DepthExport:
             "timings_s": self.seconds, "versions": package_versions(), **self.describe()})
 
 
-def _network_identity(model, size: tuple[int, int], checkpoint: str) -> dict:
+def _network_identity(model, size: tuple[int, int], checkpoint: str,
+                      precision: str = "fp32") -> dict:
     """The network behind the depth: its checkpoint (by content where it is a file), model
-    config and inference size."""
+    config, inference size and, other than fp32, its autocast precision."""
     path = Path(str(checkpoint)) if checkpoint else None
     digest = file_sha256(path) if path is not None and path.is_file() else str(checkpoint)
     return {"checkpoint_sha256": digest, "model": model.config.model_dump(mode="json"),
-            "inference_size": list(size)}
+            "inference_size": list(size), **({"precision": precision} if precision != "fp32" else {})}
 
 
 def _network_info(model, size: tuple[int, int], checkpoint: str) -> dict:
@@ -216,7 +217,8 @@ class SequenceDepthExport(DepthExport):
                 "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
                 "adapt": self.cfg.adapt.model_dump(mode="json") if self.cfg.adapt.enabled else None,
-                **_network_identity(self.model, self.size, self.cfg.depth.checkpoint)}
+                **_network_identity(self.model, self.size, self.cfg.depth.checkpoint,
+                                    self.cfg.depth.precision)}
 
     def describe(self) -> dict:
         return {"sequence": str(self.seq.path), "camera": self.cam, "branch": self.branch,
@@ -249,7 +251,8 @@ class SequenceDepthExport(DepthExport):
         ids = self.frame_ids
         # At the inference size asked for, not the model's training size.
         stage = SequenceDepthEstimator.for_camera(self.model, self.seq, self.cam, traj.poses,
-                                                  frames=ids, size=self.size)
+                                                  frames=ids, size=self.size,
+                                                  precision=self.cfg.depth.precision)
         size = self.seq.image_size(self.cam)
         for i in tqdm(range(len(ids)), desc=f"depth ({self.branch})", unit="frame",
                       disable=not self.progress, dynamic_ncols=True):
@@ -269,10 +272,11 @@ class ImageFolderDepthExport(DepthExport):
 
     def __init__(self, images: str | Path, intrinsics: str | Path, model, out_dir,
                  size: tuple[int, int], camera: int | None = None, checkpoint: str = "",
-                 progress: bool = True):
+                 progress: bool = True, precision: str = "fp32"):
         super().__init__(out_dir, "kitti", progress)
         self.folder, self.intrinsics_path = Path(images), Path(intrinsics)
         self.model, self.size, self.camera, self.checkpoint = model, size, camera, checkpoint
+        self.precision = precision
 
     def check(self) -> None:
         self.K = read_intrinsics(self.intrinsics_path, self.camera)
@@ -293,7 +297,7 @@ class ImageFolderDepthExport(DepthExport):
     def identity(self) -> dict:
         return {"images": str(self.folder.resolve()), "image_names": [p.name for p in self.paths],
                 "intrinsics": str(self.intrinsics_path.resolve()), "K": self.K.tolist(),
-                **_network_identity(self.model, self.size, self.checkpoint)}
+                **_network_identity(self.model, self.size, self.checkpoint, self.precision)}
 
     def describe(self) -> dict:
         return {"images": str(self.folder), "intrinsics": str(self.intrinsics_path),
@@ -308,7 +312,7 @@ class ImageFolderDepthExport(DepthExport):
                                    disable=not self.progress, dynamic_ncols=True)):
             t0 = time.perf_counter()
             image = kitti_io.read_image(p, colour=True)
-            d = single_view_depth(self.model, image, self.K, self.size)[0]
+            d = single_view_depth(self.model, image, self.K, self.size, self.precision)[0]
             self._add("network", t0)
             yield i, p.stem, self.image_size, d, None
 

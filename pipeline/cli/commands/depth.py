@@ -76,7 +76,7 @@ def command(out: Out, sequence: options.SequenceOrNone = None, images: Images = 
             camera: options.Camera = None, size: Size = None, branch: Branch = "fuse",
             crop: Crop = "garg", settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False,
-            adapt: options.Adapt = False):
+            adapt: options.Adapt = False, precision: options.Precision = None):
     return options.later(run, locals())
 
 
@@ -103,17 +103,20 @@ def run(args) -> int:
     from afmap_core.device import resolve_device
     from pipeline.mapping.depth_export import ImageFolderDepthExport, SequenceDepthExport
     from afnet.checkpoint import load_depth_model
+    from afnet.precision import inference_precision
 
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)
-    model = load_depth_model(cfg.depth, resolve_device(cfg.depth.device))
+    device = resolve_device(cfg.depth.device)
+    inference_precision(device, cfg.depth.precision)  # fp16 on the CPU: an error before any work
+    model = load_depth_model(cfg.depth, device)
     size = (model.config.width, model.config.height) if args.size is None \
         else check_inference_size(parse_size(args.size), model.config.size_multiple)
     progress = not args.quiet
     if args.images:
         export = ImageFolderDepthExport(args.images, args.intrinsics, model, args.out, size,
                                         camera=args.camera, checkpoint=cfg.depth.checkpoint,
-                                        progress=progress)
+                                        progress=progress, precision=cfg.depth.precision)
     else:
         seq = open_sequence(args.sequence, progress=progress)
         protocol = "kitti" if args.crop == "garg" else "kitti-eigen"

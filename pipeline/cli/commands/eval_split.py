@@ -58,9 +58,6 @@ Crop = Annotated[Literal["garg", "eigen"], typer.Option(
     "--crop", help="crop of the standard KITTI protocol")]
 SaveDepth = Annotated[bool, typer.Option(
     "--save-depth", help="also write OUT/depth/<drive>/<frame>.png (16-bit, metres x 256)")]
-Precision = Annotated[Literal["fp32", "bf16", "fp16"], typer.Option(
-    "--precision", help="the network in fp32, or under autocast in bf16 (CPU or CUDA) or fp16 "
-                        "(CUDA)")]
 ChannelsLast = Annotated[bool, typer.Option(
     "--channels-last", help="2D convolutions in channels_last memory format (faster on most "
                             "GPUs and with oneDNN on the CPU)")]
@@ -76,7 +73,7 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
             poses: options.Poses = None, poses_config: options.PosesConfig = None,
             config: options.Config = None, checkpoint: options.Checkpoint = None,
             fusion: options.FusionOption = None, size: Size = None, branch: Branch = "fuse",
-            crop: Crop = "garg", save_depth: SaveDepth = False, precision: Precision = "fp32",
+            crop: Crop = "garg", save_depth: SaveDepth = False, precision: options.Precision = None,
             channels_last: ChannelsLast = False,
             settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False):
@@ -113,12 +110,12 @@ def run(args) -> int:
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)
     device = resolve_device(cfg.depth.device)
-    inference_precision(device, args.precision)  # fp16 on the CPU: an error before any work
+    inference_precision(device, cfg.depth.precision)  # fp16 on the CPU: an error before any work
     model = load_depth_model(cfg.depth, device)
     if args.channels_last:
         use_channels_last(model)
     if not args.quiet:
-        print(f"network on {describe_device(device)}, {args.precision}"
+        print(f"network on {describe_device(device)}, {cfg.depth.precision}"
               f"{', channels_last' if args.channels_last else ''}")
     size = (model.config.width, model.config.height) if args.size is None \
         else check_inference_size(parse_size(args.size), model.config.size_multiple)
@@ -126,7 +123,7 @@ def run(args) -> int:
     evaluation = SplitEvaluation(cfg, args.split, args.data_root, model, args.out, size,
                                  gt=args.gt, branch=args.branch, protocol=protocol,
                                  save_depth=args.save_depth, progress=not args.quiet,
-                                 precision=args.precision)
+                                 precision=cfg.depth.precision)
     s = evaluation.run()
     report = write_eval_report(s.out_dir, s.metrics)
     print_summary(s, report)
