@@ -30,13 +30,17 @@ import numpy as np
 import torch
 
 from afmap_core.errors import AfmapError, DataError
-from afmap_core.geometry import resize_image
+from afmap_core.geometry import bottom_centre_crop_box, crop_image, resize_image
 from configs.sources import SourceSelection
 
 from .features import FrameFeatures
 from .model import AFNet, DepthResult, normalize_image
 from .precision import inference_precision
 from .pose_noise import perturb_extrinsics, setting_delta
+
+
+#: How an image meets the network's size: scaled as a whole, or its bottom-centre box cut.
+FITS = ("resize", "crop")
 
 
 def window_indices(t: int, num_frames: float, num_sources: int = 2) -> list[int]:
@@ -189,6 +193,10 @@ class SequenceDepthEstimator:
     (configs.sources.SourceSelection, `select_sources`) says which frames a window takes,
     by default the model's own (`AFNet.sources`: what its checkpoint was trained with).
     `precision` ("fp32", "bf16", "fp16"): the network under torch.autocast (afnet.precision).
+    `fit` "crop": each image is not resized but cropped to `size`, bottom-aligned and
+    horizontally centred (K's principal point shifted), as the released evaluation feeds
+    KITTI's 375x1242 frames at 352x1216; the depth then covers that box of the image
+    (`FITS`, afmap_core.geometry.bottom_centre_crop_box).
 
     Two ways in, one way through the network:
 
@@ -210,7 +218,7 @@ class SequenceDepthEstimator:
                  image_of: Callable[[int], np.ndarray] | None = None, K_image=None,
                  E_of: Callable[[int], np.ndarray] | None = None, *,
                  size: tuple[int, int] | None = None, sources: SourceSelection | None = None,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", fit: str = "resize"):
         if K_image is None:
             raise AfmapError("SequenceDepthEstimator needs K_image, the (3, 3) intrinsics of the images")
         self.model = model  # in eval mode: the caller's to set, as it is the caller's model
@@ -225,6 +233,9 @@ class SequenceDepthEstimator:
         self.device = next(model.parameters()).device
         inference_precision(self.device, precision)  # an unknown one is an error here
         self.precision = precision
+        if fit not in FITS:
+            raise AfmapError(f"fit {fit!r}: expected one of {', '.join(FITS)}")
+        self.fit = fit
         self.K = None  # (3, 3) at the network's size, set by the first frame
         self._cache = FeatureCache(model)
         self._centres = None
@@ -235,7 +246,7 @@ class SequenceDepthEstimator:
                    image: Callable[[int], np.ndarray] | None = None,
                    size: tuple[int, int] | None = None,
                    sources: SourceSelection | None = None,
-                   precision: str = "fp32") -> "SequenceDepthEstimator":
+                   precision: str = "fp32", fit: str = "resize") -> "SequenceDepthEstimator":
         """The random-access estimator over camera `cam` of the sequence `seq` (anything with
         `calib.K(cam)`, `calib.T_w_cam(T_w_cam0, cam)`, `image(t, cam)` and a length, as
         `afmap_core`'s sequences and raw drives have): its frame i is the sequence's frame
@@ -249,7 +260,7 @@ class SequenceDepthEstimator:
         calib = seq.calib
         return cls(model, len(ids), lambda i: image(ids[i]), calib.K(cam),
                    lambda i: np.linalg.inv(calib.T_w_cam(poses_w_cam0[ids[i]], cam)),
-                   size=size, sources=sources, precision=precision)
+                   size=size, sources=sources, precision=precision, fit=fit)
 
     @property
     def encode_calls(self) -> int:
@@ -260,8 +271,16 @@ class SequenceDepthEstimator:
         return self._cache.peak
 
     def network_image(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(uint8 image at the network size, its (3, 3) K) of a camera image."""
-        return resize_image(image, self.K_image, self.size)
+        """(uint8 image at the network size, its (3, 3) K) of a camera image: resized, or
+        (fit "crop") its bottom-centre box of the network size."""
+        if self.fit == "resize":
+            return resize_image(image, self.K_image, self.size)
+        H, W = image.shape[:2]
+        box = bottom_centre_crop_box(W, H, *self.size)
+        if box[2:] != tuple(self.size):
+            raise DataError(f"fit 'crop' needs images of at least {self.size[0]}x{self.size[1]}; "
+                            f"this one is {W}x{H} (use fit 'resize', or a smaller --size)")
+        return crop_image(image, self.K_image, *box)
 
     def _add(self, t: int, image: np.ndarray, extrinsic) -> None:
         img, self.K = self.network_image(image)

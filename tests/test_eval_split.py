@@ -246,3 +246,46 @@ def test_shared_data_is_where_the_tests_look():
     if not SHARED.exists():
         pytest.skip(f"needs {SHARED} (the project's ../shared data), which is absent")
     assert (SHARED.joinpath(*RAW_DATE) / DRIVE).is_dir()
+
+
+def test_fit_crop_feeds_the_bottom_centre_box_and_scores_it(layout, lidar_eval, tiny_checkpoint,
+                                                            tmp_path):
+    """--fit crop (the released evaluation's 352x1216 of a 375x1242 frame, here 256x128 for
+    the tiny model): the network sees the image's bottom-centre box, its K shifted, unscaled;
+    the depth covers that box, 0 elsewhere, and is what an estimator over images cut by hand
+    gives; the split scores only that box."""
+    import torch
+
+    from afmap_core import kitti_io
+    from afmap_core.geometry import bottom_centre_crop_box, crop_image
+    from afmap_core.kitti_raw import KittiRawDrive
+    from afnet.checkpoint import load_depth_model
+    from afnet.sequence import SequenceDepthEstimator
+    from configs.run import DepthStageConfig
+
+    out = tmp_path / "crop"
+    poses = lidar_eval / "poses"
+    assert _eval(layout, out, tiny_checkpoint, "--gt", "lidar", "--poses", f"file:{poses}",
+                 "--size", "256x128", "--fit", "crop", "--save-depth") == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["identity"]["fit"] == "crop" and manifest["fit"] == "crop"
+    drive = KittiRawDrive(drive_dir(layout, "2011_09_26", "0000"))
+    W, H = drive.image_size(2)
+    left, top, w, h = bottom_centre_crop_box(W, H, 256, 128)
+    assert (w, h) == (256, 128) and top == H - 128
+    png = kitti_io.read_depth_png(out / "depth" / drive.name / "0000000004.png")
+    inside = np.zeros(png.shape, bool)
+    inside[top:top + h, left:left + w] = True
+    assert (png[~inside] == 0).all() and (png[inside] > 0).mean() > 0.99
+    # By hand: the images cut to the box, K shifted, through the estimator's resize path
+    # (a resize to the image's own size changes nothing).
+    model = load_depth_model(DepthStageConfig(checkpoint=str(tiny_checkpoint)), torch.device("cpu"))
+    T = kitti_io.read_poses(poses / f"{drive.name}.txt")
+    K_crop = crop_image(drive.image(0, 2), drive.calib.K(2), left, top, w, h)[1]
+    est = SequenceDepthEstimator(
+        model, len(drive), lambda i: crop_image(drive.image(i, 2), drive.calib.K(2), left, top, w, h)[0],
+        K_crop, lambda i: np.linalg.inv(drive.calib.T_w_cam(T[i], 2)), size=(w, h))
+    by_hand = kitti_io.as_stored_depth(est.estimate(4 - drive.first_frame).depth("fuse"))
+    np.testing.assert_allclose(png[inside].reshape(h, w), by_hand, atol=1 / 256 + 1e-6)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 8 and m["overall"]["afnet"]["abs_rel"] > 0

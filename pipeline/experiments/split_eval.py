@@ -36,10 +36,11 @@ from afmap_core import kitti_io
 from afmap_core.atomic import write_json, write_text
 from afmap_core.device import describe_device
 from afmap_core.errors import ConfigError, DataError
+from afmap_core.geometry import bottom_centre_crop_box
 from afmap_core.kitti_raw import raw_frame_name
 from afmap_core.kitti_splits import SplitDrive, read_annotated_depth, read_split, resolve_split
 from afmap_core.provenance import file_sha256, package_versions
-from afnet.sequence import SequenceDepthEstimator
+from afnet.sequence import FITS, SequenceDepthEstimator
 from configs.model import BRANCHES
 from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, METRIC_NAMES, PROTOCOLS, to_image_size
 from pipeline.evaluation.frame_scoring import FrameScorer
@@ -82,13 +83,15 @@ class SplitEvaluation:
     cfg: the run config (poses, pose_options, depth); model: AFNet in eval mode; size: the
     network's (width, height); gt: 'annotated' or 'lidar'; protocol: the standard one's
     crop ('kitti' Garg, 'kitti-eigen'); save_depth: keep the depth PNGs; precision: the
-    network's ('fp32', or autocast 'bf16' / 'fp16': afnet.precision).
+    network's ('fp32', or autocast 'bf16' / 'fp16': afnet.precision); fit: 'resize' (each
+    image scaled to `size`) or 'crop' (its bottom-centre box of `size`, as the released
+    evaluation at 352x1216: the depth covers that box and is scored there).
     """
 
     def __init__(self, cfg, split: str | Path, data_root: str | Path, model, out_dir,
                  size: tuple[int, int], gt: str = "annotated", branch: str = "fuse",
                  protocol: str = "kitti", save_depth: bool = False, progress: bool = True,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", fit: str = "resize"):
         if gt not in GROUND_TRUTHS:
             raise ConfigError(f"--gt {gt!r}: expected one of {', '.join(GROUND_TRUTHS)}")
         if branch not in BRANCHES:
@@ -96,7 +99,9 @@ class SplitEvaluation:
         if protocol not in ("kitti", "kitti-eigen"):
             raise ConfigError(f"protocol {protocol!r}: expected 'kitti' (Garg crop) or "
                               "'kitti-eigen'")
-        self.cfg, self.model, self.size = cfg, model, size
+        if fit not in FITS:
+            raise ConfigError(f"--fit {fit!r}: expected one of {', '.join(FITS)}")
+        self.cfg, self.model, self.size, self.fit = cfg, model, size, fit
         self.split, self.data_root = Path(split), Path(data_root)
         self.out = Path(out_dir)
         self.gt, self.branch, self.protocol = gt, branch, PROTOCOLS[protocol]
@@ -145,6 +150,7 @@ class SplitEvaluation:
                 "save_depth": self.save_depth,
                 # fp32 left out, so folders evaluated before the option resume as they were.
                 **({} if self.precision == "fp32" else {"precision": self.precision}),
+                **({} if self.fit == "resize" else {"fit": self.fit}),
                 **_network_identity(self.model, self.size, self.cfg.depth.checkpoint)}
 
     def describe(self) -> dict:
@@ -152,7 +158,7 @@ class SplitEvaluation:
                 "ground_truth": self.gt, "ground_truth_description": GT_DESCRIPTION[self.gt],
                 "branch": self.branch, "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
-                "precision": self.precision,
+                "precision": self.precision, "fit": self.fit,
                 "device": describe_device(next(self.model.parameters()).device),
                 **_network_info(self.model, self.size, self.cfg.depth.checkpoint)}
 
@@ -246,14 +252,20 @@ class SplitEvaluation:
         poses = self._poses(d)
         drive, cam = d.drive, d.camera
         return SequenceDepthEstimator.for_camera(self.model, drive, cam, poses, size=self.size,
-                                                 precision=self.precision)
+                                                 precision=self.precision, fit=self.fit)
 
     def _score(self, d: SplitDrive, f, stage: SequenceDepthEstimator) -> dict:
         drive, cam = d.drive, d.camera
         size = drive.image_size(cam)
         t0 = time.perf_counter()
         net = stage.estimate(f.index).depth(self.branch)
-        full = to_image_size(net, size)
+        box = None
+        if self.fit == "resize":
+            full = to_image_size(net, size)
+        else:  # the network saw the bottom-centre box: its depth goes there, 0 elsewhere
+            box = bottom_centre_crop_box(*size, *self.size)
+            full = np.zeros((size[1], size[0]), np.float32)
+            full[box[1]:box[1] + box[3], box[0]:box[0] + box[2]] = net
         if self.save_depth:
             kitti_io.write_depth_png(self.depth_path(d, f.entry.frame), full)
         stored = kitti_io.as_stored_depth(full)  # what a depth PNG holds, as afmap depth scores
@@ -263,6 +275,10 @@ class SplitEvaluation:
             gt = read_annotated_depth(f.annotated, size)
         else:
             gt = ground_truth_depth(drive, "lidar", f.index, cam, drive.calib.K(cam), size)
+        if box is not None:  # scored where the network looked (the AFNet crop is that box)
+            inside = np.zeros(gt.shape, bool)
+            inside[box[1]:box[1] + box[3], box[0]:box[0] + box[2]] = True
+            gt = np.where(inside, gt, 0.0).astype(gt.dtype)
         row = FrameScorer(self.protocol).score(f.entry.frame, drive.file_name(f.index), stored, gt)
         row.update(drive=d.label, split_line=f.entry.line)
         self.seconds["evaluation"] += time.perf_counter() - t1

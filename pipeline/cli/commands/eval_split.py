@@ -58,6 +58,10 @@ Crop = Annotated[Literal["garg", "eigen"], typer.Option(
     "--crop", help="crop of the standard KITTI protocol")]
 SaveDepth = Annotated[bool, typer.Option(
     "--save-depth", help="also write OUT/depth/<drive>/<frame>.png (16-bit, metres x 256)")]
+Fit = Annotated[Literal["resize", "crop"], typer.Option(
+    "--fit", help="how an image meets --size: resized as a whole (resize), or its bottom-centre "
+                  "box of that size cut out (crop: the released evaluation's 352x1216 of KITTI's "
+                  "375x1242 frames; depth and scores cover that box)")]
 ChannelsLast = Annotated[bool, typer.Option(
     "--channels-last", help="2D convolutions in channels_last memory format (faster on most "
                             "GPUs and with oneDNN on the CPU)")]
@@ -73,7 +77,8 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
             poses: options.Poses = None, poses_config: options.PosesConfig = None,
             config: options.Config = None, checkpoint: options.Checkpoint = None,
             fusion: options.FusionOption = None, size: Size = None, branch: Branch = "fuse",
-            crop: Crop = "garg", save_depth: SaveDepth = False, precision: options.Precision = None,
+            crop: Crop = "garg", save_depth: SaveDepth = False,
+            precision: options.Precision = None, fit: Fit = "resize",
             channels_last: ChannelsLast = False,
             settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False):
@@ -123,7 +128,7 @@ def run(args) -> int:
     evaluation = SplitEvaluation(cfg, args.split, args.data_root, model, args.out, size,
                                  gt=args.gt, branch=args.branch, protocol=protocol,
                                  save_depth=args.save_depth, progress=not args.quiet,
-                                 precision=cfg.depth.precision)
+                                 precision=cfg.depth.precision, fit=args.fit)
     s = evaluation.run()
     report = write_eval_report(s.out_dir, s.metrics)
     print_summary(s, report)
