@@ -16,7 +16,7 @@ import yaml
 from afnet.checkpoint import load_checkpoint
 from afnet.pose_noise import BENCHMARK_SETTINGS
 from configs.loading import load
-from configs.model import BRANCHES
+from configs.model import BRANCHES, tiny_model_options
 from configs.train import TrainConfig
 from pipeline.experiments.checkpoint_scoring import (
     compare_checkpoints, evaluate_candidate, ship_checkpoint)
@@ -26,12 +26,8 @@ from pipeline.training.shipping import UnshippableRun, copy_checkpoint, finished
 
 REPO = Path(__file__).resolve().parents[1]
 
-TINY_MODEL = {
-    "backbone": "mobilenet_v2", "num_depth_bins": 16, "num_anchors": 32,
-    "matching_channels": 8, "decoder_channels": [16, 32, 64], "exchange_channels": 16,
-    "head_channels": 16, "depth_feature_channels": 16, "upsample_channels": 8,
-    "fusion": "af", "height": 64, "width": 192,
-}
+#: The tests' tiny AFNet (configs.model.tiny_model_options) at 192x64.
+TINY_MODEL = {**tiny_model_options(), "width": 192}
 #: The tiny held-out worlds: one world of five frames (the scripts: 4000/4001, 40 frames).
 SEEDS, FRAMES = (4000,), 5
 

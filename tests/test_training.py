@@ -14,16 +14,13 @@ import yaml
 
 from afmap_core.errors import CheckpointError, ConfigError, DataError
 from configs.loading import load
+from configs.model import tiny_model_options
 from configs.train import TrainConfig
 
 REPO = Path(__file__).resolve().parents[1]
 
-TINY_MODEL = {
-    "backbone": "mobilenet_v2", "num_depth_bins": 16, "num_anchors": 32,
-    "matching_channels": 8, "decoder_channels": [16, 32, 64], "exchange_channels": 16,
-    "head_channels": 16, "depth_feature_channels": 16, "upsample_channels": 8,
-    "fusion": "af", "height": 64, "width": 192,
-}
+#: The tests' tiny AFNet (configs.model.tiny_model_options) at 192x64.
+TINY_MODEL = {**tiny_model_options(), "width": 192}
 
 
 def _cfg(tmp_path: Path, cache: Path, steps=4, **over) -> TrainConfig:
