@@ -153,19 +153,10 @@ def check_synth_spec(spec: str) -> None:
     parse_synth_spec(spec)
 
 
-_RUN_ARGS = []  # afmap run's parsed arguments, parsed once (the command line is the same)
-
-
 def check_set_overrides(pairs: list[str]) -> None:
-    import copy
-
-    from pipeline.cli import parse
     from pipeline.cli.common import run_config
-    if not _RUN_ARGS:
-        _RUN_ARGS.append(parse(["run", "--sequence", "s", "--out", "o"])[1].args)
-    args = copy.copy(_RUN_ARGS[0])
-    args.settings = pairs  # as the command line hands them over (it has no say in their text)
-    run_config(args)
+    # As afmap run hands the --set pairs over (the command line has no say in their text).
+    run_config(config=None, settings=pairs, poses_config=None)
 
 
 def check_configs(data: bytes) -> None:

@@ -99,10 +99,10 @@ def test_commands_over_many_sequences_take_several_after_one_flag():
     for command in ("table", "batch", "noise-bench"):
         for flag in ("--sequences", "--sequence"):
             _, job = parse([command, flag, "a", "b", "--out", "o", "--set", "seed=1", "every=2"])
-            assert job.args.sequences == ["a", "b"]
-            assert job.args.settings == ["seed=1", "every=2"]
+            assert job.params["sequences"] == ["a", "b"]
+            assert job.params["settings"] == ["seed=1", "every=2"]
     _, job = parse(["table", "--sequences", "a", "--poses", "gt", "kiss-icp", "--out", "o"])
-    assert job.args.poses == ["gt", "kiss-icp"]
+    assert job.params["poses"] == ["gt", "kiss-icp"]
 
 
 def test_an_unknown_pose_source_is_a_usage_error(capsys):

@@ -8,6 +8,7 @@ import ast
 import inspect
 import io
 import json
+import typing
 from contextlib import redirect_stdout
 from pathlib import Path
 from types import SimpleNamespace as NS
@@ -128,10 +129,12 @@ def test_the_depth_and_eval_summaries_print_as_before():
 def test_table_and_batch_take_the_same_options_but_ray():
     table_params = inspect.signature(table.command).parameters
     batch_params = inspect.signature(batch.command).parameters
-    assert list(table_params) == list(inspect.signature(common.table_options).parameters)
+    assert table.command is common.run_table
     assert "ray" in table_params and list(batch_params) == [p for p in table_params if p != "ray"]
+    table_types = typing.get_type_hints(table.command, include_extras=True)
+    batch_types = typing.get_type_hints(batch.command, include_extras=True)
     for name, p in batch_params.items():
-        assert p.annotation == table_params[name].annotation and p.default == table_params[name].default
+        assert batch_types[name] == table_types[name] and p.default == table_params[name].default
 
 
 def test_afmap_view_finds_recordings_with_the_library(tmp_path):

@@ -3,10 +3,11 @@
 A typer app: each subcommand is a typed function in its own module under
 `pipeline/cli/commands/` (its `register(app)` adds it), built from the shared
 options of `pipeline.cli.options` and the choice sets of the pydantic configs.
-The function only gathers its arguments; `main` runs the command once the whole
-line has parsed, so every command reports errors, Ctrl-C and exit codes the same
-way. The stages that pull torch, open3d, rerun or ray are imported inside the
-commands' run functions, so `afmap --help` and each command's `--help` stay fast.
+Typer gets it through `options.deferred`, so parsing only binds the arguments;
+`main` runs the command once the whole line has parsed, so every command reports
+errors, Ctrl-C and exit codes the same way. The stages that pull torch, open3d,
+rerun or ray are imported inside the command functions, so `afmap --help` and each
+command's `--help` stay fast.
 """
 from __future__ import annotations
 

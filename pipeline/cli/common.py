@@ -7,9 +7,8 @@
   demo`), the line of a sequence adaptation (`adaptation_line`, runs and `afmap depth`) and
   the columns of a depth-metrics row (`METRIC_HEADER`, `metric_columns`, `afmap depth` and
   `afmap eval`);
-- the SLAM-pose table of `afmap table` and `afmap batch`: their typed options
-  (`table_options`, given to a command function by `with_options_of`) and their run
-  (`run_table`).
+- the SLAM-pose table of `afmap table` and `afmap batch`: their run (`run_table`, whose
+  typed parameters are both commands' options; `with_options_of` gives them to batch).
 
 Like the commands, this module imports the stages that pull torch, rerun or ray inside the
 functions that use them (docs/layout.md, "Imports").
@@ -66,20 +65,22 @@ def config_with_pose_options(path, over: dict, pose_items: list, poses_config: s
     return validate(RunConfig, data, config_source(RunConfig, path), config_name(RunConfig))
 
 
-def run_config(args):
-    """The run config of `afmap run`, `afmap depth` and `afmap eval`'s arguments: --config,
+def run_config(*, config: str | None, settings: list[str], poses_config: str | None,
+               poses: str | None = None, checkpoint: str | None = None,
+               fusion: str | None = None, camera: int | None = None, adapt: bool = False,
+               precision: str | None = None) -> RunConfig:
+    """The run config of `afmap run`, `afmap depth` and `afmap eval`'s options: --config,
     --set, the pose options and the flags (--poses, --checkpoint, --fusion, --camera,
-    --adapt, --precision)."""
-    over, pose_items = split_pose_settings(parse_settings(args.settings))
-    for key, value in (("poses", args.poses), ("depth.checkpoint", args.checkpoint),
-                       ("depth.fusion", args.fusion), ("depth.camera", args.camera)):
+    --adapt, --precision; None or False: not given)."""
+    over, pose_items = split_pose_settings(parse_settings(settings))
+    for key, value in (("poses", poses), ("depth.checkpoint", checkpoint),
+                       ("depth.fusion", fusion), ("depth.camera", camera),
+                       ("depth.precision", precision)):
         if value is not None:
             over[key] = value
-    if getattr(args, "adapt", False):
+    if adapt:
         over["adapt.enabled"] = True
-    if getattr(args, "precision", None) is not None:
-        over["depth.precision"] = args.precision
-    return config_with_pose_options(args.config, over, pose_items, args.poses_config)
+    return config_with_pose_options(config, over, pose_items, poses_config)
 
 
 # ---------------------------------------------------------------- summaries
@@ -135,18 +136,45 @@ TableOut = options.out("report folder")
 Record = Annotated[bool, typer.Option("--record", help="also write each run's rerun recording")]
 
 
-def table_options(sequences: options.SequenceList, out: TableOut,
-                  poses: options.PoseList = TABLE_SOURCES, config: options.Config = None,  # noqa: B006
-                  checkpoint: options.Checkpoint = None, camera: options.Camera = None,
-                  settings: options.Settings = [], poses_config: options.PosesConfig = None,  # noqa: B006
-                  record: Record = False, print_config: options.PrintConfig = False,
-                  quiet: options.Quiet = False, ray: options.Ray = False,
-                  address: options.Address = None, cpus_per_run: options.CpusPerRun = 1.0,
-                  gpus_per_run: options.GpusPerRun = 0.0, workers: options.Workers = None,
-                  retries: options.Retries = 1):
-    """The typed options of `afmap table`, and of `afmap batch` less --ray (always on there):
-    one signature, so the two commands take the same options and cannot drift apart. Never
-    called; `with_options_of` gives it to the commands' functions."""
+def run_table(sequences: options.SequenceList, out: TableOut,
+              poses: options.PoseList = TABLE_SOURCES, config: options.Config = None,  # noqa: B006
+              checkpoint: options.Checkpoint = None, camera: options.Camera = None,
+              settings: options.Settings = [], poses_config: options.PosesConfig = None,  # noqa: B006
+              record: Record = False, print_config: options.PrintConfig = False,
+              quiet: options.Quiet = False, ray: options.Ray = False,
+              address: options.Address = None, cpus_per_run: options.CpusPerRun = 1.0,
+              gpus_per_run: options.GpusPerRun = 0.0, workers: options.Workers = None,
+              retries: options.Retries = 1) -> int:
+    """`afmap table` (and `afmap batch`, with ray): every run, then the table's report
+    printed; 1 when a run failed. Its typed parameters are both commands' options (batch's
+    less --ray, by `with_options_of`), so the two cannot drift apart."""
+    base = table_config(config=config, settings=settings, poses_config=poses_config,
+                        sources=poses, record=record, checkpoint=checkpoint, camera=camera)
+    if print_config:
+        return options.print_config(base)
+    from pipeline.experiments.slam_table import run_slam_table
+    from pipeline.reports.slam_table import write_table_report
+
+    ray_run = ray_options(ray=ray, address=address, cpus_per_run=cpus_per_run,
+                          gpus_per_run=gpus_per_run, workers=workers, retries=retries)
+    if ray_run is None:
+        seqs = [(s, open_sequence(s, progress=not quiet)) for s in sequences]
+    else:  # on Ray a sequence that cannot be opened fails its own runs only
+        seqs = open_sequences(sequences, progress=not quiet)
+    out = Path(out)
+    t0 = time.perf_counter()
+    table = run_slam_table(seqs, poses, out, base, progress=not quiet, ray=ray_run)
+    if table.batch is not None:
+        write_batch_summary(out, table.batch, ray_run, time.perf_counter() - t0, sys.argv)
+    report = write_table_report(out, table, seqs, base, sys.argv)
+    print(report.read_text())
+    failed = [(label, source) for (label, source), cell in table.cells.items() if cell.error]
+    if failed:  # the table is written, but it is not whole: say so and exit 1 (as afmap batch)
+        print(f"{len(failed)} of {len(table.cells)} runs failed: "
+              + ", ".join(f"{label} / {source}" for label, source in failed)
+              + f" (their reasons are in {report})", file=sys.stderr)
+        return 1
+    return 0
 
 
 def with_options_of(template: Callable, drop: tuple[str, ...] = ()) -> Callable[[F], F]:
@@ -158,50 +186,21 @@ def with_options_of(template: Callable, drop: tuple[str, ...] = ()) -> Callable[
     def give(fn: F) -> F:
         fn.__signature__ = signature.replace(parameters=[
             p.replace(annotation=hints[p.name]) for p in signature.parameters.values()
-            if p.name not in drop])
+            if p.name not in drop], return_annotation=hints.get("return", int))
         fn.__annotations__ = {k: v for k, v in hints.items() if k not in drop}
         return fn
 
     return give
 
 
-def table_config(args):
-    """The run config of every run of the table."""
-    over, pose_items = split_pose_settings(parse_settings(args.settings))
-    over["record.enabled"] = args.record
-    if args.checkpoint:
-        over["depth.checkpoint"] = args.checkpoint
-    if args.camera is not None:
-        over["depth.camera"] = args.camera
-    return config_with_pose_options(args.config, over, pose_items, args.poses_config,
-                                    sources=args.poses)
-
-
-def run_table(args) -> int:
-    """`afmap table` (and `afmap batch`, with args.ray): every run, then the table's report
-    printed; 1 when a run failed."""
-    base = table_config(args)
-    if args.print_config:
-        return options.print_config(base)
-    from pipeline.experiments.slam_table import run_slam_table
-    from pipeline.reports.slam_table import write_table_report
-
-    ray = ray_options(args)
-    if ray is None:
-        seqs = [(s, open_sequence(s, progress=not args.quiet)) for s in args.sequences]
-    else:  # on Ray a sequence that cannot be opened fails its own runs only
-        seqs = open_sequences(args.sequences, progress=not args.quiet)
-    out = Path(args.out)
-    t0 = time.perf_counter()
-    table = run_slam_table(seqs, args.poses, out, base, progress=not args.quiet, ray=ray)
-    if table.batch is not None:
-        write_batch_summary(out, table.batch, ray, time.perf_counter() - t0, sys.argv)
-    report = write_table_report(out, table, seqs, base, sys.argv)
-    print(report.read_text())
-    failed = [(label, source) for (label, source), cell in table.cells.items() if cell.error]
-    if failed:  # the table is written, but it is not whole: say so and exit 1 (as afmap batch)
-        print(f"{len(failed)} of {len(table.cells)} runs failed: "
-              + ", ".join(f"{label} / {source}" for label, source in failed)
-              + f" (their reasons are in {report})", file=sys.stderr)
-        return 1
-    return 0
+def table_config(*, config: str | None, settings: list[str], poses_config: str | None,
+                 sources: list[str], record: bool, checkpoint: str | None,
+                 camera: int | None) -> RunConfig:
+    """The run config of every run of the table (its pose options routed to `sources`)."""
+    over, pose_items = split_pose_settings(parse_settings(settings))
+    over["record.enabled"] = record
+    if checkpoint:
+        over["depth.checkpoint"] = checkpoint
+    if camera is not None:
+        over["depth.camera"] = camera
+    return config_with_pose_options(config, over, pose_items, poses_config, sources=sources)

@@ -17,8 +17,8 @@ Options that take several values (`--set a=1 b=2`, `--sequences A B`) are typer 
 """
 from __future__ import annotations
 
+import functools
 import sys
-from types import SimpleNamespace
 from typing import Annotated, Callable, Literal, Optional
 
 import typer
@@ -169,23 +169,30 @@ def print_config(cfg: BaseModel | dict) -> int:
 
 
 class CommandRun:
-    """What a typed command function hands back: its run and the parsed arguments, called by
-    `pipeline.cli.main` once the whole line has parsed (so errors and Ctrl-C are reported
-    the same way for every command)."""
+    """A command bound to its parsed arguments, called by `pipeline.cli.main` once the whole
+    line has parsed (so errors, Ctrl-C and exit codes are reported the same way for every
+    command: click turns a Ctrl-C inside its own `main` into Abort)."""
 
-    def __init__(self, run: Callable[[SimpleNamespace], int], args: SimpleNamespace):
-        self.run, self.args = run, args
+    def __init__(self, command: Callable[..., int], params: dict):
+        self.command, self.params = command, params
 
     def __call__(self) -> int:
-        return self.run(self.args)
+        return self.command(**self.params)
 
 
-def later(run: Callable[[SimpleNamespace], int], params: dict) -> CommandRun:
-    """`run` of the command's parameters (its `locals()`), to be called by `main`."""
-    return CommandRun(run, SimpleNamespace(**params))
+def deferred(command: Callable[..., int]) -> Callable[..., CommandRun]:
+    """What typer registers for the typed command function `command`: the same signature (typer
+    reads it through `__wrapped__`), and a call that binds the arguments into a CommandRun
+    instead of running the command."""
+
+    @functools.wraps(command)
+    def bind(**params) -> CommandRun:
+        return CommandRun(command, params)
+
+    return bind
 
 
 __all__ = ["Config", "Settings", "PrintConfig", "Quiet", "Poses", "PoseList", "Sequence",
            "SequenceOrNone", "SequenceList", "Adapt", "Checkpoint", "Camera", "FusionOption", "PosesConfig",
            "Precision", "out",
-           "parse_settings", "print_config", "config_yaml", "later", "CommandRun"]
+           "parse_settings", "print_config", "config_yaml", "deferred", "CommandRun"]

@@ -1,7 +1,7 @@
 """Ray plumbing of the commands that run on Ray (`afmap batch`, `afmap table --ray`,
 `afmap noise-bench --ray`): how to reach Ray and what a worker process keeps.
 
-    RayOptions / ray_options(args)   the Ray options of a command line (address, CPUs and
+    RayOptions / ray_options(...)   the Ray options of a command line (address, CPUs and
                                      GPUs a task, local workers, retries)
     ray_session(options)             Ray connected: the caller's, a cluster's (checked to
                                      answer first), or a local one started and shut down here
@@ -43,21 +43,22 @@ class RayOptions:
     retries: int = 1
 
 
-def ray_options(args) -> RayOptions | None:
-    """RayOptions from parsed arguments (`ray`, `address`, `cpus_per_run`, `gpus_per_run`,
-    `workers`, `retries`: the Ray options of pipeline.cli.options), or None for the
-    sequential path."""
-    if not (getattr(args, "ray", True) or args.address):
+def ray_options(*, ray: bool, address: str | None, cpus_per_run: float, gpus_per_run: float,
+                workers: int | None, retries: int) -> RayOptions | None:
+    """RayOptions from a command's Ray options (pipeline.cli.options' --ray, --address,
+    --cpus-per-run, --gpus-per-run, --workers, --retries), or None for the sequential path
+    (neither ray nor an address)."""
+    if not (ray or address):
         return None
-    if args.cpus_per_run <= 0 or args.gpus_per_run < 0 or args.retries < 0:
+    if cpus_per_run <= 0 or gpus_per_run < 0 or retries < 0:
         raise ConfigError("--cpus-per-run must be > 0, --gpus-per-run and --retries >= 0")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: expected at least 1")
-    address = args.address or os.environ.get("RAY_ADDRESS")
-    if address:
-        _check_reachable(address)  # before any sequence is opened or generated
-    return RayOptions(address=args.address, cpus_per_run=args.cpus_per_run,
-                      gpus_per_run=args.gpus_per_run, workers=args.workers, retries=args.retries)
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: expected at least 1")
+    resolved = address or os.environ.get("RAY_ADDRESS")
+    if resolved:
+        _check_reachable(resolved)  # before any sequence is opened or generated
+    return RayOptions(address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run,
+                      workers=workers, retries=retries)
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:

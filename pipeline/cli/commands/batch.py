@@ -26,22 +26,17 @@ HELP = ("Map every sequence with every pose source, one Ray task per (sequence, 
 def register(app: typer.Typer) -> None:
     app.command("batch", help=HELP, epilog=options.POSE_OPTIONS_HELP,
                 short_help="many mapping runs on Ray (local, or a cluster with "
-                           "--address)")(command)
+                           "--address)")(options.deferred(command))
 
 
 # The table's own typed options, less --ray (always on here), so both commands take the
 # same options and cannot drift apart.
-@common.with_options_of(common.table_options, drop=("ray",))
-def command(**params):
-    return options.later(run, {**params, "ray": True})
-
-
-def run(args) -> int:
-    args.ray = True
-    code = common.run_table(args)
-    if args.print_config:
+@common.with_options_of(common.run_table, drop=("ray",))
+def command(**params) -> int:
+    code = common.run_table(**params, ray=True)
+    if params["print_config"]:
         return code
-    out = Path(args.out)
+    out = Path(params["out"])
     print((out / "batch.md").read_text())
     runs = json.loads((out / "batch.json").read_text())["runs"]
     return 1 if any(r["state"] == "failed" for r in runs) else 0

@@ -38,24 +38,18 @@ Poses = Annotated[Optional[str], typer.Option(
 
 def register(app: typer.Typer) -> None:
     app.command("demo", help=HELP,
-                short_help="generate a synthetic sequence and map it end to end")(command)
+                short_help="generate a synthetic sequence and map it end to "
+                           "end")(options.deferred(command))
 
 
-def command(out: Out = "runs/demo", frames: Frames = 60, poses: Poses = None,
-            seed: Seed = DEMO_SEED, config: options.Config = None,
-            settings: options.Settings = [],  # noqa: B006
-            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
-    return options.later(run, locals())
-
-
-def effective_config(args):
-    """The run config of the demo's mapping run."""
-    over, pose_items = split_pose_settings(parse_settings(args.settings))
-    if args.poses:
-        over["poses"] = args.poses
-    elif args.config is None and "poses" not in over:
+def effective_config(config: str | None, settings: list[str], poses: str | None):
+    """The run config of the demo's mapping run: --poses, else the config's, else DEMO_POSES."""
+    over, pose_items = split_pose_settings(parse_settings(settings))
+    if poses:
+        over["poses"] = poses
+    elif config is None and "poses" not in over:
         over["poses"] = DEMO_POSES
-    return config_with_pose_options(args.config, over, pose_items, None)
+    return config_with_pose_options(config, over, pose_items, None)
 
 
 def view_hint(run_dir: Path) -> str:
@@ -64,26 +58,29 @@ def view_hint(run_dir: Path) -> str:
     return f"view the recording with: afmap view {shlex.quote(str(run_dir))}  (--web for the browser)"
 
 
-def run(args) -> int:
-    cfg = effective_config(args)
-    if args.print_config:
+def command(out: Out = "runs/demo", frames: Frames = 60, poses: Poses = None,
+            seed: Seed = DEMO_SEED, config: options.Config = None,
+            settings: options.Settings = [],  # noqa: B006
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
+    cfg = effective_config(config, settings, poses)
+    if print_config:
         return options.print_config(cfg)
     from pipeline.mapping.mapping_run import MappingRun
 
-    out = Path(args.out)
-    progress = not args.quiet
-    synth = SynthConfig(seed=args.seed, frames=args.frames)
-    print(f"[1/2] synthetic sequence: seed {args.seed}, {args.frames} frames, "
+    root = Path(out)
+    progress = not quiet
+    synth = SynthConfig(seed=seed, frames=frames)
+    print(f"[1/2] synthetic sequence: seed {seed}, {frames} frames, "
           f"{synth.width}x{synth.height}, cameras 0-3 + LiDAR")
-    seq = generate_sequence(synth, out / "data", "00", progress=progress)
+    seq = generate_sequence(synth, root / "data", "00", progress=progress)
     print(f"[2/2] mapping {seq.path} with {cfg.poses} poses")
-    summary = MappingRun(cfg, seq, out / "run", progress=progress).run()
+    summary = MappingRun(cfg, seq, root / "run", progress=progress).run()
     print_run_summary(summary)
-    report = out / "run" / "report.md"
+    report = root / "run" / "report.md"
     write_demo_report(report, summary)
     from pipeline.reports.report_html import write_report_html
     print(f"report   {write_report_html(report)}")
     print(f"report   {report}")
     if summary.paths.get("recording"):
-        print(view_hint(out / "run"))
+        print(view_hint(root / "run"))
     return 0

@@ -66,7 +66,7 @@ Crop = Annotated[Literal["garg", "eigen"], typer.Option(
 def register(app: typer.Typer) -> None:
     app.command("depth", help=DESCRIPTION, epilog=EPILOG + "\n" + POSE_OPTIONS_HELP,
                 short_help="AFNet depth per frame as KITTI depth PNGs at full resolution, "
-                           "scored against LiDAR")(command)
+                           "scored against LiDAR")(options.deferred(command))
 
 
 def command(out: Out, sequence: options.SequenceOrNone = None, images: Images = None,
@@ -76,25 +76,22 @@ def command(out: Out, sequence: options.SequenceOrNone = None, images: Images = 
             camera: options.Camera = None, size: Size = None, branch: Branch = "fuse",
             crop: Crop = "garg", settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False,
-            adapt: options.Adapt = False, precision: options.Precision = None):
-    return options.later(run, locals())
-
-
-def run(args) -> int:
-    if bool(args.sequence) == bool(args.images):
+            adapt: options.Adapt = False, precision: options.Precision = None) -> int:
+    if bool(sequence) == bool(images):
         raise ConfigError("give one input: --sequence SEQ, or --images DIR with --intrinsics")
-    cfg = run_config(args)
-    if args.print_config:
+    cfg = run_config(config=config, settings=settings, poses_config=poses_config, poses=poses,
+                     checkpoint=checkpoint, fusion=fusion, camera=camera, adapt=adapt,
+                     precision=precision)
+    if print_config:
         return options.print_config(cfg)
-    if args.images and not args.intrinsics:
+    if images and not intrinsics:
         raise ConfigError("--images needs --intrinsics FILE (a 3x3 K or a KITTI 'P2: ...' line)")
-    if args.sequence and args.intrinsics:
+    if sequence and intrinsics:
         raise ConfigError("--intrinsics goes with --images; a sequence has its own calibration")
-    if args.images and cfg.adapt.enabled:
+    if images and cfg.adapt.enabled:
         raise ConfigError("--adapt needs a sequence with poses: unordered images (--images) "
                           "have no neighbours to rebuild each other from")
-    if args.images and (args.poses or args.poses_config
-                        or any(s.startswith("poses") for s in args.settings)):
+    if images and (poses or poses_config or any(s.startswith("poses") for s in settings)):
         raise ConfigError("--images is single-view: unordered images have no poses, so "
                           "--poses / pose options do not apply")
 
@@ -110,18 +107,17 @@ def run(args) -> int:
     device = resolve_device(cfg.depth.device)
     inference_precision(device, cfg.depth.precision)  # fp16 on the CPU: an error before any work
     model = load_depth_model(cfg.depth, device)
-    size = (model.config.width, model.config.height) if args.size is None \
-        else check_inference_size(parse_size(args.size), model.config.size_multiple)
-    progress = not args.quiet
-    if args.images:
-        export = ImageFolderDepthExport(args.images, args.intrinsics, model, args.out, size,
-                                        camera=args.camera, checkpoint=cfg.depth.checkpoint,
-                                        progress=progress, precision=cfg.depth.precision)
+    wh = (model.config.width, model.config.height) if size is None \
+        else check_inference_size(parse_size(size), model.config.size_multiple)
+    progress = not quiet
+    if images:
+        export = ImageFolderDepthExport(images, intrinsics, model, out, wh, camera=camera,
+                                        checkpoint=cfg.depth.checkpoint, progress=progress,
+                                        precision=cfg.depth.precision)
     else:
-        seq = open_sequence(args.sequence, progress=progress)
-        protocol = "kitti" if args.crop == "garg" else "kitti-eigen"
-        export = SequenceDepthExport(cfg, seq, model, args.out, size, args.branch, protocol,
-                                     progress)
+        seq = open_sequence(sequence, progress=progress)
+        protocol = "kitti" if crop == "garg" else "kitti-eigen"
+        export = SequenceDepthExport(cfg, seq, model, out, wh, branch, protocol, progress)
     print_summary(export.run())
     return 0
 

@@ -70,7 +70,7 @@ ChannelsLast = Annotated[bool, typer.Option(
 def register(app: typer.Typer) -> None:
     app.command("eval", help=DESCRIPTION, epilog=EPILOG + "\n" + POSE_OPTIONS_HELP,
                 short_help="AFNet depth over a KITTI split: the depth table per drive and "
-                           "overall, paper and standard protocols")(command)
+                           "overall, paper and standard protocols")(options.deferred(command))
 
 
 def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "annotated",
@@ -81,14 +81,11 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
             precision: options.Precision = None, fit: Fit = "resize",
             channels_last: ChannelsLast = False,
             settings: options.Settings = [],  # noqa: B006
-            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
-    camera = None  # each split line names its camera
-    return options.later(run, locals())
-
-
-def run(args) -> int:
-    cfg = run_config(args)
-    if args.print_config:
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
+    # No --camera: each split line names its camera.
+    cfg = run_config(config=config, settings=settings, poses_config=poses_config, poses=poses,
+                     checkpoint=checkpoint, fusion=fusion, precision=precision)
+    if print_config:
         return options.print_config(cfg)
     if cfg.first_frame or cfg.last_frame is not None:
         raise ConfigError("afmap eval takes its frames from the split; first_frame / "
@@ -101,7 +98,7 @@ def run(args) -> int:
 
     # Every split line against the data root first: a missing day, drive, frame or ground
     # truth is one error before the network is loaded.
-    resolve_split(read_split(args.split), args.data_root, args.gt)
+    resolve_split(read_split(split), data_root, gt)
 
     import torch
 
@@ -117,18 +114,17 @@ def run(args) -> int:
     device = resolve_device(cfg.depth.device)
     inference_precision(device, cfg.depth.precision)  # fp16 on the CPU: an error before any work
     model = load_depth_model(cfg.depth, device)
-    if args.channels_last:
+    if channels_last:
         use_channels_last(model)
-    if not args.quiet:
+    if not quiet:
         print(f"network on {describe_device(device)}, {cfg.depth.precision}"
-              f"{', channels_last' if args.channels_last else ''}")
-    size = (model.config.width, model.config.height) if args.size is None \
-        else check_inference_size(parse_size(args.size), model.config.size_multiple)
-    protocol = "kitti" if args.crop == "garg" else "kitti-eigen"
-    evaluation = SplitEvaluation(cfg, args.split, args.data_root, model, args.out, size,
-                                 gt=args.gt, branch=args.branch, protocol=protocol,
-                                 save_depth=args.save_depth, progress=not args.quiet,
-                                 precision=cfg.depth.precision, fit=args.fit)
+              f"{', channels_last' if channels_last else ''}")
+    wh = (model.config.width, model.config.height) if size is None \
+        else check_inference_size(parse_size(size), model.config.size_multiple)
+    protocol = "kitti" if crop == "garg" else "kitti-eigen"
+    evaluation = SplitEvaluation(cfg, split, data_root, model, out, wh, gt=gt, branch=branch,
+                                 protocol=protocol, save_depth=save_depth,
+                                 progress=not quiet, precision=cfg.depth.precision, fit=fit)
     s = evaluation.run()
     report = write_eval_report(s.out_dir, s.metrics)
     print_summary(s, report)

@@ -22,11 +22,7 @@ SequenceArgument = Annotated[str, typer.Argument(
 
 def register(app: typer.Typer) -> None:
     app.command("info", help=HELP,
-                short_help="describe a KITTI-layout sequence folder or raw drive")(command)
-
-
-def command(sequence: SequenceArgument):
-    return options.later(run, locals())
+                short_help="describe a KITTI-layout sequence folder or raw drive")(options.deferred(command))
 
 
 def describe_spec(spec: str) -> int:
@@ -49,11 +45,10 @@ def describe_spec(spec: str) -> int:
     return 0
 
 
-def run(args) -> int:
-    if args.sequence.startswith("synth:") and not is_generated(
-            cache_root(parse_synth_spec(args.sequence))):
-        return describe_spec(args.sequence)
-    seq = open_sequence(args.sequence)
+def command(sequence: SequenceArgument) -> int:
+    if sequence.startswith("synth:") and not is_generated(cache_root(parse_synth_spec(sequence))):
+        return describe_spec(sequence)
+    seq = open_sequence(sequence)
     print(f"sequence   {seq.path}")
     for missing in getattr(seq, "missing", ()):
         print(f"missing    {missing}")

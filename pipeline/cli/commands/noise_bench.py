@@ -35,7 +35,14 @@ Seed = Annotated[Optional[int], typer.Option(
 
 def register(app: typer.Typer) -> None:
     app.command("noise-bench", help=HELP,
-                short_help="the paper's synthetic pose-noise benchmark")(command)
+                short_help="the paper's synthetic pose-noise benchmark")(options.deferred(command))
+
+
+def effective_config(config: str | None, settings: list[str], **flags) -> NoiseBenchConfig:
+    """The noise-bench config of --config and --set, the flags given (not None) on top."""
+    over = parse_settings(settings)
+    over.update({key: value for key, value in flags.items() if value is not None})
+    return load(NoiseBenchConfig, config, over)
 
 
 def command(sequences: options.SequenceList, out: Out, config: options.Config = None,
@@ -45,24 +52,11 @@ def command(sequences: options.SequenceList, out: Out, config: options.Config = 
             print_config: options.PrintConfig = False, quiet: options.Quiet = False,
             ray: options.Ray = False, address: options.Address = None,
             cpus_per_run: options.CpusPerRun = 1.0, gpus_per_run: options.GpusPerRun = 0.0,
-            workers: options.Workers = None, retries: options.Retries = 1):
-    return options.later(run, locals())
-
-
-def effective_config(args) -> NoiseBenchConfig:
-    over = parse_settings(args.settings)
-    for key, value in (("depth.checkpoint", args.checkpoint),
-                       ("depth.checkpoint_format", args.checkpoint_format),
-                       ("depth.camera", args.camera), ("protocol", args.protocol),
-                       ("every", args.every), ("seed", args.seed)):
-        if value is not None:
-            over[key] = value
-    return load(NoiseBenchConfig, args.config, over)
-
-
-def run(args) -> int:
-    cfg = effective_config(args)
-    if args.print_config:
+            workers: options.Workers = None, retries: options.Retries = 1) -> int:
+    cfg = effective_config(config, settings, **{
+        "depth.checkpoint": checkpoint, "depth.checkpoint_format": checkpoint_format,
+        "depth.camera": camera, "protocol": protocol, "every": every, "seed": seed})
+    if print_config:
         return options.print_config(cfg)
     from afmap_core.device import resolve_device
     from afnet.checkpoint import load_depth_model
@@ -70,19 +64,19 @@ def run(args) -> int:
     from pipeline.reports.noise_bench import write_noise_report
 
     depth_cfg = cfg.depth
-    ray = ray_options(args)
-    seqs = [open_sequence(s, progress=not args.quiet) for s in args.sequences]
-    if ray is not None:  # one Ray task per sequence, the model loaded once per worker
-        result = run_noise_bench_on_ray(depth_cfg, seqs, ray, protocol=cfg.protocol,
-                                        seed=cfg.seed, every=cfg.every,
-                                        progress=not args.quiet,
+    ray_run = ray_options(ray=ray, address=address, cpus_per_run=cpus_per_run,
+                          gpus_per_run=gpus_per_run, workers=workers, retries=retries)
+    seqs = [open_sequence(s, progress=not quiet) for s in sequences]
+    if ray_run is not None:  # one Ray task per sequence, the model loaded once per worker
+        result = run_noise_bench_on_ray(depth_cfg, seqs, ray_run, protocol=cfg.protocol,
+                                        seed=cfg.seed, every=cfg.every, progress=not quiet,
                                         compare_pose_correction=cfg.compare_pose_correction)
     else:
         model = load_depth_model(depth_cfg, resolve_device(depth_cfg.device))
         result = run_noise_bench(model, seqs, depth_cfg.camera, protocol=cfg.protocol,
-                                 seed=cfg.seed, every=cfg.every, progress=not args.quiet,
+                                 seed=cfg.seed, every=cfg.every, progress=not quiet,
                                  compare_pose_correction=cfg.compare_pose_correction)
-    report = write_noise_report(Path(args.out), result, depth_cfg.checkpoint, cfg.protocol,
+    report = write_noise_report(Path(out), result, depth_cfg.checkpoint, cfg.protocol,
                                 sys.argv)
     print(report.read_text())
     return 0

@@ -87,62 +87,53 @@ Times = Annotated[Optional[str], typer.Option(
 
 def register(app: typer.Typer) -> None:
     app.command("poses", help=HELP, epilog=EPILOG,
-                short_help="estimate camera poses with a pose source and score them")(command)
+                short_help="estimate camera poses with a pose source and score "
+                           "them")(options.deferred(command))
 
 
-def command(poses: Poses, out: Out, sequence: options.SequenceOrNone = None,
-            ground_truth: GroundTruth = None, times: Times = None,
-            scale_policy: ScalePolicy = None, config: options.Config = None,
-            not_metric: NotMetric = False, orthonormalize: Orthonormalize = False,
-            devkit: Devkit = False, tum: Tum = None, settings: options.Settings = [],  # noqa: B006
-            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
-    return options.later(run, locals())
-
-
-def _overrides(args) -> dict:
+def _overrides(poses: str, settings: list[str], scale_policy: str | None, not_metric: bool,
+               orthonormalize: bool) -> dict:
     """The source's option overrides: --set's (KEY, poses.KEY or poses.SOURCE.KEY, as in afmap
     run), then the flags'."""
-    name = args.poses.partition(":")[0]
+    name = poses.partition(":")[0]
     over = {}
-    for k, v in parse_settings(args.settings).items():
+    for k, v in parse_settings(settings).items():
         key = k.removeprefix("poses.")
         head, dot, rest = key.partition(".")
         if dot and head in SOURCES:  # poses.SOURCE.KEY, as afmap run takes it
             if head != name:
                 raise ConfigError(f"--set {k}: {head!r} is not the pose source of this command "
-                                  f"({args.poses})")
+                                  f"({poses})")
             key = rest
         over[key] = v
-    if args.scale_policy:
+    if scale_policy:
         if name != "orb-mono":
-            raise ConfigError(f"--scale-policy is an option of orb-mono, not of {args.poses}")
-        over["scale_policy"] = args.scale_policy
-    if args.not_metric:
+            raise ConfigError(f"--scale-policy is an option of orb-mono, not of {poses}")
+        over["scale_policy"] = scale_policy
+    if not_metric:
         if name != "file":
-            raise ConfigError(f"--not-metric is an option of file: sources, not of {args.poses}")
+            raise ConfigError(f"--not-metric is an option of file: sources, not of {poses}")
         over["metric"] = False
-    if args.orthonormalize:
+    if orthonormalize:
         if name != "file":
             raise ConfigError(f"--orthonormalize is an option of file: sources, not of "
-                              f"{args.poses}")
+                              f"{poses}")
         over["orthonormalize"] = True
     return over
 
 
-def pose_source(args):
-    """The pose source of --poses with the options of --config, --set and the flags."""
-    name, _, arg = args.poses.partition(":")
+def pose_source(poses: str, config: str | None, over: dict):
+    """The pose source of --poses with the options of --config and `over` (`_overrides`)."""
+    name, _, arg = poses.partition(":")
     model = SOURCES[name][0]
-    over = _overrides(args)
     if model is None:
-        if args.config or over:
+        if config or over:
             raise ConfigError(f"pose source {name!r} takes no options; got "
-                              f"{'--config ' + args.config if args.config else ', '.join(over)}")
-        return get_pose_source(args.poses)
+                              f"{'--config ' + config if config else ', '.join(over)}")
+        return get_pose_source(poses)
     if name == "file":
         over = {"path": arg, **over}
-    return get_pose_source(args.poses, config=load(model, args.config, over,
-                                                   source="command line"))
+    return get_pose_source(poses, config=load(model, config, over, source="command line"))
 
 
 def _print_metrics(m: dict) -> None:
@@ -187,44 +178,51 @@ def _print_metrics(m: dict) -> None:
         print("KITTI segment errors  n/a (the path is shorter than 100 m)")
 
 
-def open_input(args):
+def open_input(poses: str, sequence: str | None, ground_truth: str | None, times: str | None,
+               progress: bool):
     """The sequence of --sequence, or the ground truth of --ground-truth (file: sources)."""
-    if bool(args.sequence) == bool(args.ground_truth):
+    if bool(sequence) == bool(ground_truth):
         raise ConfigError("give one input: --sequence SEQ, or (file: sources) --ground-truth "
                           "FILE with its --times")
-    if args.times and not args.ground_truth:
+    if times and not ground_truth:
         raise ConfigError("--times goes with --ground-truth; a sequence has its own times.txt")
-    if args.ground_truth:
-        if not args.poses.startswith("file:"):
+    if ground_truth:
+        if not poses.startswith("file:"):
             raise ConfigError(f"--ground-truth scores a trajectory file (--poses file:PATH); "
-                              f"{args.poses} computes poses from a sequence: give --sequence")
-        return GroundTruthOnly(args.ground_truth, args.times)
-    return open_sequence(args.sequence, progress=not args.quiet)
+                              f"{poses} computes poses from a sequence: give --sequence")
+        return GroundTruthOnly(ground_truth, times)
+    return open_sequence(sequence, progress=progress)
 
 
-def run(args) -> int:
-    source = pose_source(args)
-    if args.print_config:
+def command(poses: Poses, out: Out, sequence: options.SequenceOrNone = None,
+            ground_truth: GroundTruth = None, times: Times = None,
+            scale_policy: ScalePolicy = None, config: options.Config = None,
+            not_metric: NotMetric = False, orthonormalize: Orthonormalize = False,
+            devkit: Devkit = False, tum: Tum = None, settings: options.Settings = [],  # noqa: B006
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
+    source = pose_source(poses, config, _overrides(poses, settings, scale_policy, not_metric,
+                                                   orthonormalize))
+    if print_config:
         cfg = getattr(source, "cfg", None)
         if cfg is None:
             print("{}  # this source has no options")
             return 0
         return options.print_config(cfg)
-    seq = open_input(args)
-    out = Path(args.out)
+    seq = open_input(poses, sequence, ground_truth, times, progress=not quiet)
+    out = Path(out)
     outputs = [(out, "--out"), (status_path(out), "--out's status file"),
                (out.with_name(out.stem + ".metrics.json"), "--out's metrics file")]
-    for path, what in outputs + ([(Path(args.tum), "--tum")] if args.tum else []):
+    for path, what in outputs + ([(Path(tum), "--tum")] if tum else []):
         seq.refuse_overwrite(path, what)
-        if args.poses.startswith("file:") and Path(path).resolve() == Path(args.poses[5:]).resolve():
-            raise DataError(f"{what} is the trajectory file being read (--poses {args.poses}); "
+        if poses.startswith("file:") and Path(path).resolve() == Path(poses[5:]).resolve():
+            raise DataError(f"{what} is the trajectory file being read (--poses {poses}); "
                             "nothing was written: choose another path", path)
     t0 = time.perf_counter()
-    traj = source.estimate(seq, progress=not args.quiet)
+    traj = source.estimate(seq, progress=not quiet)
     seconds = time.perf_counter() - t0
     traj.write_kitti(out)
-    if args.tum:
-        traj.write_tum(args.tum)
+    if tum:
+        traj.write_tum(tum)
     counts = ", ".join(f"{k.lower()} {v}" for k, v in traj.status_counts().items() if v)
     print(f"{source.name}: {len(traj)} frames in {seconds:.1f} s ({len(traj) / seconds:.1f} "
           f"frames/s); {counts}")
@@ -234,7 +232,7 @@ def run(args) -> int:
     if seq.gt_poses is None:
         print("no ground truth for this sequence: no metrics", file=sys.stderr)
         return 0
-    metrics = evaluate(traj, seq.gt_poses, convention="devkit" if args.devkit else "afmap")
+    metrics = evaluate(traj, seq.gt_poses, convention="devkit" if devkit else "afmap")
     metrics.update({"sequence": str(seq.path), "seconds": seconds, "info": traj.info})
     _print_metrics(metrics)
     mpath = out.with_name(out.stem + ".metrics.json")

@@ -24,7 +24,8 @@ Wait = Annotated[bool, typer.Option(
 
 def register(app: typer.Typer) -> None:
     app.command("run", help=HELP, epilog=POSE_OPTIONS_HELP,
-                short_help="map a sequence: poses, AFNet depth, TSDF map, rerun recording")(command)
+                short_help="map a sequence: poses, AFNet depth, TSDF map, rerun "
+                           "recording")(options.deferred(command))
 
 
 def command(sequence: options.Sequence, out: Out, config: options.Config = None,
@@ -32,18 +33,15 @@ def command(sequence: options.Sequence, out: Out, config: options.Config = None,
             checkpoint: options.Checkpoint = None, fusion: options.FusionOption = None,
             camera: options.Camera = None, settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False,
-            wait: Wait = False, adapt: options.Adapt = False):
-    return options.later(run, locals())
-
-
-def run(args) -> int:
-    cfg = run_config(args)
-    if args.print_config:
+            wait: Wait = False, adapt: options.Adapt = False) -> int:
+    cfg = run_config(config=config, settings=settings, poses_config=poses_config, poses=poses,
+                     checkpoint=checkpoint, fusion=fusion, camera=camera, adapt=adapt)
+    if print_config:
         return options.print_config(cfg)
     from pipeline.mapping.mapping_run import MappingRun
 
-    seq = open_sequence(args.sequence, progress=not args.quiet, wait=args.wait)
-    summary = MappingRun(cfg, seq, args.out, progress=not args.quiet, wait=args.wait).run()
+    seq = open_sequence(sequence, progress=not quiet, wait=wait)
+    summary = MappingRun(cfg, seq, out, progress=not quiet, wait=wait).run()
     print_run_summary(summary)
     if summary.metrics:          # complete: metrics.json is written
         from pipeline.reports.report_html import write_run_report

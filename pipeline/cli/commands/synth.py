@@ -48,70 +48,70 @@ MovingCars = Annotated[Optional[int], typer.Option(
 def register(app: typer.Typer) -> None:
     app.command("synth", help=HELP,
                 epilog="example: afmap synth --seed 0 --frames 100 --size 640x192 --out data/synth",
-                short_help="generate a synthetic KITTI-layout sequence")(command)
+                short_help="generate a synthetic KITTI-layout sequence")(options.deferred(command))
+
+
+def effective_config(config: str | None, settings: list[str], *, seed: int | None = None,
+                     frames: int | None = None, size: str | None = None,
+                     cameras: str | None = None, no_lidar: bool = False,
+                     moving_cars: int | None = None) -> SynthConfig:
+    """The SynthConfig the options ask for (ConfigError naming the bad value otherwise)."""
+
+    overrides: dict = parse_settings(settings)
+    flags: dict = {"seed": seed, "frames": frames, "moving_cars": moving_cars}
+    if size is not None:
+        flags["width"], flags["height"] = parse_size(size)
+    if cameras is not None:
+        try:
+            flags["cameras"] = [int(c) for c in cameras.split(",") if c.strip()]
+        except ValueError:
+            raise ConfigError(f"--cameras {cameras!r} does not parse; expected a "
+                              "comma-separated list such as 2,3") from None
+    if no_lidar:
+        flags["lidar"] = False
+    overrides.update({k: v for k, v in flags.items() if v is not None})
+    return load(SynthConfig, config, overrides, source="command line")
 
 
 def command(out: Out = None, name: Name = "00", layout: Layout = "odometry",
             config: options.Config = None, seed: Seed = None, frames: Frames = None,
             size: Size = None, cameras: Cameras = None, no_lidar: NoLidar = False,
             moving_cars: MovingCars = None, settings: options.Settings = [],  # noqa: B006
-            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
-    return options.later(run, locals())
-
-
-def effective_config(args) -> SynthConfig:
-    """The SynthConfig the arguments ask for (ConfigError naming the bad value otherwise)."""
-
-    overrides: dict = parse_settings(args.settings)
-    flags: dict = {"seed": args.seed, "frames": args.frames, "moving_cars": args.moving_cars}
-    if args.size is not None:
-        flags["width"], flags["height"] = parse_size(args.size)
-    if args.cameras is not None:
-        try:
-            flags["cameras"] = [int(c) for c in args.cameras.split(",") if c.strip()]
-        except ValueError:
-            raise ConfigError(f"--cameras {args.cameras!r} does not parse; expected a "
-                              "comma-separated list such as 2,3") from None
-    if args.no_lidar:
-        flags["lidar"] = False
-    overrides.update({k: v for k, v in flags.items() if v is not None})
-    return load(SynthConfig, args.config, overrides, source="command line")
-
-
-def run(args) -> int:
-    cfg = effective_config(args)
-    if args.print_config:
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
+    cfg = effective_config(config, settings, seed=seed, frames=frames, size=size,
+                           cameras=cameras, no_lidar=no_lidar, moving_cars=moving_cars)
+    if print_config:
         return options.print_config(cfg)
-    if not args.out:
+    if not out:
         raise ConfigError("--out DIR is required: the KITTI root to write the sequence into")
 
-    if args.layout == "raw":
-        return _run_raw(cfg, args)
-    seq = generate_sequence(cfg, args.out, args.name, progress=not args.quiet)
+    if layout == "raw":
+        return _write_raw(cfg, out, name, progress=not quiet)
+    seq = generate_sequence(cfg, out, name, progress=not quiet)
     print(f"wrote {seq.path} ({len(seq)} frames, cameras {list(seq.cameras)}, "
           f"lidar {'yes' if seq.has_lidar else 'no'}) and {seq.poses_path}")
     return 0
 
 
-def _run_raw(cfg, args) -> int:
+def _write_raw(cfg: SynthConfig, out: str, name: str, progress: bool) -> int:
     """Generate into a temporary odometry folder, write it as a raw drive, drop the temporary."""
     import json
     import tempfile
     from pathlib import Path
 
-    if not args.name.isdigit() or int(args.name) > 9999:
-        raise ConfigError(f"--name {args.name!r}: with --layout raw the name is the drive "
+    if not name.isdigit() or int(name) > 9999:
+        raise ConfigError(f"--name {name!r}: with --layout raw the name is the drive "
                           "number, 0..9999")
-    date, drive = "2011_09_26", int(args.name)
-    target = Path(args.out) / date / f"{date}_drive_{drive:04d}_sync"
+    date, drive = "2011_09_26", int(name)
+    target = Path(out) / date / f"{date}_drive_{drive:04d}_sync"
     record = synth_record(cfg)
     if (target / RECORD_NAME).is_file() and json.loads((target / RECORD_NAME).read_text()) == record:
         print(f"{target} already holds this sequence; nothing to do")
         return 0
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=args.out, prefix=".synth-odometry-") as tmp:
-        seq = generate_sequence(cfg, tmp, "00", progress=not args.quiet)
-        drive_seq = write_raw_drive(seq, args.out, date, drive, progress=not args.quiet)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out, prefix=".synth-odometry-") as tmp:
+        seq = generate_sequence(cfg, tmp, "00", progress=progress)
+        drive_seq = write_raw_drive(seq, out, date, drive, progress=progress)
     write_json(target / RECORD_NAME, record)
     print(f"wrote {drive_seq.path} ({len(drive_seq)} frames, cameras {list(drive_seq.cameras)}, "
           f"lidar {'yes' if drive_seq.has_lidar else 'no'}, OXTS "

@@ -15,13 +15,8 @@ HELP = ("Map every sequence with every pose source (one afmap run each, in OUT/r
 
 def register(app: typer.Typer) -> None:
     app.command("table", help=HELP, epilog=POSE_OPTIONS_HELP,
-                short_help="the paper's SLAM-pose depth table over sequences")(command)
+                short_help="the paper's SLAM-pose depth table over sequences")(options.deferred(command))
 
 
-@common.with_options_of(common.table_options)
-def command(**params):  # the options: pipeline.cli.common.table_options' (afmap batch's too)
-    return options.later(run, params)
-
-
-def run(args) -> int:
-    return common.run_table(args)
+#: The command: pipeline.cli.common.run_table, whose typed options afmap batch shares.
+command = common.run_table

@@ -24,30 +24,27 @@ NoResume = Annotated[bool, typer.Option(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("train", help=HELP, short_help="train AFNet from a YAML config")(command)
+    app.command("train", help=HELP,
+                short_help="train AFNet from a YAML config")(options.deferred(command))
+
+
+def effective_config(config: str | None, settings: list[str], steps: int | None) -> TrainConfig:
+    over = parse_settings(settings)
+    if steps is not None:
+        over["optim.steps"] = steps
+    return load(TrainConfig, config, over)
 
 
 def command(config: options.Config = None, out: Out = None, steps: Steps = None,
             no_resume: NoResume = False, settings: options.Settings = [],  # noqa: B006
-            print_config: options.PrintConfig = False, quiet: options.Quiet = False):
-    return options.later(run, locals())
-
-
-def effective_config(args) -> TrainConfig:
-    over = parse_settings(args.settings)
-    if args.steps is not None:
-        over["optim.steps"] = args.steps
-    return load(TrainConfig, args.config, over)
-
-
-def run(args) -> int:
-    cfg = effective_config(args)
-    if args.print_config:
+            print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
+    cfg = effective_config(config, settings, steps)
+    if print_config:
         data = cfg.model_dump(mode="json")
         data["model"] = cfg.model_config_resolved().model_dump(mode="json")
         return options.print_config(data)
     from pipeline.training.trainer import Trainer
 
-    summary = Trainer(cfg, args.out, resume=not args.no_resume, progress=not args.quiet).run()
+    summary = Trainer(cfg, out, resume=not no_resume, progress=not quiet).run()
     print(json.dumps(summary, indent=2, default=float))
     return 0

@@ -56,16 +56,12 @@ def register(app: typer.Typer) -> None:
     app.command("view", help=HELP,
                 epilog="Example: afmap view out/table/runs/00_gt out/table/runs/00_orb-mono --web",
                 short_help="open runs' recordings in rerun's viewer (native, or --web in the "
-                           "browser)")(command)
+                           "browser)")(options.deferred(command))
 
 
 def command(runs: Runs, web: Web = False, port: Port = 9090, grpc_port: GrpcPort = 9876,
-            bind: Bind = "127.0.0.1", no_compare: NoCompare = False):
-    return options.later(run, locals())
-
-
-def run(args) -> int:
+            bind: Bind = "127.0.0.1", no_compare: NoCompare = False) -> int:
     from pipeline.mapping.viewer import open_runs  # rerun: `afmap --help` must not load it
 
-    return open_runs(args.runs, web=args.web, port=args.port, grpc_port=args.grpc_port,
-                     bind=args.bind, compare=not args.no_compare)
+    return open_runs(runs, web=web, port=port, grpc_port=grpc_port, bind=bind,
+                     compare=not no_compare)
