@@ -155,8 +155,7 @@ def open_once(rrd: Path, shot: Path) -> dict:
     t0 = time.monotonic()
     with serve_web([rrd], log_dir=shot.parent) as viewer, sync_playwright() as p:
         t_serve = time.monotonic() - t0
-        context, page = open_page(p, exe)
-        try:
+        with open_page(p, exe) as page:
             t1 = time.monotonic()
             page.goto(viewer.url, timeout=300_000)
             t_page = time.monotonic() - t1
@@ -164,8 +163,6 @@ def open_once(rrd: Path, shot: Path) -> dict:
             stats, _ = wait_drawn(page, shot, viewer_ready, timeout=1200.0, every=0.5)
             t_open = time.monotonic() - t0
             cpu = _cpu_seconds()
-        finally:
-            context.close()
     return {"open_s": round(t_open, 2), "cpu_s": cpu, "server_start_s": round(t_serve, 2),
             "page_load_s": round(t_page, 2), "screenshot_stats": stats,
             "load_average": os.getloadavg(), "cpus": os.cpu_count()}

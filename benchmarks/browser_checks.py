@@ -8,8 +8,10 @@ what the data adds is colour (the Turbo depth maps, the map points).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -114,11 +116,14 @@ def viewer_ready(png: Path) -> bool:
             and pixel_stats(png, FRAME_BOX)["colourful"] > 0.10)
 
 
+@contextlib.contextmanager
 def open_page(playwright, exe: str):
-    """(browser context, page) of a headless Chromium with a fresh profile; close the context."""
-    import tempfile
-
-    context = playwright.chromium.launch_persistent_context(
-        tempfile.mkdtemp(prefix="afmap_chromium_"), executable_path=exe, headless=True,
-        args=CHROMIUM_ARGS, viewport=VIEWPORT)
-    return context, context.pages[0] if context.pages else context.new_page()
+    """A page of a headless Chromium with a fresh profile in a temporary folder; on exit the
+    browser is closed and its profile (megabytes of caches) removed."""
+    with tempfile.TemporaryDirectory(prefix="afmap_chromium_", ignore_cleanup_errors=True) as profile:
+        context = playwright.chromium.launch_persistent_context(
+            profile, executable_path=exe, headless=True, args=CHROMIUM_ARGS, viewport=VIEWPORT)
+        try:
+            yield context.pages[0] if context.pages else context.new_page()
+        finally:
+            context.close()

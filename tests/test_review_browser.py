@@ -182,12 +182,9 @@ def test_web_viewer_draws_the_run(review_run):
     shots.mkdir(exist_ok=True)
     with serve_web([review_run / "run.rrd"], log_dir=review_run) as viewer, \
             sync_playwright() as p:
-        browser, page = open_page(p, exe)
-        try:
+        with open_page(p, exe) as page:
             page.goto(viewer.url, timeout=120_000)
             stats, seconds = wait_drawn(page, shots / "viewer.png", viewer_ready)
-        finally:
-            browser.close()
     print(f"viewer drawn after {seconds:.1f} s: {stats}")
     # A drawn viewer: > 1 % saturated pixels over the 3D map, > 10 % over the 2D views
     # (the depth maps fill them); the empty interface has ~0 % in both.
@@ -204,15 +201,12 @@ def test_report_html_draws(review_run):
     shots = review_run / "screenshots"
     shots.mkdir(exist_ok=True)
     with sync_playwright() as p:
-        browser, page = open_page(p, exe)
-        try:
+        with open_page(p, exe) as page:
             page.goto(html.as_uri(), timeout=60_000)
             page.wait_for_load_state("load")
             n_img = page.evaluate("Array.from(document.images).filter("
                                   "i => i.complete && i.naturalWidth > 0).length")
             page.screenshot(path=str(shots / "report.png"), full_page=True)
-        finally:
-            browser.close()
     assert n_img >= 2                           # the top view and the frames, decoded
     stats = pixel_stats(shots / "report.png")
     # The page is mostly white text and tables; its figures (Turbo depth, Inferno error)

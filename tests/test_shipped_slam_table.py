@@ -22,16 +22,23 @@ pytestmark = pytest.mark.slow
 
 SEQUENCES = ("synth:4300:100", "synth:4301:100")
 SOURCES = ("gt", "orb-stereo", "orb-mono", "kiss-icp")
+TABLE_CAMERAS = (0, 1, 2)
 
 
 @pytest.fixture(scope="module")
 def table(synth_cache, tmp_path_factory):
     if not SHIPPED_CHECKPOINT.is_file():
         pytest.fail(f"the shipped checkpoint {SHIPPED_CHECKPOINT} is missing")
-    from pipeline.data.sequence_spec import open_sequence
+    from pipeline.data.sequence_spec import parse_synth_spec
+    from pipeline.data.synth_cache import cached_sequence
     from pipeline.experiments.slam_table import run_slam_table
 
-    seqs = [(s, open_sequence(s, cache_dir=synth_cache, progress=False, wait=True)) for s in SEQUENCES]
+    # The cameras the table reads (ORB on 0 and 1, AFNet on 2) and the LiDAR: a world renders
+    # each sensor's rays on their own, so these are the spec's files bit for bit (the same
+    # runs as `afmap table --sequences synth:4300:100 ...`) without camera 3's fifth of the
+    # rendering.
+    seqs = [(s, cached_sequence(parse_synth_spec(s).model_copy(update={"cameras": TABLE_CAMERAS}),
+                                synth_cache, progress=False, wait=True)) for s in SEQUENCES]
     base = RunConfig.model_validate({"record": {"enabled": False}})
     return run_slam_table(seqs, list(SOURCES), tmp_path_factory.mktemp("slam_table"), base, progress=False)
 

@@ -73,6 +73,21 @@ def test_same_seed_gives_byte_identical_files(small, tmp_path):
     assert different == []
 
 
+def test_fewer_cameras_give_the_same_files_for_the_sensors_kept(tmp_path):
+    # Each sensor's rays are cast and shaded on their own, so leaving a camera out changes no
+    # other sensor's files (tests/test_shipped_slam_table.py renders only what the table
+    # reads). 416x160 puts more pixels in a camera than the renderer shades at once, so the
+    # shading chunks fall elsewhere once camera 3 is gone.
+    cfg = SynthConfig(seed=7, frames=2, width=416, height=160)
+    generate_sequence(cfg, tmp_path / "all", progress=False)
+    generate_sequence(cfg.model_copy(update={"cameras": (0, 1, 2)}), tmp_path / "kept",
+                      progress=False)
+    a, b = _files(tmp_path / "all"), _files(tmp_path / "kept")
+    gone = {n for n in a if n.split("/")[2:3] in (["image_3"], ["depth_3"], ["dynamic_3"])}
+    assert gone and sorted(b) == sorted(set(a) - gone)
+    assert [n for n in b if a[n] != b[n]] == ["sequences/00/synth.json"]
+
+
 def test_different_seeds_give_different_worlds(small, tmp_path):
     cfg, root, _ = small
     other = cfg.model_copy(update={"seed": 8})

@@ -149,7 +149,8 @@ def test_torchrun_two_processes_end_identical(tmp_path, cache, stages):
     path = tmp_path / "ddp.yaml"
     path.write_text(yaml.safe_dump(cfg.model_dump(mode="json")))
     torchrun = Path(sys.executable).parent / "torchrun"
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    # TMPDIR: torchrun's own scratch folders (torchelastic_*) go with the test's tmp_path.
+    env = dict(os.environ, OMP_NUM_THREADS="1", TMPDIR=str(tmp_path))
     out = subprocess.run([str(torchrun), "--nproc_per_node", "2", "--master_port", "29531",
                           "-m", "pipeline.cli", "train", "--config", str(path)],
                          cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
