@@ -290,17 +290,30 @@ class SequenceDepthEstimator:
 
     def _depth(self, t: int, sources: list[int], setting: str = "0", sign: int = 1) -> DepthResult:
         """The window of reference t with `sources` (all cached) through the network."""
-        order = [t] + sources
+        return self._depths([(t, sources)], setting, sign)[0]
+
+    def _depths(self, windows: list[tuple[int, list[int]]], setting: str = "0",
+                sign: int = 1) -> list[DepthResult]:
+        """The windows (reference, its sources; every frame cached) through the network in one
+        call: B windows a batch of B (one window: the batch of one it always was)."""
         delta = setting_delta(setting)
-        if delta is None:  # ID: every source is the reference, with its pose
-            order = [t] * len(order)
-        images, E, features = self._cache.window(order)
+        batch = []
+        for t, sources in windows:
+            order = [t] + sources
+            if delta is None:  # ID: every source is the reference, with its pose
+                order = [t] * len(order)
+            batch.append(self._cache.window(order))
+        images = torch.cat([b[0] for b in batch]) if len(batch) > 1 else batch[0][0]
+        E = torch.cat([b[1] for b in batch]) if len(batch) > 1 else batch[0][1]
+        features = [FrameFeatures.cat([b[2][n] for b in batch]) for n in range(len(batch[0][2]))]
         if delta:
             E = perturb_extrinsics(E, 1.0 + sign * delta)
         K4 = torch.eye(4, device=self.device)
         K4[:3, :3] = torch.as_tensor(self.K, dtype=torch.float32)
         with inference_precision(self.device, self.precision):
-            return self.model.forward_with_features(images, K4[None], E, features).frame(0)
+            r = self.model.forward_with_features(images, K4[None].expand(len(batch), 4, 4), E,
+                                                 features)
+        return [r.frame(i) for i in range(len(batch))]
 
     # ---- random access -------------------------------------------------------
     def centres(self) -> np.ndarray:
@@ -315,20 +328,33 @@ class SequenceDepthEstimator:
         benchmark (afnet.pose_noise: "0", "0.01", "0.025", "0.05", "ID") and the
         sample's half (+1: 1 + delta, -1: 1 - delta). Features are reused across
         settings: noise changes poses only, and ID reuses the reference's."""
+        return self.estimate_batch([t], setting, sign)[0]
+
+    @torch.inference_mode()
+    def estimate_batch(self, ts: list[int], setting: str = "0", sign: int = 1) -> list[DepthResult]:
+        """Depth of the frames `ts` (as `estimate`), their windows through the network as one
+        batch: fewer, larger calls, which a GPU runs faster; on the CPU the same depth to
+        float rounding (tests/test_afnet_sequence.py). Increasing `ts`, as `estimate`'s t,
+        keep the cache small."""
         if self.n is None or self.image_of is None or self.E_of is None:
             raise AfmapError("estimate(t) needs n_frames, image_of and E_of; a stream goes through run()")
-        if not 0 <= t < self.n:
-            raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
+        if not ts:
+            return []
+        for t in ts:
+            if not 0 <= t < self.n:
+                raise DataError(f"frame {t} is outside the sequence 0..{self.n - 1}")
         centres = self.centres()
         S, b = self.num_sources, self.sources.min_baseline
-        sources = select_sources(t, centres, S, b)[0]
-        for j in [t] + sources:
-            if j not in self._cache:
-                self._add(j, self.image_of(j), self.E_of(j))
+        windows = [(t, select_sources(t, centres, S, b)[0]) for t in ts]
+        for t, sources in windows:
+            for j in [t] + sources:
+                if j not in self._cache:
+                    self._add(j, self.image_of(j), self.E_of(j))
         # Frames before this serve no later window while the camera moves on (a frame
         # dropped too early is encoded again).
-        self._cache.drop_before(min(sources + [reach_back(t, centres, S, b)]))
-        return self._depth(t, sources, setting, sign)
+        self._cache.drop_before(min(min(sources + [reach_back(t, centres, S, b)])
+                                    for t, sources in windows))
+        return self._depths(windows, setting, sign)
 
     # ---- streaming -----------------------------------------------------------
     @torch.inference_mode()

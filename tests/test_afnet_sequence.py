@@ -71,6 +71,38 @@ def test_reuse_equals_per_window_with_one_backbone_pass_per_frame(backbone, matc
             assert np.array_equal(getattr(a, name), getattr(b, name)), f"frame {t} {name}"
 
 
+@pytest.mark.parametrize("backbone", ["mobilenet_v2", "convnext_tiny"])
+def test_batched_windows_equal_one_window_at_a_time(backbone):
+    # estimate_batch: several references' windows through the network as one batch (afmap
+    # eval --batch); the same depth as one window a call, to float rounding (a convolution
+    # over a batch may sum in another order), each frame still encoded once.
+    torch.manual_seed(0)
+    model = AFNet(tiny_config(backbone=backbone)).eval()
+    E = forward_motion_extrinsics(7)
+    images = _images(7, seed=5)
+    K = pinhole_intrinsics(H, W)[0][:3, :3].double().numpy()
+
+    def estimator():
+        return SequenceDepthEstimator(model, 7, lambda t: images[t], K, lambda t: E[t].numpy())
+
+    one = estimator()
+    single = [one.estimate(t) for t in range(7)]
+    many = estimator()
+    batched = many.estimate_batch([0, 1, 2]) + many.estimate_batch([3, 4, 5, 6])
+    assert many.encode_calls == 7 and many.estimate_batch([]) == []
+    for t, (a, b) in enumerate(zip(batched, single)):
+        for name in FIELDS:
+            err = np.abs(getattr(a, name) - getattr(b, name)).max()
+            assert err <= 1e-5, f"frame {t} {name}: batched differs by {err:.3g}"
+    # The pose-noise settings batch too (their poses perturbed per window).
+    noisy = estimator().estimate_batch([2, 3], "0.05", -1)
+    for t, a in zip((2, 3), noisy):
+        b = estimator().estimate(t, "0.05", -1)
+        assert np.abs(a.d_multi - b.d_multi).max() <= 1e-5
+    with pytest.raises(AfmapError, match="outside the sequence"):
+        estimator().estimate_batch([1, 7])
+
+
 def test_too_short_sequence():
     model = AFNet(tiny_config()).eval()
     frames = [(im, torch.eye(4, dtype=torch.float64)) for im in _images(2)]

@@ -289,3 +289,27 @@ def test_fit_crop_feeds_the_bottom_centre_box_and_scores_it(layout, lidar_eval, 
     np.testing.assert_allclose(png[inside].reshape(h, w), by_hand, atol=1 / 256 + 1e-6)
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 8 and m["overall"]["afnet"]["abs_rel"] > 0
+
+
+def test_batched_windows_give_the_same_table(layout, lidar_eval, tiny_checkpoint, tmp_path):
+    """--batch 3: three windows a network call (the split's 5 and 3 frames of its two drives,
+    in split order: calls of 3, 2 and 3), the same depth to float rounding, so the same PNGs
+    to their 1/256 m step and the same table."""
+    from afmap_core import kitti_io
+
+    out = tmp_path / "batched"
+    poses = lidar_eval / "poses"
+    assert _eval(layout, out, tiny_checkpoint, "--gt", "lidar", "--poses", f"file:{poses}",
+                 "--save-depth", "--batch", "3") == 0
+    assert json.loads((out / "manifest.json").read_text())["batch"] == 3
+    pngs = sorted((lidar_eval / "depth").rglob("*.png"))
+    assert len(pngs) == 8
+    for png in pngs:
+        a = kitti_io.read_depth_png(png)
+        b = kitti_io.read_depth_png(out / png.relative_to(lidar_eval))
+        assert np.abs(a - b).max() <= 1 / 256 + 1e-6, png.name
+    before, after = (json.loads((d / "metrics.json").read_text())["overall"]
+                     for d in (lidar_eval, out))
+    for group in GROUPS:
+        for k in METRICS:
+            assert after[group][k] == pytest.approx(before[group][k], rel=1e-4, abs=1e-6)

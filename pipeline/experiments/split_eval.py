@@ -91,7 +91,7 @@ class SplitEvaluation:
     def __init__(self, cfg, split: str | Path, data_root: str | Path, model, out_dir,
                  size: tuple[int, int], gt: str = "annotated", branch: str = "fuse",
                  protocol: str = "kitti", save_depth: bool = False, progress: bool = True,
-                 precision: str = "fp32", fit: str = "resize"):
+                 precision: str = "fp32", fit: str = "resize", batch: int = 1):
         if gt not in GROUND_TRUTHS:
             raise ConfigError(f"--gt {gt!r}: expected one of {', '.join(GROUND_TRUTHS)}")
         if branch not in BRANCHES:
@@ -101,7 +101,9 @@ class SplitEvaluation:
                               "'kitti-eigen'")
         if fit not in FITS:
             raise ConfigError(f"--fit {fit!r}: expected one of {', '.join(FITS)}")
-        self.cfg, self.model, self.size, self.fit = cfg, model, size, fit
+        if batch < 1:
+            raise ConfigError(f"--batch {batch}: expected at least 1 window a network call")
+        self.cfg, self.model, self.size, self.fit, self.batch = cfg, model, size, fit, batch
         self.split, self.data_root = Path(split), Path(data_root)
         self.out = Path(out_dir)
         self.gt, self.branch, self.protocol = gt, branch, PROTOCOLS[protocol]
@@ -158,7 +160,7 @@ class SplitEvaluation:
                 "ground_truth": self.gt, "ground_truth_description": GT_DESCRIPTION[self.gt],
                 "branch": self.branch, "pose_source": self.cfg.poses,
                 "pose_options": self.cfg.pose_options.options_for(self.cfg.poses),
-                "precision": self.precision, "fit": self.fit,
+                "precision": self.precision, "fit": self.fit, "batch": self.batch,
                 "device": describe_device(next(self.model.parameters()).device),
                 **_network_info(self.model, self.size, self.cfg.depth.checkpoint)}
 
@@ -206,19 +208,19 @@ class SplitEvaluation:
         try:
             for d in self.drives:
                 scorer = per_drive[d.label] = FrameScorer(self.protocol)
-                stage = None
-                for f in d.frames:
-                    path = self.frame_path(d, f.entry.frame)
-                    if done[(d.label, f.entry.frame)]:
-                        row = self._read_row(path)
-                    else:
-                        if stage is None:
-                            stage = self._estimator(d)
-                        row = self._score(d, f, stage)
-                        write_json(path, row)
+                rows = {f.entry.frame: self._read_row(self.frame_path(d, f.entry.frame))
+                        for f in d.frames if done[(d.label, f.entry.frame)]}
+                todo = [f for f in d.frames if f.entry.frame not in rows]
+                stage = self._estimator(d) if todo else None
+                for i in range(0, len(todo), self.batch):  # `batch` windows a network call
+                    chunk = todo[i:i + self.batch]
+                    for f, net in zip(chunk, self._network_depth(stage, chunk)):
+                        rows[f.entry.frame] = row = self._score(d, f, net)
+                        write_json(self.frame_path(d, f.entry.frame), row)
                         bar.update(1)
-                    scorer.rows.append(row)
-                    overall.rows.append(row)
+                for f in d.frames:
+                    scorer.rows.append(rows[f.entry.frame])
+                    overall.rows.append(rows[f.entry.frame])
         finally:
             bar.close()
         self.seconds["total"] = time.perf_counter() - t_start
@@ -254,11 +256,20 @@ class SplitEvaluation:
         return SequenceDepthEstimator.for_camera(self.model, drive, cam, poses, size=self.size,
                                                  precision=self.precision, fit=self.fit)
 
-    def _score(self, d: SplitDrive, f, stage: SequenceDepthEstimator) -> dict:
+    def _network_depth(self, stage: SequenceDepthEstimator, frames: list) -> list[np.ndarray]:
+        """The branch's depth at the network's size of each of `frames` (one drive's), their
+        windows through the network as one batch."""
+        t0 = time.perf_counter()
+        depth = [r.depth(self.branch) for r in stage.estimate_batch([f.index for f in frames])]
+        self.seconds["network"] += time.perf_counter() - t0
+        return depth
+
+    def _score(self, d: SplitDrive, f, net: np.ndarray) -> dict:
+        """The frame's scores (and its depth PNG, with save_depth) from `net`, its depth at the
+        network's size."""
         drive, cam = d.drive, d.camera
         size = drive.image_size(cam)
         t0 = time.perf_counter()
-        net = stage.estimate(f.index).depth(self.branch)
         box = None
         if self.fit == "resize":
             full = to_image_size(net, size)

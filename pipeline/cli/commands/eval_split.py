@@ -62,6 +62,10 @@ Fit = Annotated[Literal["resize", "crop"], typer.Option(
     "--fit", help="how an image meets --size: resized as a whole (resize), or its bottom-centre "
                   "box of that size cut out (crop: the released evaluation's 352x1216 of KITTI's "
                   "375x1242 frames; depth and scores cover that box)")]
+Batch = Annotated[int, typer.Option(
+    "--batch", metavar="N", min=1,
+    help="windows a network call (each frame still encoded once): larger batches run faster "
+         "on a GPU; the depth is the same to float rounding")]
 ChannelsLast = Annotated[bool, typer.Option(
     "--channels-last", help="2D convolutions in channels_last memory format (faster on most "
                             "GPUs and with oneDNN on the CPU)")]
@@ -79,7 +83,7 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
             fusion: options.FusionOption = None, size: Size = None, branch: Branch = "fuse",
             crop: Crop = "garg", save_depth: SaveDepth = False,
             precision: options.Precision = None, fit: Fit = "resize",
-            channels_last: ChannelsLast = False,
+            channels_last: ChannelsLast = False, batch: Batch = 1,
             settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
     # No --camera: each split line names its camera.
@@ -118,13 +122,15 @@ def command(split: Split, data_root: DataRoot, out: Out, gt: GroundTruth = "anno
         use_channels_last(model)
     if not quiet:
         print(f"network on {describe_device(device)}, {cfg.depth.precision}"
-              f"{', channels_last' if channels_last else ''}")
+              f"{', channels_last' if channels_last else ''}"
+              f"{f', {batch} windows a call' if batch > 1 else ''}")
     wh = (model.config.width, model.config.height) if size is None \
         else check_inference_size(parse_size(size), model.config.size_multiple)
     protocol = "kitti" if crop == "garg" else "kitti-eigen"
     evaluation = SplitEvaluation(cfg, split, data_root, model, out, wh, gt=gt, branch=branch,
                                  protocol=protocol, save_depth=save_depth,
-                                 progress=not quiet, precision=cfg.depth.precision, fit=fit)
+                                 progress=not quiet, precision=cfg.depth.precision, fit=fit,
+                                 batch=batch)
     s = evaluation.run()
     report = write_eval_report(s.out_dir, s.metrics)
     print_summary(s, report)
