@@ -55,6 +55,8 @@ def measure(step, device: torch.device, iters: int, warmup: int, frames: int = 1
 
 
 PRECISIONS = ("fp32", "autocast-fp16")
+#: The autocast dtype of each precision name ("fp32": none).
+AUTOCAST = {"autocast-fp16": torch.float16, "autocast-bf16": torch.bfloat16}
 
 
 def bench(device: torch.device, iters: int, warmup: int, size=None, batch: int = 4,
@@ -80,11 +82,11 @@ def bench(device: torch.device, iters: int, warmup: int, size=None, batch: int =
     rows = []
     for precision in precisions:
         for name, (step, frames) in steps.items():
-            enabled = precision != "fp32"
+            dtype = AUTOCAST.get(precision)
             row = {"path": name, "precision": precision, "size": f"{height}x{width}"}
             try:
-                with torch.inference_mode(), torch.autocast(device.type, torch.float16,
-                                                            enabled=enabled):
+                with torch.inference_mode(), torch.autocast(device.type, dtype or torch.float16,
+                                                            enabled=dtype is not None):
                     row.update(measure(step, device, iters, warmup, frames))
             except RuntimeError as exc:  # an op without an fp16 kernel: say so, go on
                 row["error"] = " ".join(str(exc).split())[:200]
