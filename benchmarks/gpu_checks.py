@@ -149,13 +149,14 @@ def _difference(label: str, what: str, a: np.ndarray, b: np.ndarray) -> dict:
             "max_m": float(diff.max()), "median_rel": float(np.median(diff / np.abs(b)))}
 
 
-def sequence_rate(device: torch.device, seq, size, frames: int) -> list[dict]:
+def sequence_rate(device: torch.device, seq, size, frames: int, warmup: bool = True) -> list[dict]:
     """frames/s of the depth stage over the sequence (reading and resizing included)."""
     rows = []
     for label, (model, wh) in _models(device, size).items():
         for precision in ("fp32", "fp16" if device.type == "cuda" else "bf16"):
             for batch in (1, 4):
-                _depths(model, seq, wh, min(frames, 4), precision, batch)  # warm-up
+                if warmup:
+                    _depths(model, seq, wh, min(frames, 4), precision, batch)
                 _sync(device)
                 _reset_peak(device)
                 t0 = time.perf_counter()
@@ -168,8 +169,10 @@ def sequence_rate(device: torch.device, seq, size, frames: int) -> list[dict]:
     return rows
 
 
-def training_rate(device: torch.device, size, steps: int, batch: int = 3) -> list[dict]:
-    """s/step of the released architecture (forward, loss, backward, AdamW)."""
+def training_rate(device: torch.device, size, steps: int, batch: int = 3,
+                  warmup: bool = True) -> list[dict]:
+    """s/step of the released architecture (forward, loss, backward, AdamW), after one step
+    untimed (warmup)."""
     from afnet.loss import afnet_loss
     from afnet.model import AFNet
     from afnet.synthetic import synthetic_window
@@ -194,12 +197,13 @@ def training_rate(device: torch.device, size, steps: int, batch: int = 3) -> lis
             opt.step()
             return float(loss.total.detach())
 
-        first = step()
+        first = step() if warmup else None
         _sync(device)
         _reset_peak(device)
         t0 = time.perf_counter()
         for _ in range(steps):
             last = step()
+        first = last if first is None else first
         _sync(device)
         s = (time.perf_counter() - t0) / steps
         rows.append({"precision": precision, "batch": batch, "size": f"{W}x{H}",
@@ -260,8 +264,9 @@ def run_checks(device: torch.device, sequence: Path, small: bool = False) -> dic
     for name, check in (
             ("inference", lambda: bench(device, iters, warmup, size=size, precisions=precisions)),
             ("agreement", lambda: agreement(device, seq, size, frames)),
-            ("sequence", lambda: sequence_rate(device, seq, size, frames)),
-            ("training", lambda: training_rate(device, size, 1 if small else 10))):
+            ("sequence", lambda: sequence_rate(device, seq, size, frames, warmup=not small)),
+            ("training", lambda: training_rate(device, size, 1 if small else 10,
+                                               warmup=not small))):
         t0 = time.perf_counter()
         result[name] = check()
         print(f"{name}: {time.perf_counter() - t0:.1f} s", flush=True)

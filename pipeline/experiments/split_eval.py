@@ -85,7 +85,9 @@ class SplitEvaluation:
     crop ('kitti' Garg, 'kitti-eigen'); save_depth: keep the depth PNGs; precision: the
     network's ('fp32', or autocast 'bf16' / 'fp16': afnet.precision); fit: 'resize' (each
     image scaled to `size`) or 'crop' (its bottom-centre box of `size`, as the released
-    evaluation at 352x1216: the depth covers that box and is scored there).
+    evaluation at 352x1216: the depth covers that box and is scored there); batch: windows
+    a network call (`SequenceDepthEstimator.estimate_batch`; the same depth to float
+    rounding, so not part of the evaluation's identity: a folder resumes under any batch).
     """
 
     def __init__(self, cfg, split: str | Path, data_root: str | Path, model, out_dir,
