@@ -387,6 +387,21 @@ def test_debug_shows_the_traceback(tmp_path):
     assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
 
 
+def test_output_into_a_closed_pipe_stops_quietly(tmp_path):
+    # `afmap info ... | head -1`: once the reader has gone, the command stops with 141
+    # (128 + SIGPIPE, as cat does) and says nothing, not "error: Broken pipe".
+    read, write = os.pipe()
+    os.close(read)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    try:
+        r = subprocess.run([sys.executable, "-m", "pipeline.cli", "info", "synth:999:5"],
+                           cwd=tmp_path, env=env, stdout=write, stderr=subprocess.PIPE,
+                           text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert (r.returncode, r.stderr) == (141, "")
+
+
 def test_frame_range_outside_the_sequence_names_it():
     cfg = load(RunConfig, None, {"first_frame": 5, "last_frame": 40})
     with pytest.raises(DataError, match=r"seq/00: frames 5\.\.40 are not inside the sequence \(0\.\.11\)"):

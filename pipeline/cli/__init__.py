@@ -143,6 +143,23 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
+def _reader_gone() -> bool:
+    """stdout is a pipe whose reader has closed it; if so, stdout now goes to /dev/null, so
+    that Python's own flush at exit does not complain about it a second time."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poll = select.poll()
+        poll.register(fd, select.POLLOUT)
+        gone = any(events & select.POLLERR for _, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no real stdout (captured, closed)
+        return False
+    if gone:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), fd)
+    return gone
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # --debug anywhere on the line (or AFMAP_DEBUG=1): show tracebacks instead of one line.
@@ -176,6 +193,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     except OSError as exc:
+        if isinstance(exc, BrokenPipeError) and _reader_gone():
+            return 141  # `afmap ... | head`: the reader has what it wanted; stop quietly, as cat does
         if debug:
             raise
         where = f"{exc.filename}: " if exc.filename else ""
