@@ -671,3 +671,42 @@ def test_bf16_training_learns_and_fp16_needs_cuda(tmp_path, cache):
     assert all(np.isfinite(loss)) and loss[-1] < loss[0], loss
     weights = _weights(tmp_path / "run" / "last.pt")
     assert all(v.dtype != torch.bfloat16 for v in weights.values())
+
+
+def test_validation_is_the_windowed_estimators_depth_of_the_training_windows(tmp_path):
+    # validate_on scores the training's windows (every `every`-th) through the one windowed
+    # estimator; the reference here is each window through AFNet.forward as a training batch
+    # (what validation did before): the same figures to float rounding.
+    from afnet.model import AFNet
+    from configs.model import ModelConfig
+    from configs.synth import SynthConfig
+    from pipeline.data.synth import generate_sequence
+    from pipeline.evaluation.depth_metrics import AFNET_PROTOCOL, depth_metrics, mean_metrics
+    from pipeline.training.engine import normalise, prepare_batch
+    from pipeline.training.samples import load_sequence
+    from pipeline.training.training_data import windows
+    from pipeline.training.validation import validate_on
+
+    torch.manual_seed(0)
+    model_cfg = ModelConfig.model_validate(TINY_MODEL)
+    model = AFNet(model_cfg).eval()
+    size = (model_cfg.width, model_cfg.height)
+    seqs = [load_sequence(generate_sequence(SynthConfig(seed=seed, frames=9, width=size[0],
+                                                        height=size[1], cameras=(2,), lidar=False),
+                                            tmp_path / str(seed), "00", progress=False), 2, size)
+            for seed in (31, 32)]
+    got = validate_on(model, model_cfg, seqs, every=2)
+    ds = windows(seqs, model_cfg, model.sources)
+    per = {name: [] for name in ("fuse", "single", "multi")}
+    with torch.inference_mode():
+        for i in range(0, len(ds), 2):
+            b = prepare_batch(torch.utils.data.default_collate([ds[i]]), model_cfg, torch.device("cpu"))
+            r = model(normalise(b["images01"], model_cfg), b["K"], b["extrinsics"])
+            for name in per:
+                per[name].append(depth_metrics(r.depth(name)[0, 0].numpy(), b["depth"][0, 0].numpy(),
+                                               AFNET_PROTOCOL))
+    for name, rows in per.items():
+        want = mean_metrics(rows)
+        assert got[name]["frames"] == want["frames"] == len(range(0, len(ds), 2))
+        for key in ("abs_rel", "rmse", "a1"):
+            assert got[name][key] == pytest.approx(want[key], rel=1e-5), (name, key)

@@ -301,7 +301,7 @@ class Trainer:
             if self.progress:
                 print(bands_markdown(result), flush=True)
             return headline(result)
-        return validate(self.model, self.model_cfg, val, self.real_val, self.device)
+        return validate(self.model, self.model_cfg, val, self.real_val)
 
     def _log_validation(self, step: int, running: float, terms: dict, val: dict) -> None:
         row = history.record(self.history, self.out_dir, step, running, terms, val)
