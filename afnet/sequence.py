@@ -303,8 +303,8 @@ class SequenceDepthEstimator:
             if delta is None:  # ID: every source is the reference, with its pose
                 order = [t] * len(order)
             batch.append(self._cache.window(order))
-        images = torch.cat([b[0] for b in batch]) if len(batch) > 1 else batch[0][0]
-        E = torch.cat([b[1] for b in batch]) if len(batch) > 1 else batch[0][1]
+        images = torch.cat([b[0] for b in batch])
+        E = torch.cat([b[1] for b in batch])
         features = [FrameFeatures.cat([b[2][n] for b in batch]) for n in range(len(batch[0][2]))]
         if delta:
             E = perturb_extrinsics(E, 1.0 + sign * delta)

@@ -124,11 +124,12 @@ def _depths(model, seq, size, frames: int, precision: str, batch: int = 1) -> np
     return np.stack(out)
 
 
-def agreement(device: torch.device, seq, size, frames: int) -> list[dict]:
-    """The GPU's fp32 against the CPU's, and autocast against fp32, in metres."""
+def agreement(device: torch.device, models: dict, seq, frames: int) -> list[dict]:
+    """The GPU's fp32 against the CPU's, and autocast against fp32, in metres; models:
+    `_models`'."""
     rows = []
     cpu = torch.device("cpu")
-    for label, (model, wh) in _models(device, size).items():
+    for label, (model, wh) in models.items():
         ref = _depths(model, seq, wh, frames, "fp32")
         if device.type != "cpu":
             on_cpu = _depths(model.to(cpu), seq, wh, frames, "fp32")
@@ -149,10 +150,12 @@ def _difference(label: str, what: str, a: np.ndarray, b: np.ndarray) -> dict:
             "max_m": float(diff.max()), "median_rel": float(np.median(diff / np.abs(b)))}
 
 
-def sequence_rate(device: torch.device, seq, size, frames: int, warmup: bool = True) -> list[dict]:
-    """frames/s of the depth stage over the sequence (reading and resizing included)."""
+def sequence_rate(device: torch.device, models: dict, seq, frames: int,
+                  warmup: bool = True) -> list[dict]:
+    """frames/s of the depth stage over the sequence (reading and resizing included);
+    models: `_models`'."""
     rows = []
-    for label, (model, wh) in _models(device, size).items():
+    for label, (model, wh) in models.items():
         for precision in ("fp32", "fp16" if device.type == "cuda" else "bf16"):
             for batch in (1, 4):
                 if warmup:
@@ -213,37 +216,38 @@ def training_rate(device: torch.device, size, steps: int, batch: int = 3,
 
 
 # ---------------------------------------------------------------- report
+#: RESULTS_gpu.md's sections: (check, title, column heads, one row's cells).
+SECTIONS = (
+    ("inference", "Inference, released architecture (bench_gpu)",
+     ("path", "precision", "size", "frames/s", "ms/frame", "peak MiB"),
+     lambda r: (r["path"], r["precision"], r["size"], f"failed: {r['error']}", "", "")
+     if "error" in r else (r["path"], r["precision"], r["size"], f"{r['frames_per_s']:.1f}",
+                           f"{r['ms_per_frame']:.1f}", f"{r['peak_mib']:.0f}")),
+    ("agreement", "Agreement (fused depth over the kit's sequence)",
+     ("model", "compared", "size", "frames", "median m", "max m", "median rel"),
+     lambda r: (r["model"], r["compared"], r["size"], r["frames"], f"{r['median_m']:.2e}",
+                f"{r['max_m']:.2e}", f"{r['median_rel']:.2e}")),
+    ("sequence", "Depth stage over the sequence (images read, each frame encoded once)",
+     ("model", "precision", "windows a call", "size", "frames/s", "peak MiB"),
+     lambda r: (r["model"], r["precision"], r["batch"], r["size"], f"{r['frames_per_s']:.1f}",
+                f"{r['peak_mib']:.0f}")),
+    ("training", "Training steps, released architecture",
+     ("precision", "batch", "size", "s/step", "steps/s", "peak MiB", "loss first -> last"),
+     lambda r: (r["precision"], r["batch"], r["size"], f"{r['s_per_step']:.3f}",
+                f"{r['steps_per_s']:.2f}", f"{r['peak_mib']:.0f}",
+                f"{r['loss_first']:.3f} -> {r['loss_last']:.3f}")),
+)
+
+
 def report(result: dict) -> str:
     """RESULTS_gpu.md's text of the checks' result."""
     lines = [f"# GPU figures: {result['device']}", "",
              f"`{result['command']}` (benchmarks/gpu_checks.py; torch {result['torch']}, "
-             f"{result['when']}).", "", "## Inference, released architecture (bench_gpu)", "",
-             "| path | precision | size | frames/s | ms/frame | peak MiB |", "|---|---|---|---|---|---|"]
-    for r in result["inference"]:
-        if "error" in r:
-            lines.append(f"| {r['path']} | {r['precision']} | {r['size']} | failed: {r['error']} | | |")
-        else:
-            lines.append(f"| {r['path']} | {r['precision']} | {r['size']} | {r['frames_per_s']:.1f} "
-                         f"| {r['ms_per_frame']:.1f} | {r['peak_mib']:.0f} |")
-    lines += ["", "## Agreement (fused depth over the kit's sequence)", "",
-              "| model | compared | size | frames | median m | max m | median rel |",
-              "|---|---|---|---|---|---|---|"]
-    for r in result["agreement"]:
-        lines.append(f"| {r['model']} | {r['compared']} | {r['size']} | {r['frames']} | "
-                     f"{r['median_m']:.2e} | {r['max_m']:.2e} | {r['median_rel']:.2e} |")
-    lines += ["", "## Depth stage over the sequence (images read, each frame encoded once)", "",
-              "| model | precision | windows a call | size | frames/s | peak MiB |",
-              "|---|---|---|---|---|---|"]
-    for r in result["sequence"]:
-        lines.append(f"| {r['model']} | {r['precision']} | {r['batch']} | {r['size']} | "
-                     f"{r['frames_per_s']:.1f} | {r['peak_mib']:.0f} |")
-    lines += ["", "## Training steps, released architecture", "",
-              "| precision | batch | size | s/step | steps/s | peak MiB | loss first -> last |",
-              "|---|---|---|---|---|---|---|"]
-    for r in result["training"]:
-        lines.append(f"| {r['precision']} | {r['batch']} | {r['size']} | {r['s_per_step']:.3f} | "
-                     f"{r['steps_per_s']:.2f} | {r['peak_mib']:.0f} | {r['loss_first']:.3f} -> "
-                     f"{r['loss_last']:.3f} |")
+             f"{result['when']})."]
+    for check, title, heads, cells in SECTIONS:
+        lines += ["", f"## {title}", "", "| " + " | ".join(heads) + " |",
+                  "|" + "---|" * len(heads)]
+        lines += ["| " + " | ".join(str(c) for c in cells(r)) + " |" for r in result[check]]
     return "\n".join(lines) + "\n"
 
 
@@ -256,6 +260,7 @@ def run_checks(device: torch.device, sequence: Path, small: bool = False) -> dic
     frames = 3 if small else 12
     iters, warmup = (1, 0) if small else (30, 5)
     seq = KittiSequence(sequence)
+    models = _models(device, size)
     precisions = ("fp32", "autocast-bf16") if device.type == "cpu" else \
         ("fp32", "autocast-fp16", "autocast-bf16")
     result = {"device": describe_device(device), "torch": torch.__version__,
@@ -263,8 +268,8 @@ def run_checks(device: torch.device, sequence: Path, small: bool = False) -> dic
               "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "small": small}
     for name, check in (
             ("inference", lambda: bench(device, iters, warmup, size=size, precisions=precisions)),
-            ("agreement", lambda: agreement(device, seq, size, frames)),
-            ("sequence", lambda: sequence_rate(device, seq, size, frames, warmup=not small)),
+            ("agreement", lambda: agreement(device, models, seq, frames)),
+            ("sequence", lambda: sequence_rate(device, models, seq, frames, warmup=not small)),
             ("training", lambda: training_rate(device, size, 1 if small else 10,
                                                warmup=not small))):
         t0 = time.perf_counter()
