@@ -7,6 +7,8 @@ A SynthConfig is generated once into `<cache_dir>/<name>/` (a KITTI root, the se
     seed{S}_{W}x{H}_f{F}             the colour cameras 2 and 3, no LiDAR (training)
     ..._sensors{hash}                any other set of sensors
     ..._world{hash}                  a world other than the default one
+    ..._embreex                      drawn with embreex, where open3d is missing
+                                     (pipeline.data.synth.raycast)
 
 Every process goes through one lock per entry: a second process that asks for the same
 entry while the first generates it waits for it (`wait`) or is told who holds it (a
@@ -23,7 +25,7 @@ from pathlib import Path
 from afmap_core.kitti import KittiSequence
 from afmap_core.locks import FolderLock
 from configs.synth import SynthConfig, WorldConfig
-from pipeline.data.synth import generate_sequence
+from pipeline.data.synth import generate_sequence, raycast
 from pipeline.data.synth.generate import RECORD_NAME
 
 DEFAULT_CACHE = Path("cache") / "synth"
@@ -43,6 +45,9 @@ def cache_root(cfg: SynthConfig, cache_dir: str | Path = DEFAULT_CACHE) -> Path:
         name += f"_sensors{_digest([list(sensors[0]), sensors[1]])}"
     if cfg.world != WorldConfig():
         name += f"_world{hashlib.sha256(cfg.world.model_dump_json().encode()).hexdigest()[:8]}"
+    caster = raycast.backend()
+    if caster != "open3d":  # not open3d's sequence bit for bit: an entry of its own
+        name += f"_{caster}"
     return Path(cache_dir) / name
 
 

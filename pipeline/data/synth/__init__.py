@@ -1,4 +1,5 @@
-"""Synthetic KITTI-layout sequences: a procedural street, rendered with open3d raycasting.
+"""Synthetic KITTI-layout sequences: a procedural street, rendered with open3d raycasting
+(embreex where open3d is missing: pipeline.data.synth.raycast).
 
 The public API for the other stages:
 

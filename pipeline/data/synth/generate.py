@@ -27,6 +27,7 @@ from afmap_core.errors import DataError
 from afmap_core.kitti import KittiSequence
 from configs.synth import SynthConfig, make_synth_config
 from pipeline.data.kitti_writer import SequenceWriter
+from pipeline.data.synth import raycast
 from pipeline.data.synth.footprint import check_fits
 from pipeline.data.synth.render import Renderer
 from pipeline.data.synth.world import build_world
@@ -38,9 +39,14 @@ PARTIAL_NAME = ".synth-partial.json"
 
 
 def synth_record(cfg: SynthConfig) -> dict:
-    """What `synth.json` holds: enough to tell whether a folder holds this sequence."""
-    return {"generator": GENERATOR, "version": VERSION, "seed": cfg.seed,
-            "config": cfg.model_dump(mode="json")}
+    """What `synth.json` holds: enough to tell whether a folder holds this sequence (and,
+    when it was not open3d, the ray caster that drew it: pipeline.data.synth.raycast)."""
+    record = {"generator": GENERATOR, "version": VERSION, "seed": cfg.seed,
+              "config": cfg.model_dump(mode="json")}
+    caster = raycast.backend()
+    if caster != "open3d":
+        record["raycast"] = caster
+    return record
 
 
 def _read_record(path: Path) -> dict | None:
@@ -55,7 +61,8 @@ def _describe(record: dict | None) -> str:
         return "an unreadable synth.json"
     c = record["config"]
     return (f"seed {c.get('seed')}, {c.get('frames')} frames, {c.get('width')}x{c.get('height')}, "
-            f"generator version {record.get('version')}")
+            f"generator version {record.get('version')}"
+            + (f", drawn with {record['raycast']}" if record.get("raycast") else ""))
 
 
 def check_target(out_root: str | Path, name: str, cfg: SynthConfig) -> str:

@@ -15,6 +15,7 @@ from configs.synth import SynthConfig
 from pipeline.data.synth import materials as mt
 from pipeline.data.synth.materials import facade_layout
 from pipeline.data.synth.meshes import MeshArrays, MeshBuilder, pose
+from pipeline.data.synth.raycast import NearestPoints
 from pipeline.data.synth.road import PAVEMENT_OUTER, ROAD_HALF, Road, Terrain, ground_poses
 
 PARKING_L = 4.6          # parked cars' lateral offset (m)
@@ -25,18 +26,10 @@ class Clearance:
     """Distance from map points to the nearest point of the centreline."""
 
     def __init__(self, road: Road):
-        import open3d as o3d
-
-        self._o3c = o3d.core
-        self._nns = o3d.core.nns.NearestNeighborSearch(
-            o3d.core.Tensor(road.xy.astype(np.float32)))
-        self._nns.knn_index()
+        self._nearest = NearestPoints(road.xy)
 
     def distance(self, xy: np.ndarray) -> np.ndarray:
-        if len(xy) == 0:
-            return np.zeros(0)
-        _, d2 = self._nns.knn_search(self._o3c.Tensor(np.ascontiguousarray(xy, np.float32)), 1)
-        return np.sqrt(d2.numpy()[:, 0].astype(np.float64))
+        return self._nearest.distance(xy)
 
 
 def _footprint(T: np.ndarray, lx: float, ly: float, step: float = 1.0) -> np.ndarray:

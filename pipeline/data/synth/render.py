@@ -1,4 +1,5 @@
-"""Rendering the rig's sensors with open3d's tensor `RaycastingScene`.
+"""Rendering the rig's sensors with open3d's tensor `RaycastingScene` (or embreex where
+open3d is missing: pipeline.data.synth.raycast).
 
 The static surfaces go into one scene, built once; the moving cars into a
 second, small scene rebuilt per frame; for every ray the nearer hit wins.
@@ -24,6 +25,7 @@ import cv2
 import numpy as np
 
 from pipeline.data.synth import materials as mt
+from pipeline.data.synth import raycast
 from pipeline.data.synth.sensors import (camera_centre_in_cam0, camera_ray_directions, intrinsics,
                                          lidar_ray_directions)
 from pipeline.data.synth.world import World
@@ -100,9 +102,7 @@ class Renderer:
     """
 
     def __init__(self, world: World, threads: int | None = None):
-        import open3d as o3d
-
-        self._o3d = o3d
+        self.caster = raycast.backend()
         self.world = world
         cfg = world.config
         self.cameras = cfg.cameras
@@ -116,9 +116,8 @@ class Renderer:
         self._lidar_dirs = self._lidar_dirs64.astype(_F)
         self._T_cam0_velo = world.calibration.require_lidar()
         s = world.static
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(s.vertices.astype(np.float32)),
-                                  o3d.core.Tensor(s.triangles.astype(np.uint32)))
+        self._scene = raycast.RayScene([(s.vertices.astype(np.float32),
+                                         s.triangles.astype(np.uint32))], self.caster)
         # Attributes of static and moving-car triangles in one table; car triangles
         # follow the static ones, car vertices the static vertices.
         tris, uv, mat, obj = [s.triangles], [s.uv], [s.material], [s.obj]
@@ -295,35 +294,32 @@ class Renderer:
         return rays, self._dir_len, spans
 
     def _cast(self, rays: np.ndarray, frame: int, spans: dict):
-        o3c = self._o3d.core
-        res = self._scene.cast_rays(o3c.Tensor.from_numpy(rays))
-        t = res["t_hit"].numpy()
-        tri = res["primitive_ids"].numpy().astype(np.int64)
-        bary = res["primitive_uvs"].numpy()
-        normal = res["primitive_normals"].numpy()
+        res = self._scene.cast(rays)
+        t = res["t_hit"]
+        tri = res["primitive_ids"].astype(np.int64)
+        bary = res["primitive_uvs"]
+        normal = res["primitive_normals"]
         dynamic = np.zeros(len(rays), bool)
         cars = [i for i, c in enumerate(self.world.cars) if c.visible[frame]]
         if not cars:
             return t, tri, bary, normal, dynamic
-        scene = self._o3d.t.geometry.RaycastingScene()
-        for i in cars:
-            car = self.world.cars[i]
-            v = car.mesh.transformed(car.T_M_car[frame]).astype(np.float32)
-            scene.add_triangles(o3c.Tensor(v), o3c.Tensor(car.mesh.triangles.astype(np.uint32)))
+        scene = raycast.RayScene(
+            [(self.world.cars[i].mesh.transformed(self.world.cars[i].T_M_car[frame]).astype(np.float32),
+              self.world.cars[i].mesh.triangles.astype(np.uint32)) for i in cars], self.caster)
         sel = self._candidates(frame, cars, spans)
         if len(sel) == 0:
             return t, tri, bary, normal, dynamic
-        dres = scene.cast_rays(o3c.Tensor.from_numpy(np.ascontiguousarray(rays[sel])))
-        td = dres["t_hit"].numpy()
+        dres = scene.cast(rays[sel])
+        td = dres["t_hit"]
         closer = td < t[sel]
         near = sel[closer]
         if len(near):
-            gid = dres["geometry_ids"].numpy()[closer].astype(np.int64)
+            gid = dres["geometry_ids"][closer].astype(np.int64)
             bases = np.asarray([self._car_tri_base[i] for i in cars])
             t[near] = td[closer]
-            tri[near] = bases[gid] + dres["primitive_ids"].numpy()[closer]
-            bary[near] = dres["primitive_uvs"].numpy()[closer]
-            normal[near] = dres["primitive_normals"].numpy()[closer]
+            tri[near] = bases[gid] + dres["primitive_ids"][closer]
+            bary[near] = dres["primitive_uvs"][closer]
+            normal[near] = dres["primitive_normals"][closer]
             dynamic[near] = True
         return t, tri, bary, normal, dynamic
 
