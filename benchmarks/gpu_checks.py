@@ -63,19 +63,11 @@ RELEASED = (352, 1216)
 # ---------------------------------------------------------------- the kit (here)
 def make_kit(kit: Path = KIT) -> None:
     """.gpu_kit/wheels (pydantic and its needs for CPython 3.12) and .gpu_kit/sequence."""
-    import subprocess
-    from importlib.metadata import version
-
     from configs.synth import SynthConfig
     from pipeline.data.synth import generate_sequence
+    from pipeline.training.device_stage import download_wheels
 
-    wheels = kit / "wheels"
-    wheels.mkdir(parents=True, exist_ok=True)
-    pins = [f"{name}=={version(name)}" for name in WHEELS]
-    subprocess.run([sys.executable, "-m", "pip", "download", "-q", "--no-deps",
-                    "--only-binary=:all:", "--python-version", "3.12", "--implementation", "cp",
-                    "--platform", "manylinux_2_28_x86_64", "--platform", "manylinux_2_17_x86_64",
-                    "--platform", "manylinux2014_x86_64", "-d", str(wheels), *pins], check=True)
+    pins = download_wheels(WHEELS, kit / "wheels")
     seq = generate_sequence(SynthConfig(**KIT_SEQUENCE), kit / "sequence", "00")
     size = sum(p.stat().st_size for p in kit.rglob("*") if p.is_file())
     print(f"kit: {kit} ({size / 2**20:.1f} MiB): {', '.join(pins)}; {seq.path}")

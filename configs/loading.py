@@ -57,6 +57,21 @@ def safe_load(text: str):
     return yaml.load(text, Loader=UniqueKeyLoader)  # noqa: S506 - a SafeLoader
 
 
+def parse_settings(pairs: list[str]) -> dict:
+    """--set KEY=VALUE pairs as {dotted key: YAML-parsed value}."""
+    over = {}
+    for kv in pairs:
+        if "=" not in kv:
+            raise ConfigError(f"--set {kv!r}: expected KEY=VALUE")
+        k, v = kv.split("=", 1)
+        try:
+            over[k] = yaml.safe_load(v)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {kv!r}: the value is not valid YAML "
+                              f"({' '.join(str(exc).split())[:160]})") from None
+    return over
+
+
 def read_yaml_mapping(path: str | Path, what: str) -> dict:
     """The mapping in a YAML file (empty file: {}); ConfigError otherwise (a key given
     twice included, with its line)."""

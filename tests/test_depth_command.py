@@ -210,7 +210,7 @@ def test_pose_option_from_set_reaches_orb_mono_on_camera_2(synth_seq, tiny_check
 def test_pose_options_reach_run_and_table_configs(tmp_path, capsys):
     from afmap_core.errors import ConfigError
     from pipeline.cli.common import config_with_pose_options, split_pose_settings
-    from pipeline.cli.options import parse_settings
+    from configs.loading import parse_settings
 
     # afmap run: --set poses.KEY and a --poses-config file, the file first, --set over it.
     yml = tmp_path / "poses.yaml"

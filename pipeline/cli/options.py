@@ -25,7 +25,6 @@ import typer
 import yaml
 from pydantic import BaseModel
 
-from afmap_core.errors import ConfigError
 from configs.poses import OPTION_MODELS
 from configs.run import DepthStageConfig
 
@@ -142,21 +141,6 @@ Precision = Annotated[Optional[Literal["fp32", "bf16", "fp16"]], typer.Option(
                         "(CUDA); the run config's depth.precision")]
 
 
-def parse_settings(pairs: list[str]) -> dict:
-    """--set KEY=VALUE pairs as {dotted key: YAML-parsed value}."""
-    over = {}
-    for kv in pairs:
-        if "=" not in kv:
-            raise ConfigError(f"--set {kv!r}: expected KEY=VALUE")
-        k, v = kv.split("=", 1)
-        try:
-            over[k] = yaml.safe_load(v)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"--set {kv!r}: the value is not valid YAML "
-                              f"({' '.join(str(exc).split())[:160]})") from None
-    return over
-
-
 def config_yaml(cfg: BaseModel | dict) -> str:
     """The effective config as --print-config prints it (and --config reads it back)."""
     data = cfg.model_dump(mode="json") if isinstance(cfg, BaseModel) else cfg
@@ -195,4 +179,4 @@ def deferred(command: Callable[..., int]) -> Callable[..., CommandRun]:
 __all__ = ["Config", "Settings", "PrintConfig", "Quiet", "Poses", "PoseList", "Sequence",
            "SequenceOrNone", "SequenceList", "Adapt", "Checkpoint", "Camera", "FusionOption", "PosesConfig",
            "Precision", "out",
-           "parse_settings", "print_config", "config_yaml", "deferred", "CommandRun"]
+           "print_config", "config_yaml", "deferred", "CommandRun"]

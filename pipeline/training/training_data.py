@@ -11,7 +11,8 @@ config and seeds give the same samples in the same order:
                 per val seed, the config's camera only: validation
     kitti       the train sequences (training), the val sequences (validation)
     real        per drive its train frames (training, `repeat` times each) and its
-                val frames (`real_val`, scored but never trained on)
+                val frames (`real_val`, scored but never trained on); a drive may be
+                a pack of itself (real_drive_pack: where the drive is not)
     split       per drive of the split file its frames (training), per drive of its
                 val_file (validation): `split_data`, read frame by frame
 
@@ -36,6 +37,7 @@ from pipeline.data.sequence_spec import open_sequence
 from pipeline.data.synth_cache import cached_sequence
 from pipeline.training.appearance import colour_statistics
 from pipeline.training.engine import DistInfo
+from pipeline.training.real_drive_pack import is_pack, read_real_pack
 from pipeline.training.samples import LoadedSequence, WindowDataset, load_sequence
 from pipeline.training.split_data import split_sequences
 from slam_adapters import get_pose_source
@@ -66,11 +68,53 @@ def synthetic_sequence(seed: int, frames: int, size: tuple[int, int], cache_dir:
     return cached_sequence(cfg, cache_dir, progress=progress)
 
 
+def synthetic_worlds(cfg: TrainConfig) -> list[tuple[int, WorldConfig, str]]:
+    """(seed, world, "train" or "val") of every synthetic sequence of `cfg`, in the order of
+    the module docstring (empty without a synthetic section)."""
+    s = cfg.data.synthetic
+    if s is None:
+        return []
+    extra_seeds = s.train_seeds if s.extra_world_seeds is None else s.extra_world_seeds
+    return ([(seed, s.world, "train") for seed in s.train_seeds]
+            + [(seed, w, "train") for w in s.extra_worlds for seed in extra_seeds]
+            + [(seed, s.world, "val") for seed in s.val_seeds])
+
+
+def _generate_world(args) -> str:
+    seed, frames, size, cache_dir, world = args
+    return str(synthetic_sequence(seed, frames, size, Path(cache_dir), world=world).path)
+
+
+def generate_worlds(cfg: TrainConfig, jobs: int) -> int:
+    """Generate the synthetic sequences of `cfg` missing from its cache with `jobs` processes
+    at once (each entry's lock keeps two processes off one entry) -> how many there are.
+    What `prepare_training_data` then reads is the same as if it had generated them itself."""
+    s = cfg.data.synthetic
+    worlds = synthetic_worlds(cfg)
+    if not worlds:
+        return 0
+    size = cfg.data_size()
+    todo = [(seed, s.frames, size, s.cache_dir, world) for seed, world, _ in worlds]
+    if jobs <= 1:
+        for job in todo:
+            _generate_world(job)
+        return len(todo)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_generate_world, todo))
+    return len(todo)
+
+
 def load_real_drive(drive: RealDriveData, size: tuple[int, int]) -> LoadedSequence:
     """A real drive at the training size `size` = (W, H) with LiDAR ground truth (none with
     supervision 'photometric') and its pose source's poses (every frame;
-    `drive.train_frames` and `val_frames` cut it)."""
+    `drive.train_frames` and `val_frames` cut it). A `path` that names a pack
+    (pipeline.training.real_drive_pack) is read back instead: the same arrays."""
 
+    if is_pack(drive.path):
+        return read_real_pack(drive.path, size, drive=drive)
     seq = open_sequence(drive.path, progress=False)
     poses = None
     if drive.poses != "gt":
@@ -86,6 +130,13 @@ def colour_reference(refs: list[ColourReference], size: tuple[int, int]) -> np.n
         return None
     stats = []
     for ref in refs:
+        if is_pack(ref.path):  # the drive's frames as training read them: the same images
+            images = read_real_pack(ref.path, size, camera=ref.camera).images
+            if ref.frames[1] > len(images):
+                raise DataError(f"colour_reference frames {list(ref.frames)} reach past the "
+                                f"{len(images)} frames of the pack", ref.path)
+            stats.append(colour_statistics(images[ref.frames[0]:ref.frames[1]]))
+            continue
         seq = open_sequence(ref.path, progress=False)
         seq.require_camera(ref.camera)
         if ref.frames[1] > len(seq):
@@ -127,11 +178,8 @@ def prepare_training_data(cfg: TrainConfig, dist: DistInfo | None = None,
         s = d.synthetic
         for rank_pass in ((0,) if dist.world == 1 else (0, 1)):
             if dist.main == (rank_pass == 0):
-                extra_seeds = s.train_seeds if s.extra_world_seeds is None else s.extra_world_seeds
-                jobs = [(seed, s.world, train) for seed in s.train_seeds]
-                jobs += [(seed, w, train) for w in s.extra_worlds for seed in extra_seeds]
-                jobs += [(seed, s.world, val) for seed in s.val_seeds]
-                for seed, world, out in jobs:
+                for seed, world, role in synthetic_worlds(cfg):
+                    out = train if role == "train" else val
                     seq = synthetic_sequence(seed, s.frames, size, Path(s.cache_dir),
                                              progress=progress and dist.main, world=world)
                     for cam in (2, 3) if d.camera in (2, 3) else (d.camera,):

@@ -21,7 +21,7 @@ from afmap_core.kitti import GroundTruthOnly
 from configs.loading import load
 from configs.poses import MonoOrbConfig
 from pipeline.cli import options
-from pipeline.cli.options import parse_settings
+from configs.loading import parse_settings
 from pipeline.data.sequence_spec import open_sequence
 from slam_adapters.metrics import evaluate
 from slam_adapters.registry import SOURCES, get_pose_source

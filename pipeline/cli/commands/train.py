@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 from typing import Annotated, Optional
 
 import typer
@@ -9,7 +10,7 @@ import typer
 from configs.loading import load
 from configs.train import TrainConfig
 from pipeline.cli import options
-from pipeline.cli.options import parse_settings
+from configs.loading import parse_settings
 
 HELP = ("Train AFNet on synthetic sequences (generated once into a cache) and/or KITTI "
         "sequences with LiDAR ground truth. Checkpoints are written atomically to OUT/last.pt "
@@ -19,6 +20,9 @@ HELP = ("Train AFNet on synthetic sequences (generated once into a cache) and/or
 
 Out = options.out("output folder (default: out_dir of the config)", required=False)
 Steps = Annotated[Optional[int], typer.Option("--steps", help="override optim.steps")]
+Jobs = Annotated[int, typer.Option(
+    "--jobs", min=1, help="generate the synthetic worlds missing from the cache with this many "
+    "processes before training (default 1: the trainer generates them one after another)")]
 NoResume = Annotated[bool, typer.Option(
     "--no-resume", help="start from scratch even if OUT/last.pt exists")]
 
@@ -36,7 +40,7 @@ def effective_config(config: str | None, settings: list[str], steps: int | None)
 
 
 def command(config: options.Config = None, out: Out = None, steps: Steps = None,
-            no_resume: NoResume = False, settings: options.Settings = [],  # noqa: B006
+            jobs: Jobs = 1, no_resume: NoResume = False, settings: options.Settings = [],  # noqa: B006
             print_config: options.PrintConfig = False, quiet: options.Quiet = False) -> int:
     cfg = effective_config(config, settings, steps)
     if print_config:
@@ -45,6 +49,10 @@ def command(config: options.Config = None, out: Out = None, steps: Steps = None,
         return options.print_config(data)
     from pipeline.training.trainer import Trainer
 
+    if jobs > 1 and os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 alone
+        from pipeline.training.training_data import generate_worlds
+
+        generate_worlds(cfg, jobs)
     summary = Trainer(cfg, out, resume=not no_resume, progress=not quiet).run()
     print(json.dumps(summary, indent=2, default=float))
     return 0
