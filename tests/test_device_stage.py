@@ -126,38 +126,60 @@ def test_the_kit_and_a_device_run_here(drive, tmp_path):
             f"assert not loaded & set({MISSING_ON_THE_DEVICE!r}), loaded\n"
             "sys.exit(status)\n")
     args = ["run", "--kit", str(kit), "--out", str(out), "--device", "cpu", "--cache", str(cache),
-            "--work", str(tmp_path / "work"), "--jobs", "2"]
+            "--work", str(tmp_path / "work"), "--jobs", "2", "--variant", "a",
+            "--variant", "b:optim.max_lr=5e-4,augment.flip_prob=0.0", "--variant", "bad:optim.max_lr=-1"]
     env = {**os.environ, "PYTHONPATH": f"{block}{os.pathsep}{REPO}"}
     r = subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
                        text=True, timeout=600, env=env)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
-    assert "3 synthetic worlds ready" in r.stdout
+    # the variant with a bad setting fails alone: the exit status says so, the others come back
+    assert r.returncode == 1, r.stdout[-2000:] + r.stderr[-4000:]
+    assert "3 synthetic worlds ready" in r.stdout and "variant bad failed" in r.stdout
     # the worlds were drawn with embreex, each in its own cache entry
     assert sorted(p.name for p in cache.iterdir() if p.is_dir()) == [
         "seed11_192x64_f4_embreex", "seed12_192x64_f4_embreex", "seed14_192x64_f4_embreex"]
     record = json.loads((out / "device_stage.json").read_text())
-    assert record["device"] == "cpu" and record["worlds"] == 3 and record["finished"]
+    assert record["device"] == "cpu" and record["worlds"] == 3
+    assert [record["variants"][v]["exit"] for v in ("a", "b")] == [0, 0]
+    assert record["variants"]["bad"]["exit"] != 0 and "max_lr" in record["variants"]["bad"]["log_tail"]
+    assert record["variants"]["b"]["settings"][-2:] == ["optim.max_lr=5e-4", "augment.flip_prob=0.0"]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["finished"] and summary["validation"]["real_fuse"]["frames"] == 3
-    # OUT/model.pt: float16 weights, read back as the float32 model
-    payload = torch.load(out / "model.pt", map_location="cpu", weights_only=False)
+    assert sorted(summary) == ["a", "b"]
+    assert all(s["finished"] and s["validation"]["real_fuse"]["frames"] == 3 for s in summary.values())
+    assert sorted(p.name for p in out.iterdir()) == [
+        "a.curves.png", "a.pt", "b.curves.png", "b.pt", "device_stage.json", "summary.json"]
+    # NAME.pt: float16 weights, read back as the float32 model; the variants differ
+    payload = torch.load(out / "a.pt", map_location="cpu", weights_only=False)
     floats = [v for v in payload["state_dict"].values() if v.is_floating_point()]
     assert floats and all(v.dtype == torch.float16 for v in floats)
     from afnet.checkpoint import load_checkpoint
 
-    model, _ = load_checkpoint(out / "model.pt")
-    full, _ = load_checkpoint(tmp_path / "work" / "model.pt")
+    model, _ = load_checkpoint(out / "a.pt")
+    full, _ = load_checkpoint(tmp_path / "work" / "a" / "model.pt")
     for (k, a), b in zip(model.state_dict().items(), full.state_dict().values()):
         if a.is_floating_point():
             assert a.dtype == torch.float32
             torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4, msg=k)
-    assert (out / "stage.yaml").read_text() == stage.read_text()
+    other, _ = load_checkpoint(out / "b.pt")
+    assert any(not torch.equal(a, b) for a, b in zip(model.state_dict().values(),
+                                                      other.state_dict().values()))
     # A stage that its budget stopped before the end comes back from last.pt: the same model
     from pipeline.training.device_stage import _model_of_last
 
-    last, _ = load_checkpoint(_model_of_last(tmp_path / "work", cfg, tmp_path / "of_last.pt"))
+    last, _ = load_checkpoint(_model_of_last(tmp_path / "work" / "a", cfg, tmp_path / "of_last.pt"))
     for (k, a), b in zip(last.state_dict().items(), full.state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_variants_are_checked_before_any_work():
+    from afmap_core.errors import AfmapError
+    from pipeline.training.device_stage import parse_variants
+
+    assert parse_variants([]) == {"stage": []}
+    assert parse_variants(["x:optim.max_lr=1e-4,seed=3", "y"]) == {"x": ["optim.max_lr=1e-4", "seed=3"],
+                                                                 "y": []}
+    for bad in (["a", "a"], ["a b"], [":x=1"], ["a:nokey"], ["a", "b", "c", "d"]):
+        with pytest.raises(AfmapError):
+            parse_variants(bad)
 
 
 def test_without_cuda_run_says_so(tmp_path, monkeypatch, capsys):
