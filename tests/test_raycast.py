@@ -144,3 +144,16 @@ def test_the_generator_runs_where_open3d_cannot_be_imported(tmp_path):
         assert len(cached_sequence(cfg, tmp_path, progress=False)) == 3
     finally:
         mp.undo()
+
+
+def test_afmap_synth_draws_with_embreex_where_open3d_cannot_be_imported(tmp_path):
+    code = ("import sys; sys.modules['open3d'] = None\n"
+            "from pipeline.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+    r = subprocess.run([sys.executable, "-c", code, "synth", "--out", str(tmp_path), "--seed", "5",
+                        "--frames", "2", "--size", "160x48", "--quiet"], cwd=REPO,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    record = json.loads((tmp_path / "sequences" / "00" / "synth.json").read_text())
+    assert record["raycast"] == "embreex" and record["config"]["frames"] == 2
+    assert len(list((tmp_path / "sequences" / "00" / "image_2").glob("*.png"))) == 2

@@ -24,11 +24,11 @@ from typing import Annotated, Callable, TypeVar
 
 import typer
 
-from configs.loading import config_name, config_source, load_data, set_dotted, validate
+from configs.loading import (config_name, config_source, load_data, parse_settings, set_dotted,
+                             validate)
 from configs.poses import pose_config_items, pose_option_overrides
 from configs.run import RunConfig
 from pipeline.cli import options
-from configs.loading import parse_settings
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.mapping.batch import open_sequences
 from pipeline.mapping.ray_workers import ray_options

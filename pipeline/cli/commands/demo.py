@@ -12,10 +12,10 @@ from typing import Annotated, Optional
 
 import typer
 
+from configs.loading import parse_settings
 from configs.synth import SynthConfig
 from pipeline.cli import options
 from pipeline.cli.common import config_with_pose_options, print_run_summary, split_pose_settings
-from configs.loading import parse_settings
 from pipeline.data.synth import generate_sequence
 from pipeline.reports.demo import write_demo_report
 

@@ -7,10 +7,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from configs.loading import load
+from configs.loading import load, parse_settings
 from configs.noise_bench import NoiseBenchConfig
 from pipeline.cli import options
-from configs.loading import parse_settings
 from pipeline.data.sequence_spec import open_sequence
 from pipeline.mapping.ray_workers import ray_options
 

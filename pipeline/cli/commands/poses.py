@@ -18,10 +18,9 @@ import typer
 from afmap_core.atomic import write_json
 from afmap_core.errors import ConfigError, DataError
 from afmap_core.kitti import GroundTruthOnly
-from configs.loading import load
+from configs.loading import load, parse_settings
 from configs.poses import MonoOrbConfig
 from pipeline.cli import options
-from configs.loading import parse_settings
 from pipeline.data.sequence_spec import open_sequence
 from slam_adapters.metrics import evaluate
 from slam_adapters.registry import SOURCES, get_pose_source

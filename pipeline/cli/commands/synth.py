@@ -7,10 +7,9 @@ import typer
 
 from afmap_core.atomic import write_json
 from afmap_core.errors import ConfigError
-from configs.loading import load
+from configs.loading import load, parse_settings
 from configs.synth import SynthConfig, parse_size
 from pipeline.cli import options
-from configs.loading import parse_settings
 from pipeline.data.kitti_raw_writer import write_raw_drive
 from pipeline.data.synth import generate_sequence
 from pipeline.data.synth.generate import RECORD_NAME, synth_record

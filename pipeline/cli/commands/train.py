@@ -7,10 +7,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from configs.loading import load
+from configs.loading import load, parse_settings
 from configs.train import TrainConfig
 from pipeline.cli import options
-from configs.loading import parse_settings
 
 HELP = ("Train AFNet on synthetic sequences (generated once into a cache) and/or KITTI "
         "sequences with LiDAR ground truth. Checkpoints are written atomically to OUT/last.pt "
