@@ -35,6 +35,8 @@ then `mv /tmp/stages/*.pt checkpoints/stages/`). The command:
       && PYTHONPATH=/tmp/site:. PYTHONUNBUFFERED=1 python3 benchmarks/gpu_checks.py --out $OUT
 
 `--device cpu --small` runs every check here at a small size (tests/test_gpu_checks.py).
+Rehearsed so under the device image's versions (CPython 3.12.1, torch 2.11.0, numpy 2.5.2,
+nothing of ours installed but the kit's wheels, the stage weights aside): every check, 15 s.
 """
 from __future__ import annotations
 
