@@ -127,7 +127,7 @@ def test_the_kit_and_a_device_run_here(drive, tmp_path):
             "sys.exit(status)\n")
     args = ["run", "--kit", str(kit), "--out", str(out), "--device", "cpu", "--cache", str(cache),
             "--work", str(tmp_path / "work"), "--jobs", "2", "--variant", "a",
-            "--variant", "b:optim.max_lr=5e-4,augment.flip_prob=0.0", "--variant", "bad:optim.max_lr=-1"]
+            "--variant", "b:optim.max_lr=5e-4,augment.flip_prob=0.0", "--variant", "bad:init_from=missing.pt"]
     env = {**os.environ, "PYTHONPATH": f"{block}{os.pathsep}{REPO}"}
     r = subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
                        text=True, timeout=600, env=env)
@@ -140,7 +140,7 @@ def test_the_kit_and_a_device_run_here(drive, tmp_path):
     record = json.loads((out / "device_stage.json").read_text())
     assert record["device"] == "cpu" and record["worlds"] == 3
     assert [record["variants"][v]["exit"] for v in ("a", "b")] == [0, 0]
-    assert record["variants"]["bad"]["exit"] != 0 and "max_lr" in record["variants"]["bad"]["log_tail"]
+    assert record["variants"]["bad"]["exit"] != 0 and "missing.pt" in record["variants"]["bad"]["log_tail"]
     assert record["variants"]["b"]["settings"][-2:] == ["optim.max_lr=5e-4", "augment.flip_prob=0.0"]
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary) == ["a", "b"]
@@ -180,6 +180,20 @@ def test_variants_are_checked_before_any_work():
     for bad in (["a", "a"], ["a b"], [":x=1"], ["a:nokey"], ["a", "b", "c", "d"]):
         with pytest.raises(AfmapError):
             parse_variants(bad)
+
+
+def test_a_variant_with_a_wrong_setting_stops_the_run_before_any_work(drive, tmp_path, capsys):
+    from pipeline.training.device_stage import main, make_kit
+
+    kit = tmp_path / "kit"
+    make_kit(_stage_config(drive, tmp_path), kit, wheels=False)
+    args = ["run", "--kit", str(kit), "--out", str(tmp_path / "out"), "--device", "cpu",
+            "--cache", str(tmp_path / "cache"), "--work", str(tmp_path / "work"),
+            "--variant", "a", "--variant", "b:optim.max_lr=-1"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "variant b:" in err and "max_lr" in err and "variant a" not in err
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "out").exists()
 
 
 def test_without_cuda_run_says_so(tmp_path, monkeypatch, capsys):
