@@ -97,6 +97,15 @@ def _pack_name(i: int, path: str) -> str:
     return f"real{i}_{name}.npz"
 
 
+def _as_travelled(path: Path) -> str:
+    """`path` as the device reads it: relative to the checkout's root when inside it (the
+    device runs in a copy of the checkout at another root), else as it is."""
+    try:
+        return str(Path(path).resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
+
+
 def make_kit(config: str | Path, kit: Path = KIT, settings: list[str] = (), wheels: bool = True
              ) -> Path:
     """Write the kit of the training config `config` (with `settings`, `key=value`
@@ -109,14 +118,16 @@ def make_kit(config: str | Path, kit: Path = KIT, settings: list[str] = (), whee
     for i, drive in enumerate(cfg.data.real):
         path = kit / "real" / _pack_name(i, drive.path)
         write_real_pack(load_real_drive(drive, size), drive, size, path)
-        packs[(drive.path, drive.camera)] = str(path)
-        data["data"]["real"][i]["path"] = str(path)
+        packs[(drive.path, drive.camera)] = _as_travelled(path)
+        data["data"]["real"][i]["path"] = packs[(drive.path, drive.camera)]
     for j, ref in enumerate(cfg.augment.appearance.colour_reference):
         if (ref.path, ref.camera) not in packs:
             raise DataError(f"colour_reference {j} ({ref.path}, camera {ref.camera}) is not one of "
                             "the config's real drives, so no pack holds its frames: add the drive "
                             "to data.real or leave the reference out", config)
         data["augment"]["appearance"]["colour_reference"][j]["path"] = packs[(ref.path, ref.camera)]
+    if cfg.init_from:
+        data["init_from"] = _as_travelled(Path(cfg.init_from))
     stage = kit / "stage.yaml"
     stage.parent.mkdir(parents=True, exist_ok=True)
     stage.write_text(f"# The device stage of {config} (pipeline/training/device_stage.py)\n"
@@ -127,6 +138,8 @@ def make_kit(config: str | Path, kit: Path = KIT, settings: list[str] = (), whee
     print(f"kit: {kit} ({kit_bytes / 2**20:.1f} MiB): {stage}; packs {sorted(packs.values())}; "
           f"wheels {', '.join(pins) or 'none'}")
     _print_travel(cfg, kit_bytes)
+    if Path(_as_travelled(kit)).is_absolute():
+        print(f"note: {kit} is outside the checkout; the device tool carries only folders inside it")
     return stage
 
 
@@ -138,7 +151,7 @@ def _print_travel(cfg: TrainConfig, kit_bytes: int) -> None:
                                check=True).stdout.decode().split("\0")
     except (OSError, subprocess.CalledProcessError):
         return
-    keep = str(cfg.init_from) if cfg.init_from else None
+    keep = _as_travelled(Path(cfg.init_from)) if cfg.init_from else None
     aside = [f for f in files if f.endswith(".pt") and f != keep]
     tree = sum((REPO / f).stat().st_size for f in files if f and f not in aside
                and (REPO / f).is_file())
