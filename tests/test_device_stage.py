@@ -230,3 +230,12 @@ def test_afmap_train_jobs_generates_the_missing_worlds_first(tmp_path, capsys):
     for f in sorted((entries[1] / "sequences" / "00").rglob("*.png")):
         rel = f.relative_to(entries[1] / "sequences" / "00")
         assert f.read_bytes() == (alone.path / rel).read_bytes(), rel
+
+
+def test_kit_paths_inside_the_checkout_travel_relative(tmp_path):
+    from pipeline.training.device_stage import REPO, _as_travelled
+
+    assert _as_travelled(REPO / ".gpu_stage" / "real" / "a.npz") == ".gpu_stage/real/a.npz"
+    assert _as_travelled(Path("checkpoints/stages/v7_final.pt").resolve()) == \
+        "checkpoints/stages/v7_final.pt" or not Path.cwd().samefile(REPO)
+    assert _as_travelled(tmp_path / "a.npz") == str(tmp_path / "a.npz")
