@@ -236,6 +236,5 @@ def test_kit_paths_inside_the_checkout_travel_relative(tmp_path):
     from pipeline.training.device_stage import REPO, _as_travelled
 
     assert _as_travelled(REPO / ".gpu_stage" / "real" / "a.npz") == ".gpu_stage/real/a.npz"
-    assert _as_travelled(Path("checkpoints/stages/v7_final.pt").resolve()) == \
-        "checkpoints/stages/v7_final.pt" or not Path.cwd().samefile(REPO)
+    assert _as_travelled(REPO / "checkpoints" / "stages" / "v7_final.pt") == "checkpoints/stages/v7_final.pt"
     assert _as_travelled(tmp_path / "a.npz") == str(tmp_path / "a.npz")
