@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -97,8 +98,7 @@ class RayScene:
                     "geometry_ids": np.zeros(0, np.uint32),
                     "primitive_uvs": np.zeros((0, 2), np.float32),
                     "primitive_normals": np.zeros((0, 3), np.float32)}
-        r = self._scene.run(np.ascontiguousarray(rays[:, :3]), np.ascontiguousarray(rays[:, 3:]),
-                            output=1)
+        r = self._run_embreex(rays)
         hit = np.asarray(r["primID"]) >= 0
         t = np.where(hit, np.asarray(r["tfar"], np.float32), np.float32(np.inf))
         prim = np.where(hit, np.asarray(r["primID"]).astype(np.int64), int(MISS)).astype(np.uint32)
@@ -112,6 +112,31 @@ class RayScene:
                           np.float32(0)).astype(np.float32)
         return {"t_hit": t.astype(np.float32), "primitive_ids": prim, "primitive_uvs": uv,
                 "primitive_normals": normal, "geometry_ids": geom}
+
+    def _run_embreex(self, rays: np.ndarray) -> dict[str, np.ndarray]:
+        """embreex's hits of `rays` (N, 6), in chunks over the shared threads (each ray's hit
+        does not depend on the chunk it is in)."""
+        origins, dirs = np.ascontiguousarray(rays[:, :3]), np.ascontiguousarray(rays[:, 3:])
+        if len(rays) <= _CHUNK:
+            return self._scene.run(origins, dirs, output=1)
+        starts = range(0, len(rays), _CHUNK)
+        parts = list(_embreex_pool().map(
+            lambda i: self._scene.run(origins[i:i + _CHUNK], dirs[i:i + _CHUNK], output=1), starts))
+        return {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+
+
+def _embreex_pool():
+    """The threads that embreex's casts share (it releases the GIL while it casts, one ray
+    after another): up to 2, as the renderer's shading pool."""
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(min(2, os.cpu_count() or 1))
+    return _POOL
+
+
+_POOL = None
+#: Rays per embreex call: chunks of a frame's rays go to the pool's threads.
+_CHUNK = 65536
 
 
 def _numpy_nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
