@@ -129,12 +129,12 @@ def _embreex_pool():
     """The threads that embreex's casts share (it releases the GIL while it casts, one ray
     after another): up to 2, as the renderer's shading pool."""
     global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(min(2, os.cpu_count() or 1))
-    return _POOL
+    if _POOL is None or _POOL[0] != os.getpid():  # a forked child makes its own threads
+        _POOL = (os.getpid(), ThreadPoolExecutor(min(2, os.cpu_count() or 1)))
+    return _POOL[1]
 
 
-_POOL = None
+_POOL: tuple[int, ThreadPoolExecutor] | None = None
 #: Rays per embreex call: chunks of a frame's rays go to the pool's threads.
 _CHUNK = 65536
 
