@@ -20,6 +20,8 @@ config and seeds give the same samples in the same order:
 """
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,21 +89,22 @@ def _generate_world(args) -> str:
 
 def generate_worlds(cfg: TrainConfig, jobs: int) -> int:
     """Generate the synthetic sequences of `cfg` missing from its cache with `jobs` processes
-    at once (each entry's lock keeps two processes off one entry) -> how many there are.
+    at once (each entry's lock keeps two processes off one entry) -> how many entries.
     What `prepare_training_data` then reads is the same as if it had generated them itself."""
     s = cfg.data.synthetic
     worlds = synthetic_worlds(cfg)
     if not worlds:
         return 0
     size = cfg.data_size()
-    todo = [(seed, s.frames, size, s.cache_dir, world) for seed, world, _ in worlds]
+    todo = []
+    for seed, world, _ in worlds:  # a seed both trained and validated on is one entry
+        job = (seed, s.frames, size, s.cache_dir, world)
+        if job not in todo:
+            todo.append(job)
     if jobs <= 1:
         for job in todo:
             _generate_world(job)
         return len(todo)
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
         list(pool.map(_generate_world, todo))
     return len(todo)

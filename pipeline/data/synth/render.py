@@ -303,9 +303,9 @@ class Renderer:
         cars = [i for i, c in enumerate(self.world.cars) if c.visible[frame]]
         if not cars:
             return t, tri, bary, normal, dynamic
-        scene = raycast.RayScene(
-            [(self.world.cars[i].mesh.transformed(self.world.cars[i].T_M_car[frame]).astype(np.float32),
-              self.world.cars[i].mesh.triangles.astype(np.uint32)) for i in cars], self.caster)
+        visible = [self.world.cars[i] for i in cars]
+        scene = raycast.RayScene([(c.mesh.transformed(c.T_M_car[frame]).astype(np.float32),
+                                   c.mesh.triangles.astype(np.uint32)) for c in visible], self.caster)
         sel = self._candidates(frame, cars, spans)
         if len(sel) == 0:
             return t, tri, bary, normal, dynamic
