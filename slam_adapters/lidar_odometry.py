@@ -18,6 +18,7 @@ import numpy as np
 from afmap_core.errors import DataError
 from afmap_core.kitti import KittiSequence
 from afmap_core.kitti_raw import KittiRawDrive, lidar_folder
+from afmap_core.threads import cpu_threads
 from configs.poses import KissIcpSourceConfig
 from slam_adapters.base import PoseEstimate, PoseSource
 from slam_adapters.lidar_ground import without_ground
@@ -57,7 +58,7 @@ class KissIcpSource(PoseSource):
         cfg.data.min_range = c.min_range_m
         cfg.data.deskew = c.deskew
         cfg.mapping.voxel_size = c.voxel_size_m or c.max_range_m / 100.0
-        cfg.registration.max_num_threads = c.max_threads
+        cfg.registration.max_num_threads = c.max_threads or cpu_threads()
         return cfg
 
     def _stream(self, seq: KittiSequence) -> Iterator[PoseEstimate]:

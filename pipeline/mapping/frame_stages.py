@@ -61,6 +61,11 @@ class CameraView:
 class DepthCamera:
     """Camera `cam` of `seq` posed by `traj`: its views at `size` = (W, H)."""
 
+    #: Decoded images kept, the latest frames read: the view of frame t, the network's window
+    #: around it (which reads t+1 one frame ahead) and the neighbours of the dynamic-region
+    #: test all read a frame's image file once.
+    KEEP_IMAGES = 4
+
     def __init__(self, seq: KittiSequence, cam: int, traj: Trajectory, size: tuple[int, int]):
         self.seq = seq
         self.cam = cam
@@ -68,10 +73,19 @@ class DepthCamera:
         self.size = size
         #: (3, 3) intrinsics of the sequence's own images of this camera.
         self.K_image = seq.calib.K(cam)
+        self._images: dict[int, np.ndarray] = {}
 
     def image(self, t: int) -> np.ndarray:
-        """Frame t's image at the sequence's own size, (H0, W0[, 3]) uint8."""
-        return self.seq.image(t, self.cam)
+        """Frame t's image at the sequence's own size, (H0, W0[, 3]) uint8, read-only (it is
+        shared by the stages that ask for it)."""
+        img = self._images.pop(t, None)
+        if img is None:
+            img = self.seq.image(t, self.cam)
+            img.flags.writeable = False
+        self._images[t] = img  # the latest read last
+        while len(self._images) > self.KEEP_IMAGES:
+            del self._images[next(iter(self._images))]
+        return img
 
     def T_w_cam(self, t: int) -> np.ndarray:
         """(4, 4) T_w_cam of this camera at frame t, from the trajectory's T_w_cam0."""

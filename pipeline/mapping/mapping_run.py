@@ -332,6 +332,7 @@ class MappingRun:
         if cfg.depth.source == "network":
             depth_stage = SequenceDepthEstimator.for_camera(self.model, self.seq, self.cam,
                                                             traj.poses, frames=self.frames,
+                                                            image=camera.image,
                                                             precision=cfg.depth.precision)
         estimate = EstimateStage(self.folder, camera, self.frames, depth_stage,
                                  on_recompute=self._note_recomputed)

@@ -31,6 +31,7 @@ import torch
 from afmap_core.errors import DataError
 from afmap_core.geometry import resize_image
 from afmap_core.kitti import KittiSequence
+from afmap_core.threads import cpu_threads, set_cpu_threads
 from configs.model import ModelConfig
 from configs.sources import SourceSelection
 from configs.synth import SynthConfig, WorldConfig
@@ -105,7 +106,11 @@ def generate_worlds(cfg: TrainConfig, jobs: int) -> int:
         for job in todo:
             _generate_world(job)
         return len(todo)
-    with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
+    jobs = min(jobs, len(todo))
+    # Each process renders with its share of the cores (afmap_core.threads), not all of them.
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=set_cpu_threads,
+                             initargs=(max(1, cpu_threads() // jobs),)) as pool:
         list(pool.map(_generate_world, todo))
     return len(todo)
 

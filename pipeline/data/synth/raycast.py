@@ -24,6 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from afmap_core.errors import AfmapError
+from afmap_core.threads import cpu_threads
 
 BACKENDS = ("open3d", "embreex")
 ENV = "AFMAP_RAYCAST"
@@ -89,7 +90,7 @@ class RayScene:
     def cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
         rays = np.ascontiguousarray(rays, dtype=np.float32)
         if self.caster == "open3d":
-            res = self._scene.cast_rays(self._o3c.Tensor.from_numpy(rays))
+            res = self._scene.cast_rays(self._o3c.Tensor.from_numpy(rays), nthreads=cpu_threads())
             return {k: res[k].numpy() for k in ("t_hit", "primitive_ids", "primitive_uvs",
                                                 "primitive_normals", "geometry_ids")}
         n = len(rays)
@@ -127,10 +128,10 @@ class RayScene:
 
 def _embreex_pool():
     """The threads that embreex's casts share (it releases the GIL while it casts, one ray
-    after another): up to 2, as the renderer's shading pool."""
+    after another): up to 2 within the process's budget, as the renderer's shading pool."""
     global _POOL
     if _POOL is None or _POOL[0] != os.getpid():  # a forked child makes its own threads
-        _POOL = (os.getpid(), ThreadPoolExecutor(min(2, os.cpu_count() or 1)))
+        _POOL = (os.getpid(), ThreadPoolExecutor(min(2, cpu_threads())))
     return _POOL[1]
 
 

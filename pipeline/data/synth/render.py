@@ -17,13 +17,13 @@ Per frame the renderer gives:
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from afmap_core.threads import cpu_threads
 from pipeline.data.synth import materials as mt
 from pipeline.data.synth import raycast
 from pipeline.data.synth.sensors import (camera_centre_in_cam0, camera_ray_directions, intrinsics,
@@ -97,7 +97,8 @@ class SensorFrame:
 class Renderer:
     """Renders the frames of `world` for the sensors its config turns on.
 
-    threads: shading threads (default: up to 2); the output does not depend on it.
+    threads: shading threads (default: up to 2, within afmap_core.threads.cpu_threads());
+    the output does not depend on it.
     Use as a context manager, or call `close()`, to stop the threads.
     """
 
@@ -145,7 +146,7 @@ class Renderer:
         self._shader = mt.Shader(cfg.seed, int(self._obj.max()) + 1, world.crossings,
                                  world.stop_lines)
         self._sun = world.sun.astype(_F)
-        threads = min(2, os.cpu_count() or 1) if threads is None else threads
+        threads = min(2, cpu_threads()) if threads is None else threads
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
         self._ray_buffer = None
 
