@@ -6,8 +6,10 @@ For each length N: a synthetic sequence of N frames at 1241x376 (all cameras and
 the LiDAR, generated once into cache/), then `afmap run` in a fresh process with
 the shipped checkpoint. Prints frames/s of each stage (from the run's
 manifest), the whole pipeline's frames/s, and the run process's peak RSS; the
-ratio of peak RSS between the longest and the shortest run shows whether
-memory stays flat with sequence length (the aim: within 20 %).
+ratio of peak RSS between the longest and the shortest run, and the TSDF map's
+blocks and allocation at the end of each run. The map's memory grows with the
+streets it covers (open3d's hash map starts at tsdf.block_count and doubles when
+full; the run's manifest records both); the rest should stay flat with length.
 """
 from __future__ import annotations
 
@@ -62,7 +64,7 @@ def main() -> None:
         manifest = json.loads((run_dir / "manifest.json").read_text())
         t = manifest["timings_s"]
         rows.append((n, wall, peak / 1024, t))
-        stages.append((n, manifest.get("peak_rss_mb_after_stage", {})))
+        stages.append((n, manifest.get("peak_rss_mb_after_stage", {}), manifest["processes"][-1]))
     print(f"\nmapping run, {args.size} input, poses {args.poses}, shipped checkpoint")
     print("| frames | wall s | pipeline frames/s | " +
           " | ".join(f"{k} frames/s" for k in rows[0][3]) + " | peak RSS MB |")
@@ -71,8 +73,12 @@ def main() -> None:
         print(f"| {n} | {wall:.1f} | {n / wall:.2f} | " +
               " | ".join(f"{n / v:.1f}" if v > 0 else "-" for v in t.values()) + f" | {rss:.0f} |")
     print("\npeak RSS MB when each stage ended:")
-    for n, st in stages:
+    for n, st, _ in stages:
         print(f"  {n} frames: " + ", ".join(f"{k} {v:.0f}" for k, v in st.items()))
+    print("\nthe TSDF map at the end of the frames:")
+    for n, _, proc in stages:
+        print(f"  {n} frames: {proc.get('map_blocks')} blocks in use, "
+              f"{proc.get('map_capacity_mb')} MB allocated")
     if len(rows) > 1:
         print(f"\npeak RSS ratio {rows[-1][0]} vs {rows[0][0]} frames: {rows[-1][2] / rows[0][2]:.3f}")
 

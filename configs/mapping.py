@@ -27,7 +27,12 @@ class TsdfConfig(BaseModel):
     # depth errors grow with distance at that resolution).
     max_depth: float = Field(15.0, gt=0.0, description="depths beyond this are not fused (m)")
     block_resolution: int = Field(8, ge=4, le=32)
-    block_count: int = Field(60000, ge=1000, description="hash map capacity in blocks")
+    # The hash map's first capacity: open3d allocates and touches it when the map is built
+    # (9.8 kB a block: 587 MB for 60000), and rehashes to a larger one when the frames need
+    # more blocks (the same voxels: map.ply holds the same points, in another order). 4000
+    # holds the demo's 60 frames (2697 blocks); 300 frames of a street grow it twice.
+    block_count: int = Field(4000, ge=1000, description="the hash map's first capacity in "
+                             "blocks (it grows when the map needs more)")
     weight_threshold: float = Field(1.5, ge=0.0,
                                     description="voxels seen fewer times are not extracted")
     min_confidence: float = Field(0.0, ge=0.0, le=1.0,

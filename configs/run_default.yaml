@@ -16,7 +16,7 @@ tsdf:
   min_depth: 1.0
   max_depth: 15.0
   block_resolution: 8
-  block_count: 60000
+  block_count: 4000
   weight_threshold: 1.5
   min_confidence: 0.0
   exclude_dynamic: true

@@ -93,3 +93,28 @@ def test_fusion_depth_range_keys_and_their_older_names():
     with pytest.raises(ConfigError, match=r"max_depth \(1.0\) must exceed min_depth \(1.0\)"):
         load(RunConfig, None, {"tsdf.max_depth": 1.0})
     assert TsdfConfig(min_depth=0.5).min_depth == 0.5
+
+
+def test_the_map_grows_past_its_first_capacity_with_the_same_voxels():
+    # tsdf.block_count is the hash map's first capacity, not a bound: a map that needs more
+    # blocks rehashes into a larger one (open3d doubles it), and extracts the same surface
+    # points and colours as a map built large enough from the start (in another order).
+    scene = _box_scene()
+    K = np.array([[150.0, 0, 159.5], [0, 150.0, 59.5], [0, 0, 1]])
+    maps = {n: TsdfMap(TsdfConfig(voxel_size=0.05, max_depth=30.0, block_count=n, device="CPU:0"))
+            for n in (1000, 60000)}
+    for i in range(6):
+        T = np.eye(4)
+        T[:3, 3] = [0.3 * np.sin(i), 0.0, 0.8 * i]
+        depth = _render(scene, K, T, (320, 120))
+        colour = np.dstack([np.full((120, 320), 40 * i, np.uint8)] * 3)
+        for m in maps.values():
+            m.integrate(depth, colour, K, T)
+    small, large = maps[1000], maps[60000]
+    assert small.blocks == large.blocks > 1000          # more blocks than it started with
+    assert 1000 * 512 * 20 / 2 ** 20 < small.capacity_mb < large.capacity_mb
+    clouds = {n: m.point_cloud().point for n, m in maps.items()}
+    pts = {n: (c.positions.numpy(), c.colors.numpy()) for n, c in clouds.items()}
+    a, b = (np.lexsort(pts[n][0].T) for n in (1000, 60000))
+    np.testing.assert_array_equal(pts[1000][0][a], pts[60000][0][b])
+    np.testing.assert_array_equal(pts[1000][1][a], pts[60000][1][b])

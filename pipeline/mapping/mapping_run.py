@@ -390,6 +390,9 @@ class MappingRun:
             if self.progress and score.metrics["fuse"] is not None:
                 bar.set_postfix(abs_rel=f"{score.metrics['fuse']['abs_rel']:.3f}")
         bar.close()
+        # The map's memory grows with the streets it covers (TsdfMap.capacity_mb).
+        self.process.update(map_blocks=fuse.tsdf.blocks,
+                            map_capacity_mb=round(fuse.tsdf.capacity_mb, 1))
         return FramesDone(not stopped, resumed, per_frame, fuse.tsdf)
 
     # ------------------------------------------------------------------ recording

@@ -97,6 +97,19 @@ class TsdfMap:
             device=self.device)
         self.frames = 0
 
+    @property
+    def blocks(self) -> int:
+        """Voxel blocks in use (each block_resolution^3 voxels)."""
+        return int(self.grid.hashmap().size())
+
+    @property
+    def capacity_mb(self) -> float:
+        """What the hash map holds allocated (MiB): its capacity in blocks times a block's
+        voxels (tsdf, weight and RGB colour, float32). It starts at cfg.block_count and
+        doubles when the frames need more blocks."""
+        voxels = self.cfg.block_resolution ** 3
+        return self.grid.hashmap().capacity() * voxels * 5 * 4 / 2 ** 20
+
     def integrate(self, depth: np.ndarray, colour: np.ndarray, K: np.ndarray,
                   T_w_cam: np.ndarray, mask: np.ndarray | None = None) -> None:
         cfg = self.cfg
