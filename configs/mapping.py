@@ -30,7 +30,8 @@ class TsdfConfig(BaseModel):
     # The hash map's first capacity: open3d allocates and touches it when the map is built
     # (9.8 kB a block: 587 MB for 60000), and rehashes to a larger one when the frames need
     # more blocks (the same voxels: map.ply holds the same points, in another order). 4000
-    # holds the demo's 60 frames (2697 blocks); 300 frames of a street grow it twice.
+    # holds the demo's 60 frames (2697 blocks); 300 frames of a street grow it three times.
+    # On a GPU the map starts at 60000 or more (pipeline.mapping.tsdf.CUDA_BLOCK_COUNT).
     block_count: int = Field(4000, ge=1000, description="the hash map's first capacity in "
                              "blocks (it grows when the map needs more)")
     weight_threshold: float = Field(1.5, ge=0.0,

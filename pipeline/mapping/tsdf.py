@@ -76,6 +76,10 @@ def _device(name: str) -> o3c.Device:
     return o3c.Device(name)
 
 
+#: The first capacity of a map on a GPU (blocks): the default before the CPU's map grew.
+CUDA_BLOCK_COUNT = 60000
+
+
 class TsdfMap:
     """A growing TSDF map of a scene in the world frame.
 
@@ -93,9 +97,18 @@ class TsdfMap:
             attr_channels=((1), (1), (3)),
             voxel_size=self.cfg.voxel_size,
             block_resolution=self.cfg.block_resolution,
-            block_count=self.cfg.block_count,
+            block_count=self._first_capacity(),
             device=self.device)
         self.frames = 0
+
+    def _first_capacity(self) -> int:
+        """cfg.block_count on the CPU, where open3d's hash map rehashes into a larger one when
+        the frames need more blocks (tests/test_tsdf.py); at least CUDA_BLOCK_COUNT on a GPU,
+        where a full map has been seen to drop blocks instead (isl-org/Open3D#3555) and
+        growing it has not been tried here."""
+        if self.device.get_type() == o3c.Device.DeviceType.CPU:
+            return self.cfg.block_count
+        return max(self.cfg.block_count, CUDA_BLOCK_COUNT)
 
     @property
     def blocks(self) -> int:
