@@ -19,11 +19,20 @@ BUDGET_VARIABLE = "OMP_NUM_THREADS"
 
 def cpu_threads() -> int:
     """The threads this process may use: `OMP_NUM_THREADS` when it is a positive whole number
-    (read at each call), else the cores (`os.cpu_count()`)."""
+    (read at each call), else the cores it may run on (its affinity mask, as `taskset` or a
+    container sets it; `os.cpu_count()` where the platform has none)."""
     value = os.environ.get(BUDGET_VARIABLE, "").strip()
     if value.isdigit() and int(value) > 0:
         return int(value)
-    return os.cpu_count() or 1
+    return usable_cores()
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity masks on this platform
+        return os.cpu_count() or 1
 
 
 def set_cpu_threads(threads: int) -> None:

@@ -8,19 +8,21 @@ import os
 
 import pytest
 
-from afmap_core.threads import cpu_threads, set_cpu_threads
+from afmap_core.threads import cpu_threads, set_cpu_threads, usable_cores
 
 
 @pytest.mark.parametrize("value, expected", [("1", 1), ("3", 3), (" 2 ", 2), ("0", None),
                                              ("", None), ("two", None), ("-1", None)])
 def test_budget_is_omp_num_threads_when_it_is_a_positive_count(monkeypatch, value, expected):
     monkeypatch.setenv("OMP_NUM_THREADS", value)
-    assert cpu_threads() == (expected or os.cpu_count() or 1)
+    assert cpu_threads() == (expected or usable_cores())
 
 
-def test_budget_without_the_variable_is_every_core(monkeypatch):
+def test_budget_without_the_variable_is_every_core_it_may_use(monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    assert cpu_threads() == (os.cpu_count() or 1)
+    assert cpu_threads() == usable_cores() == len(os.sched_getaffinity(0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # as `taskset -c 0` gives
+    assert cpu_threads() == 1
 
 
 def test_set_budget_is_read_back(monkeypatch):
