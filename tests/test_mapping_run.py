@@ -277,3 +277,27 @@ def test_depth_precision_bf16_runs_and_fp16_on_the_cpu_fails_before_work(synth_s
         depth[precision] = kitti_io.read_depth_png(sorted((out / "depth" / "fuse").glob("*.png"))[0])
     rel = np.abs(depth["bf16"] - depth["fp32"]) / np.maximum(depth["fp32"], 1e-3)
     assert 0 < np.median(rel) < 0.02, np.median(rel)
+
+
+def test_each_image_of_the_depth_camera_is_read_once(synth_seq, tiny_checkpoint, tmp_path,
+                                                     monkeypatch):
+    """The view of frame t and the network's windows (which read a frame ahead) share one
+    decode of each image file (frame_stages.DepthCamera keeps the latest few, read-only)."""
+    from collections import Counter
+
+    from pipeline.mapping.mapping_run import MappingRun
+
+    reads = Counter()
+    image = type(synth_seq).image
+
+    def counted(seq, index, cam):
+        reads[(index, cam)] += 1
+        return image(seq, index, cam)
+
+    monkeypatch.setattr(type(synth_seq), "image", counted)
+    cfg = _cfg(tiny_checkpoint, **{"record.enabled": False})
+    out = MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()
+    assert out.metrics["depth"]["fuse"]["frames"] == len(synth_seq)
+    depth_camera = {t: n for (t, cam), n in reads.items() if cam == cfg.depth.camera}
+    # Frame 0 once more: the sequence learns a camera's image size from it (image_size).
+    assert depth_camera == {0: 2, **{t: 1 for t in range(1, len(synth_seq))}}

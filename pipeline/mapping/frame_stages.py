@@ -80,7 +80,7 @@ class DepthCamera:
         shared by the stages that ask for it)."""
         img = self._images.pop(t, None)
         if img is None:
-            img = self.seq.image(t, self.cam)
+            img = self.seq.image(t, self.cam).view()  # a read-only view; the source untouched
             img.flags.writeable = False
         self._images[t] = img  # the latest read last
         while len(self._images) > self.KEEP_IMAGES:
