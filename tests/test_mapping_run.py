@@ -287,6 +287,8 @@ def test_each_image_of_the_depth_camera_is_read_once(synth_seq, tiny_checkpoint,
 
     from pipeline.mapping.mapping_run import MappingRun
 
+    cfg = _cfg(tiny_checkpoint, **{"record.enabled": False})
+    synth_seq.image_size(cfg.depth.camera)  # the sequence learns the size from frame 0 once
     reads = Counter()
     image = type(synth_seq).image
 
@@ -295,9 +297,7 @@ def test_each_image_of_the_depth_camera_is_read_once(synth_seq, tiny_checkpoint,
         return image(seq, index, cam)
 
     monkeypatch.setattr(type(synth_seq), "image", counted)
-    cfg = _cfg(tiny_checkpoint, **{"record.enabled": False})
     out = MappingRun(cfg, synth_seq, tmp_path / "run", progress=False).run()
     assert out.metrics["depth"]["fuse"]["frames"] == len(synth_seq)
     depth_camera = {t: n for (t, cam), n in reads.items() if cam == cfg.depth.camera}
-    # Frame 0 once more: the sequence learns a camera's image size from it (image_size).
-    assert depth_camera == {0: 2, **{t: 1 for t in range(1, len(synth_seq))}}
+    assert depth_camera == {t: 1 for t in range(len(synth_seq))}
