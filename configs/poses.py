@@ -249,7 +249,7 @@ class KissIcpSourceConfig(_Options):
     kitti_scan_correction: bool = Field(False, description="kiss-icp's vertical-angle correction "
                                         "of the real KITTI HDL-64 scans")
     max_threads: int = Field(0, ge=0, description="0: the process's budget "
-                             "(OMP_NUM_THREADS when set, else all cores)")
+                             "(OMP_NUM_THREADS when set, else the cores it may use)")
     min_points: int = Field(100, ge=1, description="a scan with fewer points is a tracking loss")
     ground: Literal["keep", "drop", "split"] = Field("split", description=(
         "the road's returns (within ground_margin_m of a RANSAC plane under each scan, "

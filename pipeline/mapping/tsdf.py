@@ -76,6 +76,8 @@ def _device(name: str) -> o3c.Device:
     return o3c.Device(name)
 
 
+#: A voxel's attributes and their float32 channels.
+VOXEL_CHANNELS = {"tsdf": 1, "weight": 1, "color": 3}
 #: The first capacity of a map on a GPU (blocks): the default before the CPU's map grew.
 CUDA_BLOCK_COUNT = 60000
 
@@ -92,9 +94,9 @@ class TsdfMap:
         self.cfg = cfg or TsdfConfig()
         self.device = _device(self.cfg.device)
         self.grid = o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight", "color"),
-            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-            attr_channels=((1), (1), (3)),
+            attr_names=tuple(VOXEL_CHANNELS),
+            attr_dtypes=(o3c.float32,) * len(VOXEL_CHANNELS),
+            attr_channels=tuple(VOXEL_CHANNELS.values()),
             voxel_size=self.cfg.voxel_size,
             block_resolution=self.cfg.block_resolution,
             block_count=self._first_capacity(),
@@ -118,10 +120,11 @@ class TsdfMap:
     @property
     def capacity_mb(self) -> float:
         """What the hash map holds allocated (MiB): its capacity in blocks times a block's
-        voxels (tsdf, weight and RGB colour, float32). It starts at cfg.block_count and
-        doubles when the frames need more blocks."""
-        voxels = self.cfg.block_resolution ** 3
-        return self.grid.hashmap().capacity() * voxels * 5 * 4 / 2 ** 20
+        voxels (VOXEL_CHANNELS, float32). It starts at cfg.block_count and doubles when the
+        frames need more blocks."""
+        voxel_bytes = 4 * sum(VOXEL_CHANNELS.values())
+        block_bytes = self.cfg.block_resolution ** 3 * voxel_bytes
+        return self.grid.hashmap().capacity() * block_bytes / 2 ** 20
 
     def integrate(self, depth: np.ndarray, colour: np.ndarray, K: np.ndarray,
                   T_w_cam: np.ndarray, mask: np.ndarray | None = None) -> None:
